@@ -1,0 +1,43 @@
+"""Choice of the Mitsuba/Dr.Jit variant and registration of the plugins for it.
+
+The variant is chosen once per process, in this order: the ``variant`` argument (the
+command line's ``--variant``), the ``MI_NERF_VARIANT`` environment variable, a variant
+the user already set with ``mi.set_variant``, and finally ``llvm_ad_rgb``. The same code
+runs on ``cuda_ad_rgb`` where a GPU exists.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+
+import mitsuba as mi
+
+DEFAULT_VARIANT = "llvm_ad_rgb"
+SUPPORTED_VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb")
+ENV_VARIANT = "MI_NERF_VARIANT"
+
+_registered_for: str | None = None
+
+
+def use_variant(variant: str | None = None) -> str:
+    """Set the Mitsuba variant and register the ``nerf`` integrator for it; returns it."""
+    global _registered_for
+    name = variant or os.environ.get(ENV_VARIANT) or mi.variant() or DEFAULT_VARIANT
+    if name not in SUPPORTED_VARIANTS:
+        raise ValueError(
+            f"variant {name!r} is not supported (from "
+            f"{'--variant' if variant else ENV_VARIANT if os.environ.get(ENV_VARIANT) else 'mi.variant()'}); "
+            f"choose one of {', '.join(SUPPORTED_VARIANTS)}")
+    if name not in mi.variants():
+        raise ValueError(f"this Mitsuba build has no variant {name!r}")
+    if mi.variant() != name:
+        mi.set_variant(name)
+    if _registered_for != name:
+        # The integrator class derives from the variant's own base class, so its module
+        # is (re)imported after the variant is set.
+        from . import integrator
+        if _registered_for is not None:
+            integrator = importlib.reload(integrator)
+        mi.register_integrator("nerf", lambda props: integrator.NerfIntegrator(props))
+        _registered_for = name
+    return name

@@ -1,0 +1,125 @@
+"""Cameras in the NeRF-synthetic ("Blender") convention: poses, intrinsics, rays.
+
+A pose is a 4x4 camera-to-world matrix ``c2w`` (float64 numpy) in the OpenGL convention:
+the camera looks down its own -Z axis, +Y is up in the image and +X to the right. The
+world is +Z up. Intrinsics are the horizontal field of view ``camera_angle_x`` (radians),
+square pixels and the principal point at the image centre, so that
+
+    focal = 0.5 * width / tan(0.5 * camera_angle_x)          (pixels)
+    d_cam = ((x - width/2) / focal, -(y - height/2) / focal, -1)
+
+for a continuous pixel position (x, y) with (0, 0) the top-left corner of the image and
+pixel centres at half-integers. The world-space ray is o = c2w[:3, 3],
+d = normalize(c2w[:3, :3] @ d_cam).
+"""
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+DEFAULT_CAMERA_ANGLE_X = 0.6911112070083618  # NeRF-synthetic's value (39.6 degrees)
+
+# Mitsuba's cameras look down +Z with +X to the left of the image; OpenGL's down -Z with
+# +X to the right. Both have +Y up, so the two frames differ by a half turn about Y.
+_GL_TO_MITSUBA = np.diag([-1.0, 1.0, -1.0, 1.0])
+
+
+def focal_length(width: int, camera_angle_x: float) -> float:
+    """Focal length in pixels for an image ``width`` pixels wide."""
+    return 0.5 * width / math.tan(0.5 * camera_angle_x)
+
+
+def look_at(eye, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """OpenGL camera-to-world matrix (4, 4) of a camera at ``eye`` looking at ``target``."""
+    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
+    back = eye - target
+    back /= np.linalg.norm(back)
+    right = np.cross(up, back)
+    if np.linalg.norm(right) < 1e-9:
+        raise ValueError(f"look_at: the view direction from {eye} is parallel to up={up}")
+    right /= np.linalg.norm(right)
+    c2w = np.eye(4)
+    c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = right, np.cross(back, right), back, eye
+    return c2w
+
+
+def hemisphere_poses(count: int, radius: float, rng: np.random.Generator,
+                     min_elevation_deg: float = 5.0, max_elevation_deg: float = 85.0) -> list:
+    """``count`` cameras uniformly distributed (by area) on the upper hemisphere z > 0.
+
+    Elevations are kept within [min, max] degrees so that no camera sits on the horizon
+    or straight above the object, where 'up' is ill-defined.
+    """
+    z_lo, z_hi = (math.sin(math.radians(a)) for a in (min_elevation_deg, max_elevation_deg))
+    poses = []
+    for _ in range(count):
+        z = rng.uniform(z_lo, z_hi)
+        phi = rng.uniform(0.0, 2.0 * math.pi)
+        r_xy = math.sqrt(1.0 - z * z)
+        poses.append(look_at(radius * np.array([r_xy * math.cos(phi), r_xy * math.sin(phi), z])))
+    return poses
+
+
+def orbit_poses(count: int, radius: float, elevation_deg: float = 30.0) -> list:
+    """``count`` cameras evenly spaced on a circle at ``elevation_deg`` above the horizon."""
+    el = math.radians(elevation_deg)
+    return [look_at(radius * np.array([math.cos(el) * math.cos(phi), math.cos(el) * math.sin(phi),
+                                       math.sin(el)]))
+            for phi in np.linspace(0.0, 2.0 * math.pi, count, endpoint=False)]
+
+
+def mitsuba_to_world(c2w: np.ndarray) -> mi.ScalarTransform4f:
+    """Mitsuba sensor ``to_world`` transform of an OpenGL camera-to-world matrix."""
+    return mi.ScalarTransform4f(np.asarray(c2w, dtype=np.float64) @ _GL_TO_MITSUBA)
+
+
+def perspective_sensor_dict(c2w: np.ndarray, width: int, height: int, camera_angle_x: float,
+                            spp: int = 1, sampler: str = "independent") -> dict:
+    """Mitsuba ``perspective`` sensor (as a dict for ``mi.load_dict``) matching a pose.
+
+    The film is RGBA with a box filter: each pixel integrates exactly the rays that pass
+    through its square, which is what a NeRF ray with jittered pixel position models.
+    """
+    return {
+        "type": "perspective",
+        "fov": math.degrees(camera_angle_x),
+        "fov_axis": "x",
+        "near_clip": 1e-3,
+        "far_clip": 1e5,
+        "to_world": mitsuba_to_world(c2w),
+        "film": {"type": "hdrfilm", "width": int(width), "height": int(height),
+                 "pixel_format": "rgba", "rfilter": {"type": "box"}},
+        "sampler": {"type": sampler, "sample_count": int(spp)},
+    }
+
+
+def rays(c2w, focal: float, width: int, height: int, image_index, pixel):
+    """World-space rays through continuous pixel positions, for a stack of cameras.
+
+    Args:
+        c2w: ``mi.Float`` of size 16 * n_cameras, each camera's 4x4 camera-to-world
+            matrix flattened row-major (float32).
+        focal: focal length in pixels; width, height: image size in pixels.
+        image_index: ``mi.UInt32`` (N,) camera of each ray.
+        pixel: ``mi.Point2f`` (N,) continuous pixel position, (0, 0) the top-left corner.
+
+    Returns:
+        (origin ``mi.Point3f`` (N,), unit direction ``mi.Vector3f`` (N,)).
+    """
+    base = image_index * 16
+    m = [dr.gather(mi.Float, c2w, base + k) for k in range(12)]
+    dx = (pixel.x - 0.5 * width) / focal
+    dy = -(pixel.y - 0.5 * height) / focal
+    # d_cam = (dx, dy, -1), rotated by the upper-left 3x3 block of c2w.
+    d = mi.Vector3f(m[0] * dx + m[1] * dy - m[2],
+                    m[4] * dx + m[5] * dy - m[6],
+                    m[8] * dx + m[9] * dy - m[10])
+    return mi.Point3f(m[3], m[7], m[11]), dr.normalize(d)
+
+
+def flatten_poses(poses) -> "mi.Float":
+    """Stack of (4, 4) camera-to-world matrices as the flat ``mi.Float`` that ``rays`` takes."""
+    return mi.Float(np.asarray(poses, dtype=np.float32).reshape(-1))

@@ -1,0 +1,156 @@
+"""Posed images in the NeRF-synthetic ("Blender") layout, read for training and evaluation.
+
+A split is ``transforms_<split>.json`` (``camera_angle_x`` in radians and ``frames[]`` with
+``file_path`` and a 4x4 OpenGL camera-to-world ``transform_matrix``) plus its images. A
+``file_path`` without an extension means PNG (or EXR with ``prefer_exr``). Images are
+composited over ``background`` in sRGB, as NeRF-synthetic is evaluated: PNG colours are
+straight-alpha sRGB; EXR colours linear and premultiplied, converted to the same.
+Every malformed input raises an error that names the file (and frame) at fault.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import cameras, images
+
+
+@dataclass
+class Split:
+    """One split of a dataset, in memory."""
+    images: np.ndarray        # (N, H, W, 3) float32, sRGB in [0, 1], over the background
+    alpha: np.ndarray         # (N, H, W) float32 in [0, 1]
+    poses: np.ndarray         # (N, 4, 4) float64 camera-to-world (OpenGL)
+    camera_angle_x: float     # radians
+    files: list               # the image path of each view
+    background: tuple = (1.0, 1.0, 1.0)
+
+    @property
+    def height(self) -> int:
+        return self.images.shape[1]
+
+    @property
+    def width(self) -> int:
+        return self.images.shape[2]
+
+    @property
+    def focal(self) -> float:
+        return cameras.focal_length(self.width, self.camera_angle_x)
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+
+def _frame_image(folder: Path, transforms: Path, k: int, file_path: str, prefer_exr: bool) -> Path:
+    base = folder / file_path
+    if base.suffix.lower() in (".png", ".exr", ".jpg", ".jpeg"):
+        return base
+    exts = (".exr", ".png") if prefer_exr else (".png", ".exr")
+    for ext in exts:
+        p = base.with_name(base.name + ext)
+        if p.is_file():
+            return p
+    raise FileNotFoundError(f"{transforms}: frame {k} names {file_path!r}, but neither "
+                            f"{base.name}.png nor {base.name}.exr exists in {base.parent}")
+
+
+def _to_srgb_over(rgba: np.ndarray, path: Path, background) -> tuple:
+    """(rgb sRGB over background (H, W, 3), alpha (H, W)) from a file's pixels."""
+    if not np.all(np.isfinite(rgba)):
+        raise ValueError(f"image {path} has NaN or Inf pixels")
+    alpha = np.clip(rgba[..., 3], 0.0, 1.0) if rgba.shape[-1] == 4 else np.ones(rgba.shape[:2], np.float32)
+    if path.suffix.lower() == ".exr":
+        a = alpha[..., None]
+        straight = np.where(a > 1e-6, rgba[..., :3] / np.maximum(a, 1e-6), 0.0)
+        rgb = images.linear_to_srgb(straight)
+    else:
+        rgb = rgba[..., :3]
+    rgb = np.clip(rgb, 0.0, 1.0)
+    bg = np.asarray(background, np.float32)
+    return (rgb * alpha[..., None] + bg * (1.0 - alpha[..., None])).astype(np.float32), alpha
+
+
+def _downscale(rgba: np.ndarray, width: int, path: Path) -> np.ndarray:
+    """Box-filter an image down to ``width`` (premultiplied, so edges stay right)."""
+    h, w = rgba.shape[:2]
+    if width == w:
+        return rgba
+    if width > w or w % width or h % (w // width):
+        raise ValueError(f"image {path} is {w}x{h}; --res {width} must divide its width "
+                         f"(and height) by a whole factor")
+    f = w // width
+    premul = rgba.copy()
+    if rgba.shape[-1] == 4:
+        premul[..., :3] *= rgba[..., 3:4]
+    small = premul.reshape(h // f, f, w // f, f, -1).mean(axis=(1, 3))
+    if rgba.shape[-1] == 4:
+        a = small[..., 3:4]
+        small[..., :3] = np.where(a > 1e-6, small[..., :3] / np.maximum(a, 1e-6), 0.0)
+    return small
+
+
+def _read_json(path: Path) -> dict:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist")
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path} is not valid JSON: {e}") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: expected a JSON object at the top level")
+    return meta
+
+
+def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: int | None = None,
+               prefer_exr: bool = False, limit: int | None = None) -> Split:
+    """Read ``folder/transforms_<split>.json`` and its images.
+
+    Args:
+        background: RGB in [0, 1] that transparent pixels are composited over.
+        res: optional image width to box-filter down to (a whole divisor of the width).
+        limit: read only the first ``limit`` frames.
+    """
+    folder = Path(folder)
+    transforms = folder / f"transforms_{split}.json"
+    meta = _read_json(transforms)
+    for key in ("camera_angle_x", "frames"):
+        if key not in meta:
+            raise ValueError(f"{transforms} has no key {key!r}")
+    angle = meta["camera_angle_x"]
+    if not isinstance(angle, (int, float)) or not np.isfinite(angle) or not 0 < angle < np.pi:
+        raise ValueError(f"{transforms}: camera_angle_x must be a number in (0, pi), got {angle!r}")
+    frames = meta["frames"]
+    if not isinstance(frames, list) or not frames:
+        raise ValueError(f"{transforms}: 'frames' must be a non-empty list")
+    frames = frames[:limit] if limit else frames
+
+    rgbs, alphas, poses, files = [], [], [], []
+    for k, frame in enumerate(frames):
+        for key in ("file_path", "transform_matrix"):
+            if not isinstance(frame, dict) or key not in frame:
+                raise ValueError(f"{transforms}: frame {k} has no key {key!r}")
+        try:
+            c2w = np.asarray(frame["transform_matrix"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{transforms}: frame {k} transform_matrix is not a 4x4 matrix of numbers") from None
+        if c2w.shape != (4, 4):
+            raise ValueError(f"{transforms}: frame {k} transform_matrix has shape {c2w.shape}, expected (4, 4)")
+        if not np.all(np.isfinite(c2w)):
+            raise ValueError(f"{transforms}: frame {k} transform_matrix has NaN or Inf entries")
+        path = _frame_image(folder, transforms, k, frame["file_path"], prefer_exr)
+        rgba = images.read_image(path)
+        if res:
+            rgba = _downscale(rgba, res, path)
+        if rgbs and rgba.shape[:2] != rgbs[0].shape[:2]:
+            raise ValueError(f"image {path} is {rgba.shape[1]}x{rgba.shape[0]}, but {files[0]} is "
+                             f"{rgbs[0].shape[1]}x{rgbs[0].shape[0]}: all images of a split must match")
+        rgb, alpha = _to_srgb_over(rgba, path, background)
+        rgbs.append(rgb)
+        alphas.append(alpha)
+        poses.append(c2w)
+        files.append(path)
+    return Split(images=np.stack(rgbs), alpha=np.stack(alphas), poses=np.stack(poses),
+                 camera_angle_x=float(angle), files=files, background=tuple(background))

@@ -1,0 +1,136 @@
+"""Ground-truth datasets rendered by Mitsuba's path tracer, in the NeRF-synthetic layout.
+
+``render_dataset`` writes, into one folder::
+
+    transforms_{train,val,test}.json   camera_angle_x and frames[] of file_path + transform_matrix
+    {train,val,test}/r_<i>.png         RGBA, sRGB colour with straight (non-premultiplied) alpha
+    {train,val,test}/r_<i>.exr         optional: linear RGBA, premultiplied (the EXR convention)
+    dataset.json                       the parameters it was made with
+
+Train and val cameras lie at random on the upper hemisphere, test cameras on an orbit at
+30 degrees elevation, all at ``radius`` from the origin looking at it. Views are rendered
+one at a time through one sensor whose pose is updated, so that Mitsuba compiles its
+kernel once. A folder that already holds the same dataset is completed, not redone.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+from tqdm import tqdm
+
+from . import cameras, images, scenes
+
+SPLITS = ("train", "val", "test")
+MANIFEST = "dataset.json"
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    scene: str                    # the scene file it was rendered from
+    res: int = 400                # width = height, pixels
+    train: int = 100
+    val: int = 100
+    test: int = 200
+    spp: int = 256
+    seed: int = 0
+    exr: bool = False
+    camera_angle_x: float = cameras.DEFAULT_CAMERA_ANGLE_X
+    radius: float = 4.0
+    test_elevation_deg: float = 30.0
+
+    def check(self):
+        for name in ("res", "spp"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be at least 1 (got {getattr(self, name)})")
+        for name in SPLITS:
+            if getattr(self, name) < 0:
+                raise ValueError(f"--{name} must be 0 or more (got {getattr(self, name)})")
+        if not 0.0 < self.camera_angle_x < np.pi:
+            raise ValueError(f"camera_angle_x must be in (0, pi) radians (got {self.camera_angle_x})")
+
+
+def poses(spec: DatasetSpec) -> dict:
+    """Camera-to-world matrices of each split (lists of (4, 4) float64); same seed, same poses."""
+    rng = np.random.default_rng(spec.seed)
+    return {"train": cameras.hemisphere_poses(spec.train, spec.radius, rng),
+            "val": cameras.hemisphere_poses(spec.val, spec.radius, rng),
+            "test": cameras.orbit_poses(spec.test, spec.radius, spec.test_elevation_deg)}
+
+
+def _check_manifest(out: Path, spec: DatasetSpec) -> None:
+    path = out / MANIFEST
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError) as e:
+            raise ValueError(f"{path} is unreadable ({e}); remove it or choose another folder") from None
+        new = asdict(spec)
+        diff = [k for k in new if old.get(k) != new[k]]
+        if diff:
+            raise FileExistsError(
+                f"{out} already holds a dataset made with other parameters "
+                f"({', '.join(f'{k}: {old.get(k)!r} there, {new[k]!r} asked' for k in diff)}); "
+                "choose another folder or remove it")
+    elif out.exists() and any(out.iterdir()):
+        raise FileExistsError(f"{out} is not empty and holds no {MANIFEST}; choose another folder")
+
+
+def render_dataset(scene: str, out, spec: DatasetSpec | None = None, progress: bool = True) -> dict:
+    """Render ``scene`` (name or XML path) into ``out``; returns {'seconds', 'views', 'rendered'}."""
+    path = scenes.resolve(scene)
+    spec = spec or DatasetSpec(scene=str(path))
+    spec.check()
+    out = Path(out)
+    _check_manifest(out, spec)
+    out.mkdir(parents=True, exist_ok=True)
+    images.atomic_write_text(out / MANIFEST, json.dumps(asdict(spec), indent=2))
+
+    try:
+        scene_obj = mi.load_file(str(path))
+    except Exception as e:
+        raise ValueError(f"Mitsuba cannot load scene {path}: {e}") from None
+    sensor = mi.load_dict(cameras.perspective_sensor_dict(
+        np.eye(4), spec.res, spec.res, spec.camera_angle_x, spp=spec.spp))
+    params = mi.traverse(sensor)
+
+    all_poses = poses(spec)
+    jobs = [(split, i, c2w) for split in SPLITS for i, c2w in enumerate(all_poses[split])]
+    start, rendered = time.perf_counter(), 0
+    bar = tqdm(jobs, desc=f"rendering {path.stem}", unit="view", disable=not progress)
+    for split, i, c2w in bar:
+        png = out / split / f"r_{i}.png"
+        exr = png.with_suffix(".exr")
+        if png.exists() and (exr.exists() or not spec.exr):
+            continue
+        params["to_world"] = cameras.mitsuba_to_world(c2w)
+        params.update()
+        seed = (SPLITS.index(split) << 20) + i + (spec.seed << 24)
+        rgba = np.array(mi.render(scene_obj, sensor=sensor, spp=spec.spp, seed=seed), dtype=np.float32)
+        write_view(png, rgba, exr=exr if spec.exr else None)
+        rendered += 1
+    for split in SPLITS:
+        write_transforms(out / f"transforms_{split}.json", spec.camera_angle_x,
+                         [f"./{split}/r_{i}" for i in range(len(all_poses[split]))], all_poses[split])
+    seconds = time.perf_counter() - start
+    return {"seconds": seconds, "views": len(jobs), "rendered": rendered}
+
+
+def write_view(png: Path, rgba: np.ndarray, exr: Path | None = None) -> None:
+    """Write one film (H, W, 4; linear RGB premultiplied by alpha, as Mitsuba develops it)."""
+    alpha = np.clip(rgba[..., 3:4], 0.0, 1.0)
+    # NeRF-synthetic PNGs carry straight alpha: undo the film's premultiplication.
+    straight = np.where(alpha > 1e-6, rgba[..., :3] / np.maximum(alpha, 1e-6), 0.0)
+    images.write_png(png, np.concatenate([images.linear_to_srgb(straight), alpha], -1))
+    if exr is not None:
+        images.write_exr(exr, rgba)
+
+
+def write_transforms(path: Path, camera_angle_x: float, file_paths, poses_) -> None:
+    frames = [{"file_path": fp, "rotation": 0.0, "transform_matrix": np.asarray(c2w).tolist()}
+              for fp, c2w in zip(file_paths, poses_)]
+    images.atomic_write_text(path, json.dumps({"camera_angle_x": camera_angle_x, "frames": frames}, indent=2))

@@ -1,0 +1,2 @@
+import mitsuba as mi
+class NerfIntegrator: pass
