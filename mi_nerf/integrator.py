@@ -1,2 +1,214 @@
+"""The ``nerf`` integrator: a radiance field rendered by Mitsuba and differentiated by Dr.Jit.
+
+For each camera ray r(t) = o + t d the integrator returns the volume rendering estimate
+
+    C(r) = sum_i T_i alpha_i c(x_i, d) + T_S c_bg,   t_i stratified in [near, far]
+
+(see ``compositing``), composited in sRGB like the training images and converted to
+linear radiance, as Mitsuba films expect. The film's alpha is the opacity 1 - T_S; the
+AOVs ``depth`` (expected t) and ``opacity`` are available with ``aovs="depth,opacity"``.
+
+Plugin parameters (XML or ``mi.load_dict``):
+
+    checkpoint   string   a trained field (``.npz``); without it a freshly initialised one
+    field        string   field type, ``classic`` (default: the checkpoint's, else classic)
+    encoding     string   ``frequency`` (default) or ``none``; fresh fields only
+    samples      integer  samples per ray (192)
+    near, far    float    sampling range along the ray (2.0, 6.0; far > near >= 0)
+    background   rgb      colour behind the field (white), or the string ``environment``:
+                          the scene's environment emitter, seen through the field
+    jitter       boolean  jitter pixel positions and samples with the render seed, as in
+                          training (false: pixel centres and bin centres, deterministic)
+    seed         integer  initialisation seed of a fresh field (0)
+    chunk        integer  samples evaluated per pass, to bound memory (2^19)
+    aovs         string   comma-separated extra channels: ``depth``, ``opacity``
+
+``mi.traverse(integrator)`` exposes the field's parameters (``layer0.weight``, ...) as
+differentiable tensors. Gradients (``mi.render`` followed by ``dr.backward``) recompute
+the field chunk by chunk, so memory stays bounded for any image size.
+"""
+from __future__ import annotations
+
+import drjit as dr
 import mitsuba as mi
-class NerfIntegrator: pass
+
+from . import checkpoint as ckpt
+from . import volume
+from .field import FIELDS, make_field
+
+_KNOWN = {"checkpoint", "field", "encoding", "samples", "near", "far", "background", "jitter",
+          "seed", "chunk", "aovs"}
+_AOVS = ("depth", "opacity")
+
+
+def srgb_to_linear(c):
+    c = dr.clip(c, 0.0, 1.0)
+    return dr.select(c <= 0.04045, c * (1.0 / 12.92), dr.power((c + 0.055) * (1.0 / 1.055), 2.4))
+
+
+def linear_to_srgb(c):
+    c = dr.maximum(c, 0.0)
+    return dr.select(c <= 0.0031308, c * 12.92, 1.055 * dr.power(c, 1.0 / 2.4) - 0.055)
+
+
+class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
+    def __init__(self, props: mi.Properties):
+        unknown = sorted(set(props.keys()) - _KNOWN)
+        if unknown:
+            raise ValueError(f"nerf integrator: unknown parameter(s) {', '.join(unknown)}; "
+                             f"known: {', '.join(sorted(_KNOWN))}")
+        super().__init__(mi.Properties())
+        self.samples = int(props.get("samples", 192))
+        self.near = float(props.get("near", 2.0))
+        self.far = float(props.get("far", 6.0))
+        if self.samples < 1:
+            raise ValueError(f"nerf integrator: samples must be at least 1 (got {self.samples})")
+        if not (self.near >= 0.0 and self.far > self.near):
+            raise ValueError(f"nerf integrator: need 0 <= near < far (got near={self.near}, far={self.far})")
+        self.jitter = bool(props.get("jitter", False))
+        self.chunk = int(props.get("chunk", 1 << 19))
+        if self.chunk < 1:
+            raise ValueError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
+        bg = props.get("background", None)
+        if isinstance(bg, str):
+            if bg != "environment":
+                raise ValueError(f"nerf integrator: background must be an rgb value or 'environment', not {bg!r}")
+            self.background = "environment"
+        else:
+            self.background = mi.ScalarColor3f(bg) if bg is not None else mi.ScalarColor3f(1.0)
+        self.aovs = [a.strip() for a in str(props.get("aovs", "")).split(",") if a.strip()]
+        bad = [a for a in self.aovs if a not in _AOVS]
+        if bad:
+            raise ValueError(f"nerf integrator: unknown aovs {', '.join(bad)}; available: {', '.join(_AOVS)}")
+        self.field = self._make_field(props)
+
+    @staticmethod
+    def _make_field(props):
+        kind = props.get("field", None)
+        if kind is not None and kind not in FIELDS:
+            raise ValueError(f"nerf integrator: field must be one of {', '.join(FIELDS)}, not {kind!r}")
+        path = props.get("checkpoint", "")
+        if path:
+            field, _ = ckpt.load(path, kind=kind)
+            enc = props.get("encoding", None)
+            if enc is not None and field.config().get("encoding") != enc:
+                raise ValueError(f"nerf integrator: checkpoint {path} was trained with encoding "
+                                 f"{field.config().get('encoding')!r}, not {enc!r}")
+            return field
+        config = {"seed": int(props.get("seed", 0))}
+        if "encoding" in props:
+            config["encoding"] = props.get("encoding")
+        return make_field(kind or "classic", **config)
+
+    # ------------------------------------------------------------------ Mitsuba interface
+    def aov_names(self):
+        return list(self.aovs)
+
+    def traverse(self, callback):
+        for name, value in self.field.params.items():
+            callback.put(name, value, mi.ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys=[]):
+        pass  # the field reads its parameter tensors directly
+
+    def to_string(self):
+        return (f"NerfIntegrator[field={self.field.kind}, samples={self.samples}, "
+                f"near={self.near}, far={self.far}, params={self.field.n_params()}]")
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        if not develop:
+            raise ValueError("nerf integrator: develop=False is not supported")
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        with dr.suspend_grad():
+            sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
+            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+            radiance, depth, opacity = self.trace(scene, ray, seed)
+            return self._develop(sensor.film(), pos, ray, weight, radiance, depth, opacity)
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        with dr.suspend_grad():
+            sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
+            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+            n = dr.width(ray.o)
+            # Adjoint of each ray's outputs: differentiate the (linear) film step alone,
+            # then recompute the field chunk by chunk against it (bounded memory).
+            with dr.resume_grad():
+                # Opaque, not literal zeros: Dr.Jit folds min/max of literals, dropping AD.
+                proxies = [dr.opaque(mi.Color3f, 0, n), dr.opaque(mi.Float, 0, n), dr.opaque(mi.Float, 0, n)]
+                dr.enable_grad(proxies)
+                image = self._develop(sensor.film(), pos, ray, weight, *proxies)
+                dr.set_grad(image, grad_in)
+                dr.enqueue(dr.ADMode.Backward, image)
+                dr.traverse(dr.ADMode.Backward)
+                adjoint = [dr.grad(p) for p in proxies]  # (dr.grad reads 0 while suspended)
+            dr.eval(adjoint)
+            self.trace(scene, ray, seed, adjoint=adjoint)
+
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
+        raise NotImplementedError("nerf integrator: forward-mode derivatives are not supported; "
+                                  "use dr.backward")
+
+    # ------------------------------------------------------------------ the work
+    def sample_rays(self, scene, sensor, sampler):
+        """One ray per pixel sample: jittered in the pixel (``jitter``) or at its centre."""
+        film = sensor.film()
+        size = film.crop_size()
+        spp = sampler.sample_count()
+        idx = dr.arange(mi.UInt32, dr.prod(size) * spp) // spp
+        pos = mi.Vector2u(idx % size[0], idx // size[0])
+        offset = sampler.next_2d() if self.jitter else mi.Vector2f(0.5)
+        pos_f = mi.Vector2f(pos) + offset
+        scale = dr.rcp(mi.ScalarVector2f(size))
+        ray, weight = sensor.sample_ray(time=0.0, sample1=0.0, sample2=pos_f * scale,
+                                        sample3=mi.Vector2f(0.5))
+        pos_splat = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset())
+        return ray, weight, pos_splat if film.rfilter().is_box_filter() else pos_splat + offset
+
+    def _background(self, scene, direction):
+        if isinstance(self.background, str):
+            env = scene.environment()
+            if env is None:
+                raise ValueError("nerf integrator: background='environment', but the scene has no environment emitter")
+            si = dr.zeros(mi.SurfaceInteraction3f, dr.width(direction))
+            si.wi = -direction
+            return linear_to_srgb(mi.Color3f(env.eval(si)))
+        return mi.Color3f(self.background)
+
+    def trace(self, scene, ray, seed=0, adjoint=None):
+        """Render all rays in chunks of ``chunk`` samples: (linear radiance, depth, opacity).
+
+        With ``adjoint`` (gradients of those three per ray), backpropagates
+        each chunk into the field parameters instead and returns None.
+        """
+        n = dr.width(ray.o)
+        per_chunk = max(1, self.chunk // self.samples)
+        seed = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF)
+        outs = None if adjoint else [dr.zeros(mi.Color3f, n), dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)]
+        for start in range(0, n, per_chunk):
+            idx = dr.arange(mi.UInt32, min(per_chunk, n - start)) + dr.opaque(mi.UInt32, start)
+            o, d = dr.gather(mi.Point3f, ray.o, idx), dr.gather(mi.Vector3f, ray.d, idx)
+            with dr.resume_grad(when=adjoint is not None):
+                out = volume.render_rays(self.field, o, d, self.near, self.far, self.samples,
+                                         self._background(scene, d),
+                                         seed if self.jitter else None,
+                                         dr.opaque(mi.UInt32, start * self.samples))
+                values = (srgb_to_linear(out.rgb), out.depth, out.opacity)
+                if adjoint is not None:
+                    da = [dr.gather(type(a), a, idx) for a in adjoint]
+                    dr.backward_from(dr.sum(dr.dot(values[0], da[0]) + values[1] * da[1]
+                                            + values[2] * da[2]))
+                    continue
+            for buf, value in zip(outs, values):
+                dr.scatter(buf, value, idx)
+            dr.eval(outs)
+        return outs
+
+    def _develop(self, film, pos, ray, weight, radiance, depth, opacity):
+        block = film.create_block()
+        aovs = {"depth": depth, "opacity": opacity}
+        mi.ad.integrators.common.ADIntegrator._splat_to_block(
+            block, film, pos, value=radiance * weight, weight=1.0, alpha=opacity,
+            aovs=[aovs[a] for a in self.aovs], wavelengths=ray.wavelengths)
+        film.put_block(block)
+        return film.develop()

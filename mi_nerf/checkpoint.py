@@ -1,0 +1,99 @@
+"""Checkpoints: a field, and optionally its optimiser state, in one NumPy ``.npz`` file.
+
+The file is a zip of ``.npy`` arrays that loads with ``allow_pickle=False``:
+
+    format               "mi-nerf-checkpoint/1"
+    meta                 JSON: {"kind", "config", "step", "info"}
+    param/<name>         float32 parameter arrays of the field
+    adam/<name>/m, /v    Adam's moment estimates (optional), adam/<name>/t its step count
+
+Writes are atomic (temporary file, then rename), so a crash never leaves a torn file.
+"""
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .field import make_field
+from .images import atomic_path
+
+FORMAT = "mi-nerf-checkpoint/1"
+
+
+def save(path, field, step: int = 0, optimizer=None, info: dict | None = None) -> None:
+    arrays = {"format": np.array(FORMAT),
+              "meta": np.array(json.dumps({"kind": field.kind, "config": field.config(),
+                                           "step": int(step), "info": info or {}}))}
+    for name, value in field.params.items():
+        arrays[f"param/{name}"] = value.numpy()
+    if optimizer is not None:
+        for name in field.params:
+            _, _, _, extra = optimizer.state[name]
+            t, m, v = extra[0], extra[1], extra[2]
+            arrays[f"adam/{name}/t"] = np.array(int(np.asarray(t.numpy()).reshape(-1)[0]))
+            arrays[f"adam/{name}/m"] = m.numpy()
+            arrays[f"adam/{name}/v"] = v.numpy()
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+
+
+def read(path) -> tuple:
+    """(meta dict, dict of numpy arrays) of a checkpoint file, with errors naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
+        raise ValueError(f"checkpoint {path} is corrupt or truncated ({e})") from None
+    if "format" not in arrays or str(arrays["format"]) != FORMAT or "meta" not in arrays:
+        raise ValueError(f"{path} is not a mi-nerf checkpoint ({FORMAT})")
+    try:
+        meta = json.loads(str(arrays["meta"]))
+    except ValueError:
+        raise ValueError(f"checkpoint {path} has unreadable metadata") from None
+    return meta, arrays
+
+
+def load(path, kind: str | None = None, optimizer=None):
+    """Load the field of a checkpoint; returns (field, meta).
+
+    ``kind``: the field type the caller expects (an error names the file when it differs).
+    ``optimizer``: a ``mi.ad.Adam`` to fill with the field's parameters and saved moments.
+    """
+    meta, arrays = read(path)
+    if kind is not None and meta["kind"] != kind:
+        raise ValueError(f"checkpoint {path} holds a {meta['kind']!r} field, not {kind!r}")
+    try:
+        field = make_field(meta["kind"], **meta["config"])
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"checkpoint {path} has an invalid field configuration: {e}") from None
+    missing = [n for n in field.params if f"param/{n}" not in arrays]
+    if missing:
+        raise ValueError(f"checkpoint {path} lacks parameters {', '.join(missing)}")
+    try:
+        field.set_params({n: mi.TensorXf(arrays[f"param/{n}"].astype(np.float32)) for n in field.params})
+    except ValueError as e:
+        raise ValueError(f"checkpoint {path}: {e}") from None
+    if optimizer is not None:
+        attach(optimizer, field, arrays)
+    return field, meta
+
+
+def attach(optimizer, field, arrays: dict | None = None) -> None:
+    """Register the field's parameters with an Adam optimiser, restoring saved moments."""
+    for name, value in field.params.items():
+        optimizer[name] = value
+        if arrays and f"adam/{name}/m" in arrays:
+            stored, promoted, lr, (_, _, _, vmax) = optimizer.state[name]
+            t = dr.opaque(mi.UInt32, int(arrays[f"adam/{name}/t"]))
+            m = mi.Float(arrays[f"adam/{name}/m"].astype(np.float32).reshape(-1))
+            v = mi.Float(arrays[f"adam/{name}/v"].astype(np.float32).reshape(-1))
+            optimizer.state[name] = stored, promoted, lr, (t, m, v, vmax)
