@@ -87,7 +87,7 @@ def perspective_sensor_dict(c2w: np.ndarray, width: int, height: int, camera_ang
         "type": "perspective",
         "fov": math.degrees(camera_angle_x),
         "fov_axis": "x",
-        "near_clip": 1e-3,
+        "near_clip": 1e-4,
         "far_clip": 1e5,
         "to_world": mitsuba_to_world(c2w),
         "film": {"type": "hdrfilm", "width": int(width), "height": int(height),

@@ -85,7 +85,7 @@ def read_image(path) -> np.ndarray:
         data = np.asarray(data, np.float32)
     else:
         try:
-            raw = iio.imread(path)
+            raw = iio.imread(path, plugin="pillow")
         except Exception as e:
             raise ValueError(f"cannot read image {path}: {e}") from None
         scale = 65535.0 if raw.dtype == np.uint16 else 255.0

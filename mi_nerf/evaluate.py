@@ -1,0 +1,84 @@
+"""Evaluation of a trained run: render a split through the ``nerf`` integrator, score it.
+
+``evaluate`` builds a Mitsuba scene whose integrator is ``nerf`` with the run's checkpoint
+and whose sensor matches the dataset's cameras, renders every view of the split (or the
+first ``views``), and writes into the run folder::
+
+    metrics.json                 mean psnr / ssim, per-view values, render seconds per view
+    eval_<split>/r_<i>.png       ground truth | render | error (|difference| x 4), side by side
+"""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+from tqdm import tqdm
+
+from . import cameras, checkpoint, data, images, metrics
+from .train import TrainConfig
+
+
+def nerf_scene(checkpoint_path, c2w, width: int, height: int, camera_angle_x: float, samples: int,
+               near: float, far: float, background=(1.0, 1.0, 1.0), aovs: str = "") -> mi.Scene:
+    """A scene of one perspective camera and the nerf integrator rendering a checkpoint."""
+    sensor = cameras.perspective_sensor_dict(c2w, width, height, camera_angle_x)
+    sensor["film"]["pixel_format"] = "rgb"
+    return mi.load_dict({
+        "type": "scene",
+        "integrator": {"type": "nerf", "checkpoint": str(checkpoint_path), "samples": samples,
+                       "near": near, "far": far, "background": mi.ScalarColor3f(background),
+                       "aovs": aovs},
+        "sensor": sensor,
+    })
+
+
+def render_views(scene: mi.Scene, poses, progress: bool = True, desc: str = "rendering"):
+    """Yield (index, sRGB image (H, W, C) float32, seconds) for each camera pose."""
+    sensor = scene.sensors()[0]
+    params = mi.traverse(sensor)
+    for i, c2w in enumerate(tqdm(poses, desc=desc, unit="view", disable=not progress)):
+        params["to_world"] = cameras.mitsuba_to_world(c2w)
+        params.update()
+        t0 = time.perf_counter()
+        img = np.array(mi.render(scene, sensor=sensor), dtype=np.float32)
+        seconds = time.perf_counter() - t0
+        img[..., :3] = images.linear_to_srgb(img[..., :3])
+        yield i, img, seconds
+
+
+def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
+             res: int | None = None, samples: int | None = None, progress: bool = True) -> dict:
+    run = Path(run_dir)
+    ckpt = run / "checkpoint.npz"
+    checkpoint.read(ckpt)  # fail early, naming the file, if it is missing or broken
+    config_file = run / "config.json"
+    config = TrainConfig(**json.loads(config_file.read_text())) if config_file.exists() else TrainConfig()
+    truth = data.load_split(data_dir, split, background=config.background, res=res or config.res,
+                            limit=views)
+    samples = samples or config.samples
+    scene = nerf_scene(ckpt, truth.poses[0], truth.width, truth.height, truth.camera_angle_x,
+                       samples, config.near, config.far, config.background)
+    out_dir = run / f"eval_{split}"
+    per_view = []
+    for i, img, seconds in render_views(scene, truth.poses, progress, desc=f"evaluating {split}"):
+        render, gt = np.clip(img[..., :3], 0, 1), truth.images[i]
+        per_view.append({"view": i, "file": str(truth.files[i]), "psnr": metrics.psnr(render, gt),
+                         "ssim": metrics.ssim(render, gt), "seconds": seconds})
+        error = np.clip(np.abs(render - gt) * 4.0, 0, 1)
+        images.write_png(out_dir / f"r_{i}.png", np.concatenate([gt, render, error], axis=1))
+    result = {
+        "split": split, "views": len(per_view), "width": truth.width, "height": truth.height,
+        "samples": samples,
+        "psnr": float(np.mean([v["psnr"] for v in per_view])),
+        "ssim": float(np.mean([v["ssim"] for v in per_view])),
+        # The first view includes kernel compilation; report the steady-state time as well.
+        "seconds_per_view": float(np.mean([v["seconds"] for v in per_view])),
+        "seconds_per_view_after_first": float(np.mean([v["seconds"] for v in per_view[1:]]))
+        if len(per_view) > 1 else per_view[0]["seconds"],
+        "per_view": per_view,
+    }
+    images.atomic_write_text(run / "metrics.json", json.dumps(result, indent=2))
+    return result

@@ -1,0 +1,27 @@
+import os
+
+os.environ.setdefault("MI_NERF_VARIANT", "llvm_ad_rgb")
+
+import mitsuba as mi  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import mi_nerf  # noqa: E402,F401  (sets the variant, registers the integrator)
+from mi_nerf import groundtruth, scenes  # noqa: E402
+
+SMALL = dict(width=32, depth=3, skip=0, view_width=16, pos_freqs=4, dir_freqs=2)
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """A 32x32 lego dataset with a few views, rendered once per test session."""
+    out = tmp_path_factory.mktemp("data") / "lego"
+    spec = groundtruth.DatasetSpec(scene=str(scenes.resolve("lego")), res=32, train=8, val=1,
+                                   test=2, spp=8, exr=True)
+    groundtruth.render_dataset("lego", out, spec, progress=False)
+    return out
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)
