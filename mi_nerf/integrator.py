@@ -162,6 +162,11 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         scale = dr.rcp(mi.ScalarVector2f(size))
         ray, weight = sensor.sample_ray(time=0.0, sample1=0.0, sample2=pos_f * scale,
                                         sample3=mi.Vector2f(0.5))
+        if hasattr(sensor, "near_clip"):
+            # Mitsuba starts camera rays on the near-clip plane; NeRF's t counts from the
+            # camera centre, so step back to it (near_clip / cos of the angle to the axis).
+            forward = dr.normalize(sensor.world_transform() @ mi.Vector3f(0, 0, 1))
+            ray.o -= ray.d * (sensor.near_clip() / dr.dot(ray.d, forward))
         pos_splat = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset())
         return ray, weight, pos_splat if film.rfilter().is_box_filter() else pos_splat + offset
 

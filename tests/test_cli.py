@@ -1,0 +1,60 @@
+"""The command line: help, errors with exit status 2, and the render command."""
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import SMALL
+from mi_nerf import checkpoint, cli, field, images
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "mi_nerf", *args], capture_output=True, text=True)
+
+
+def test_help_lists_commands_and_defaults():
+    r = run("--help")
+    assert r.returncode == 0
+    for command in ("dataset", "train", "eval", "render"):
+        assert command in r.stdout
+    r = run("train", "--help")
+    assert "--samples" in r.stdout and "(default: 192)" in r.stdout and "(default: 0.0005)" in r.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["dataset", "nope", "/tmp/x"], "unknown scene 'nope'"),
+    (["train", "/nonexistent", "/tmp/r"], "transforms_train.json does not exist"),
+    (["eval", "/nonexistent-run", "/tmp"], "checkpoint /nonexistent-run/checkpoint.npz does not exist"),
+    (["render", "/nonexistent.xml", "out.png"], "scene file /nonexistent.xml does not exist"),
+])
+def test_errors_are_one_line_and_exit_2(args, message, capsys):
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mi-nerf: error: ") and message in err
+
+
+def test_bad_option_values_are_rejected():
+    r = run("dataset", "lego", "/tmp/x", "--res", "0")
+    assert r.returncode == 2 and "--res: must be at least 1" in r.stderr
+    r = run("--variant", "scalar_rgb", "dataset", "lego", "/tmp/x")
+    assert r.returncode == 2 and "variant 'scalar_rgb' is not supported" in r.stderr
+
+
+def test_render_scene_with_nerf_integrator(tmp_path):
+    ckpt = tmp_path / "f.npz"
+    checkpoint.save(ckpt, field.ClassicField(**SMALL))
+    xml = tmp_path / "s.xml"
+    xml.write_text(f"""<scene version="3.0.0">
+  <default name="res" value="8"/>
+  <integrator type="nerf"><string name="checkpoint" value="{ckpt}"/><integer name="samples" value="8"/></integrator>
+  <sensor type="perspective"><transform name="to_world"><lookat origin="4,0,1" target="0,0,0" up="0,0,1"/></transform>
+    <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>
+    <string name="pixel_format" value="rgba"/></film></sensor>
+</scene>""")
+    assert cli.main(["render", str(xml), str(tmp_path / "a.exr"), "-D", "res=6", "--spp", "1"]) == 0
+    assert cli.main(["render", str(xml), str(tmp_path / "a.png"), "-D", "res=6"]) == 0
+    exr, png = images.read_image(tmp_path / "a.exr"), images.read_image(tmp_path / "a.png")
+    assert exr.shape == png.shape == (6, 6, 4)
+    np.testing.assert_allclose(images.linear_to_srgb(exr[..., :3]), png[..., :3], atol=1 / 255 + 1e-6)
+    assert cli.main(["render", str(xml), str(tmp_path / "a.jpg")]) == 2

@@ -1,0 +1,149 @@
+"""The nerf integrator inside Mitsuba: XML, rendering, AOVs, gradients, errors."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from conftest import SMALL
+from mi_nerf import cameras, checkpoint, field, images, volume
+
+W, H, ANGLE = 12, 8, 0.7
+C2W = cameras.look_at((3.0, -2.0, 1.2))
+
+
+def scene_xml(integrator: str, emitter: str = "") -> str:
+    m = cameras.mitsuba_to_world(C2W).matrix.numpy().reshape(4, 4)
+    matrix = " ".join(f"{v:.9g}" for v in m.ravel())
+    return f"""<scene version="3.0.0">
+  {integrator}
+  {emitter}
+  <sensor type="perspective"><float name="fov" value="{np.degrees(ANGLE)}"/><string name="fov_axis" value="x"/>
+    <transform name="to_world"><matrix value="{matrix}"/></transform>
+    <film type="hdrfilm"><integer name="width" value="{W}"/><integer name="height" value="{H}"/>
+      <rfilter type="box"/></film></sensor>
+</scene>"""
+
+
+@pytest.fixture(scope="module")
+def small_checkpoint(tmp_path_factory):
+    f = field.ClassicField(**SMALL, seed=5)
+    b = f.params["sigma_feature.bias"].numpy().copy()  # .numpy() may view Dr.Jit memory
+    b[0, 0] = 0.2  # some density, so that the image is not just background
+    f.set_params({"sigma_feature.bias": mi.TensorXf(b)})
+    path = tmp_path_factory.mktemp("ckpt") / "small.npz"
+    checkpoint.save(path, f)
+    return path, f
+
+
+def direct_render(f, samples=24, near=2.0, far=6.0):
+    """The same image computed without Mitsuba: our rays through pixel centres."""
+    ys, xs = np.mgrid[0:H, 0:W]
+    o, d = cameras.rays(cameras.flatten_poses([C2W]), cameras.focal_length(W, ANGLE), W, H,
+                        mi.UInt32(np.zeros(W * H, np.uint32)),
+                        mi.Point2f(mi.Float(xs.ravel() + 0.5), mi.Float(ys.ravel() + 0.5)))
+    return volume.render_rays(f, o, d, near, far, samples, mi.Color3f(1.0))
+
+
+def test_xml_scene_renders_the_field(small_checkpoint):
+    path, f = small_checkpoint
+    scene = mi.load_string(scene_xml(
+        f'<integrator type="nerf"><string name="checkpoint" value="{path}"/>'
+        '<integer name="samples" value="24"/><string name="aovs" value="depth,opacity"/></integrator>'))
+    img = np.array(mi.render(scene))
+    assert img.shape == (H, W, 5)
+    ref = direct_render(f)
+    rgb = images.srgb_to_linear(np.clip(np.array(ref.rgb).T.reshape(H, W, 3), 0, 1))
+    np.testing.assert_allclose(img[..., :3], rgb, atol=2e-4)
+    np.testing.assert_allclose(img[..., 3], np.array(ref.depth).reshape(H, W), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(img[..., 4], np.array(ref.opacity).reshape(H, W), atol=1e-5)
+    assert 0.05 < img[..., 4].mean() < 0.999
+
+
+def test_fresh_field_and_environment_background():
+    integ = ('<integrator type="nerf"><integer name="samples" value="8"/><integer name="seed" value="2"/>'
+             '<string name="background" value="environment"/></integrator>')
+    scene = mi.load_string(scene_xml(integ, '<emitter type="constant"><rgb name="radiance" value="0.25, 0.5, 0.75"/></emitter>'))
+    f = scene.integrator().field
+    assert f.kind == "classic" and f.config()["seed"] == 2
+    # An empty field shows the background alone: the environment's radiance, exactly.
+    params = mi.traverse(scene.integrator())
+    b = params["sigma_feature.bias"].numpy().copy()
+    b[0, 0] = -1e4
+    params["sigma_feature.bias"] = mi.TensorXf(b)
+    params.update()
+    img = np.array(mi.render(scene))
+    np.testing.assert_allclose(img[..., :3], np.broadcast_to([0.25, 0.5, 0.75], (H, W, 3)), rtol=1e-4)
+    with pytest.raises(Exception) as err:
+        mi.render(mi.load_string(scene_xml(integ)))
+    assert "no environment emitter" in str(err.value.__cause__ or err.value)
+
+
+@pytest.mark.parametrize("props, message", [
+    ('<float name="nearr" value="1"/>', "unknown parameter.*nearr"),
+    ('<float name="near" value="6"/><float name="far" value="2"/>', "near < far"),
+    ('<integer name="samples" value="0"/>', "samples must be at least 1"),
+    ('<string name="checkpoint" value="/nonexistent/x.npz"/>', "checkpoint /nonexistent/x.npz does not exist"),
+    ('<string name="field" value="mystery"/>', "field must be one of"),
+    ('<string name="encoding" value="fourier"/>', "encoding must be"),
+    ('<string name="aovs" value="normals"/>', "unknown aovs normals"),
+    ('<string name="background" value="sky"/>', "background must be"),
+])
+def test_bad_parameters_are_named(props, message):
+    with pytest.raises(Exception, match=message):
+        mi.load_string(scene_xml(f'<integrator type="nerf">{props}</integrator>'))
+
+
+def test_checkpoint_of_another_encoding(small_checkpoint):
+    path, _ = small_checkpoint
+    with pytest.raises(Exception, match="trained with encoding 'frequency', not 'none'"):
+        mi.load_string(scene_xml(f'<integrator type="nerf"><string name="checkpoint" value="{path}"/>'
+                                 '<string name="encoding" value="none"/></integrator>'))
+
+
+def test_mitsuba_gradients_match_direct_autodiff(small_checkpoint):
+    path, f = small_checkpoint
+    scene = mi.load_string(scene_xml(
+        f'<integrator type="nerf"><string name="checkpoint" value="{path}"/><integer name="samples" value="24"/>'
+        '<integer name="chunk" value="500"/></integrator>'))  # several chunks per image
+    params = mi.traverse(scene.integrator())
+    keys = ["layer1.weight", "sigma_feature.bias", "rgb.weight"]
+    for k in keys:
+        dr.enable_grad(params[k])
+    target = mi.TensorXf(np.full((H, W, 3), 0.3, np.float32))
+    img = mi.render(scene, params)
+    dr.backward(dr.mean(dr.square(img - target), axis=None))
+    ours = {k: params[k].grad.numpy() for k in keys}
+
+    g = field.ClassicField(**f.config())
+    g.set_params({k: mi.TensorXf(v.numpy()) for k, v in f.params.items()})
+    for k in keys:
+        dr.enable_grad(g.params[k])
+    out = direct_render(g)
+    lin = mi.TensorXf(dr.ravel(mi.Color3f(*(dr.select(c <= 0.04045, c / 12.92, dr.power((c + 0.055) / 1.055, 2.4))
+                                          for c in (dr.clip(out.rgb[i], 0, 1) for i in range(3))))), (H * W, 3))
+    dr.backward(dr.mean(dr.square(lin - 0.3), axis=None))
+    for k in keys:
+        np.testing.assert_allclose(ours[k], g.params[k].grad.numpy(), rtol=1e-3, atol=1e-7)
+
+
+def test_standard_optimisation_loop_lowers_the_loss(small_checkpoint):
+    """The README's loop: render, loss, dr.backward, optimiser step, params.update."""
+    path, _ = small_checkpoint
+    scene = mi.load_string(scene_xml(
+        f'<integrator type="nerf"><string name="checkpoint" value="{path}"/><integer name="samples" value="16"/>'
+        '<boolean name="jitter" value="true"/></integrator>'))
+    target = mi.TensorXf(np.tile(np.linspace(0.1, 0.9, W, dtype=np.float32)[None, :, None], (H, 1, 3)))
+    params = mi.traverse(scene.integrator())
+    opt = mi.ad.Adam(lr=3e-3)
+    for k in params.keys():
+        opt[k] = params[k]
+    params.update(opt)
+    losses = []
+    for it in range(30):
+        img = mi.render(scene, params, seed=it)
+        loss = dr.mean(dr.square(img - target), axis=None)
+        dr.backward(loss)
+        opt.step()
+        params.update(opt)
+        losses.append(float(loss.numpy()))
+    assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])

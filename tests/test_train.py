@@ -1,0 +1,87 @@
+"""Training and evaluation end to end on a tiny Mitsuba-rendered dataset."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from conftest import SMALL
+from mi_nerf import checkpoint, evaluate, images, train
+
+FAST = dict(field="classic", field_options=SMALL, samples=24, batch=256, lr=5e-3, checkpoint_every=20)
+
+
+def test_training_lowers_the_loss_and_evaluates(tiny_dataset, tmp_path):
+    run = tmp_path / "run"
+    s = train.train(tiny_dataset, run, train.TrainConfig(iters=60, **FAST), progress=False)
+    assert s["steps"] == 60
+    with open(run / "train_log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == list(range(1, 61))
+    loss = np.array([float(r["loss"]) for r in rows])
+    assert loss[-10:].mean() < 0.6 * loss[:10].mean()
+    assert (run / "loss.png").stat().st_size > 1000
+    m = evaluate.evaluate(run, tiny_dataset, split="test", progress=False)
+    saved = json.loads((run / "metrics.json").read_text())
+    assert saved["views"] == 2 and len(saved["per_view"]) == 2
+    assert saved["psnr"] == pytest.approx(np.mean([v["psnr"] for v in saved["per_view"]]))
+    assert 0 < m["ssim"] <= 1 and m["seconds_per_view"] > 0
+    # A fresh field renders a near-uniform grey; training must beat it clearly.
+    assert m["psnr"] > 12.0
+    img = images.read_image(run / "eval_test" / "r_0.png")
+    assert img.shape == (32, 96, 3)  # ground truth | render | error
+
+
+def test_resume_continues_and_refuses_to_clobber(tiny_dataset, tmp_path):
+    run = tmp_path / "run"
+    train.train(tiny_dataset, run, train.TrainConfig(iters=20, **FAST), progress=False)
+    first = (run / "checkpoint.npz").read_bytes()
+    with pytest.raises(FileExistsError, match="already holds a run"):
+        train.train(tiny_dataset, run, train.TrainConfig(iters=5, **FAST), progress=False)
+    assert (run / "checkpoint.npz").read_bytes() == first
+    s = train.train(tiny_dataset, run, train.TrainConfig(iters=30), resume=True, progress=False)
+    assert s["steps"] == 30
+    meta, arrays = checkpoint.read(run / "checkpoint.npz")
+    assert meta["step"] == 30 and int(arrays["adam/rgb.bias/t"]) == 30
+    with open(run / "train_log.csv") as f:
+        assert [int(r["step"]) for r in csv.DictReader(f)] == list(range(1, 31))
+    with pytest.raises(FileNotFoundError, match="cannot resume"):
+        train.train(tiny_dataset, tmp_path / "none", resume=True, progress=False)
+
+
+def test_resume_equals_uninterrupted(tiny_dataset, tmp_path):
+    """Adam's moments are saved: 10 + 10 steps give the same weights as 20 straight."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    train.train(tiny_dataset, a, train.TrainConfig(iters=20, **FAST), progress=False)
+    train.train(tiny_dataset, b, train.TrainConfig(iters=10, **FAST), progress=False)
+    train.train(tiny_dataset, b, train.TrainConfig(iters=20), resume=True, progress=False)
+    fa, _ = checkpoint.load(a / "checkpoint.npz")
+    fb, _ = checkpoint.load(b / "checkpoint.npz")
+    # Not bit-identical: gradients are summed by atomic scatter-adds in varying order. A
+    # lost Adam state would show as differences of the order of the step size (5e-3).
+    for k in fa.params:
+        np.testing.assert_allclose(fa.params[k].numpy(), fb.params[k].numpy(), atol=2e-4)
+
+
+def test_non_finite_loss_stops_and_keeps_the_checkpoint(tiny_dataset, tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    train.train(tiny_dataset, run, train.TrainConfig(iters=20, **FAST), progress=False)
+    good = (run / "checkpoint.npz").read_bytes()
+    real = train.volume.render_rays
+
+    def poisoned(*args, **kwargs):
+        out = real(*args, **kwargs)
+        out.rgb = out.rgb * float("nan")
+        return out
+    monkeypatch.setattr(train.volume, "render_rays", poisoned)
+    with pytest.raises(train.TrainingDiverged, match="loss became nan at step 20"):
+        train.train(tiny_dataset, run, train.TrainConfig(iters=40), resume=True, progress=False)
+    assert (run / "checkpoint.npz").read_bytes() == good
+
+
+def test_bad_configuration(tiny_dataset, tmp_path):
+    with pytest.raises(ValueError, match="--batch must be at least 1"):
+        train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(batch=0), progress=False)
+    with pytest.raises(ValueError, match="--near < --far"):
+        train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(near=3, far=1), progress=False)
+    assert not (tmp_path / "r").exists()
