@@ -15,6 +15,7 @@ import mitsuba as mi
 DEFAULT_VARIANT = "llvm_ad_rgb"
 SUPPORTED_VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb")
 ENV_VARIANT = "MI_NERF_VARIANT"
+EXPAND_THRESHOLD = 1 << 25
 
 _registered_for: str | None = None
 
@@ -32,6 +33,12 @@ def use_variant(variant: str | None = None) -> str:
         raise ValueError(f"this Mitsuba build has no variant {name!r}")
     if mi.variant() != name:
         mi.set_variant(name)
+    # Gradients of gathers (hash-grid lookups, sample gathers) are scatter-adds. On the
+    # LLVM backend the Expand strategy (one copy of the target per thread, no atomics)
+    # ran a 16-level hash grid's backward pass 4x faster than the default for tables
+    # above the default 2^20-element threshold (docs/benchmarks.md).
+    import drjit as dr
+    dr.set_expand_threshold(max(dr.expand_threshold(), EXPAND_THRESHOLD))
     if _registered_for != name:
         # The integrator class derives from the variant's own base class, so its module
         # is (re)imported after the variant is set.

@@ -3,9 +3,11 @@
 The file is a zip of ``.npy`` arrays that loads with ``allow_pickle=False``:
 
     format               "mi-nerf-checkpoint/1"
-    meta                 JSON: {"kind", "config", "step", "info"}
+    meta                 JSON: {"kind", "config", "step", "info", "occupancy"}
     param/<name>         float32 parameter arrays of the field
     adam/<name>/m, /v    Adam's moment estimates (optional), adam/<name>/t its step count
+    occupancy/estimate   the occupancy grid's density estimates (optional; its settings
+                         are meta["occupancy"])
 
 Writes are atomic (temporary file, then rename), so a crash never leaves a torn file.
 """
@@ -21,14 +23,17 @@ import numpy as np
 
 from .field import make_field
 from .images import atomic_path
+from .occupancy import OccupancyGrid
 
 FORMAT = "mi-nerf-checkpoint/1"
 
 
-def save(path, field, step: int = 0, optimizer=None, info: dict | None = None) -> None:
-    arrays = {"format": np.array(FORMAT),
-              "meta": np.array(json.dumps({"kind": field.kind, "config": field.config(),
-                                           "step": int(step), "info": info or {}}))}
+def save(path, field, step: int = 0, optimizer=None, info: dict | None = None, grid=None) -> None:
+    meta = {"kind": field.kind, "config": field.config(), "step": int(step), "info": info or {},
+            "occupancy": grid.config() if grid is not None else None}
+    arrays = {"format": np.array(FORMAT), "meta": np.array(json.dumps(meta))}
+    if grid is not None:
+        arrays["occupancy/estimate"] = grid.arrays()["estimate"]
     for name, value in field.params.items():
         arrays[f"param/{name}"] = value.numpy()
     if optimizer is not None:
@@ -63,7 +68,7 @@ def read(path) -> tuple:
 
 
 def load(path, kind: str | None = None, optimizer=None):
-    """Load the field of a checkpoint; returns (field, meta).
+    """Load the field of a checkpoint; returns (field, meta, occupancy grid or None).
 
     ``kind``: the field type the caller expects (an error names the file when it differs).
     ``optimizer``: a ``mi.ad.Adam`` to fill with the field's parameters and saved moments.
@@ -84,7 +89,13 @@ def load(path, kind: str | None = None, optimizer=None):
         raise ValueError(f"checkpoint {path}: {e}") from None
     if optimizer is not None:
         attach(optimizer, field, arrays)
-    return field, meta
+    grid = None
+    if meta.get("occupancy"):
+        try:
+            grid = OccupancyGrid.from_arrays(meta["occupancy"], {"estimate": arrays["occupancy/estimate"]})
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"checkpoint {path} has an invalid occupancy grid: {e}") from None
+    return field, meta, grid
 
 
 def attach(optimizer, field, arrays: dict | None = None) -> None:

@@ -42,6 +42,15 @@ def _rgb(text):
     return tuple(parts)
 
 
+def _number(text):
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 def _define(text):
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"expected key=value, got {text!r}")
@@ -84,7 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="train at this width (a whole divisor of the images'); default: as stored")
     t.add_argument("--samples", type=_positive_int, default=192, help="samples per ray")
     t.add_argument("--batch", type=_positive_int, default=1024, help="rays per step")
-    t.add_argument("--lr", type=_positive_float, default=5e-4, help="Adam learning rate")
+    t.add_argument("--lr", type=_positive_float, default=None,
+                   help="Adam learning rate (default: 5e-4 for classic, as in the report; 1e-2 for hash)")
     t.add_argument("--epochs", type=_positive_float, default=None, help="passes over all training pixels")
     t.add_argument("--iters", type=_positive_int, default=None, help="training steps")
     t.add_argument("--minutes", type=_positive_float, default=None,
@@ -95,6 +105,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--background", type=_rgb, default=(1.0, 1.0, 1.0), help="RGB behind the object")
     t.add_argument("--checkpoint-every", type=_positive_int, default=500, help="steps between checkpoints")
     t.add_argument("--resume", action="store_true", help="continue the run in RUN")
+    t.add_argument("--occupancy", action=argparse.BooleanOptionalAction, default=None,
+                   help="skip empty space with an occupancy grid (default: on for hash, off for classic)")
+    t.add_argument("--grid-resolution", type=_positive_int, default=64, help="occupancy grid cells per axis")
+    t.add_argument("--bound", type=_positive_float, default=1.5, help="half size of the scene box")
+    t.add_argument("--field-option", dest="field_options", type=_define, action="append", default=[],
+                   metavar="KEY=VALUE", help="a field hyper-parameter, e.g. levels=8 or log2_table=17 (hash), "
+                                             "width=128 (classic)")
 
     e = sub.add_parser("eval", formatter_class=fmt, help="render a split through the nerf integrator and score it",
                        description="Render every view of DATA's split through the nerf integrator with RUN's "
@@ -126,13 +143,18 @@ def cmd_dataset(args):
 
 def cmd_train(args):
     from .train import TrainConfig, train
+    options = {k: _number(v) for k, v in args.field_options}
     config = TrainConfig(field=args.field, encoding=args.encoding, res=args.res, samples=args.samples,
                          batch=args.batch, lr=args.lr, epochs=args.epochs, iters=args.iters,
                          minutes=args.minutes, near=args.near, far=args.far, seed=args.seed,
-                         checkpoint_every=args.checkpoint_every, background=args.background)
+                         checkpoint_every=args.checkpoint_every, background=args.background,
+                         occupancy=args.occupancy, grid_resolution=args.grid_resolution,
+                         bound=args.bound, field_options=options)
     s = train(args.data, args.run, config, resume=args.resume)
     print(f"{args.run}: {s['steps']} steps in {s['seconds']:.1f} s, loss {s['loss']:.5f} "
-          f"(training PSNR {s['psnr']:.2f} dB); checkpoint {s['checkpoint']}")
+          f"(training PSNR {s['psnr']:.2f} dB), {s['samples_per_ray']:.1f} samples/ray evaluated, "
+          f"{100 * s['occupied']:.1f}% of the grid occupied, {s['param_bytes'] / 2**20:.1f} MiB of "
+          f"parameters; checkpoint {s['checkpoint']}")
 
 
 def cmd_eval(args):

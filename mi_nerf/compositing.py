@@ -28,6 +28,7 @@ class Composited:
     depth: "mi.Float"      # (R,) expected distance along the ray (0 where nothing is hit)
     opacity: "mi.Float"    # (R,) in [0, 1]
     weights: "mi.Float"    # (R*S,) w_i
+    evaluated: int = 0     # field evaluations it took (set by volume.render_rays)
 
 
 def weights(sigma, delta, per_ray: int) -> "mi.Float":

@@ -44,3 +44,24 @@ def frequency_width(dims: int, n_freqs: int, include_input: bool = True) -> int:
 def identity(p) -> list:
     """No encoding (the report's ablation): the raw components as a list of ``mi.Float``."""
     return [p[i] for i in range(len(p))]
+
+
+def hash_grid(levels: int, features: int, log2_table: int, base_resolution: int, max_resolution: int,
+              seed: int = 0):
+    """Instant-NGP's multiresolution hash encoding (``drjit.hashgrid``) of points in [0, 1]^3.
+
+    ``levels`` grids with resolutions growing geometrically from ``base_resolution`` to
+    ``max_resolution``; each stores ``features`` values per vertex in a table of at most
+    2^log2_table vertices (coarse levels are dense, fine ones hashed). The output is
+    levels * features trilinearly interpolated values.
+    """
+    from drjit.hashgrid import HashGridEncoding
+    growth = (max_resolution / base_resolution) ** (1.0 / max(levels - 1, 1))
+    return HashGridEncoding(mi.Float, 3, n_levels=levels, n_features_per_level=features,
+                            hashmap_size=2 ** log2_table, base_resolution=base_resolution,
+                            per_level_scale=growth, init_scale=1e-4, rng=dr.rng(seed))
+
+
+def spherical_harmonics(d, degree: int) -> list:
+    """Real spherical harmonics of a unit direction up to ``degree``: (degree + 1)^2 values."""
+    return list(dr.sh_eval(d, degree))

@@ -36,7 +36,7 @@ def nerf_scene(checkpoint_path, c2w, width: int, height: int, camera_angle_x: fl
 
 
 def render_views(scene: mi.Scene, poses, progress: bool = True, desc: str = "rendering"):
-    """Yield (index, sRGB image (H, W, C) float32, seconds) for each camera pose."""
+    """Yield (index, sRGB image (H, W, C) float32, seconds, field evaluations) per pose."""
     sensor = scene.sensors()[0]
     params = mi.traverse(sensor)
     for i, c2w in enumerate(tqdm(poses, desc=desc, unit="view", disable=not progress)):
@@ -46,7 +46,7 @@ def render_views(scene: mi.Scene, poses, progress: bool = True, desc: str = "ren
         img = np.array(mi.render(scene, sensor=sensor), dtype=np.float32)
         seconds = time.perf_counter() - t0
         img[..., :3] = images.linear_to_srgb(img[..., :3])
-        yield i, img, seconds
+        yield i, img, seconds, scene.integrator().evaluated
 
 
 def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
@@ -63,15 +63,21 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
                        samples, config.near, config.far, config.background)
     out_dir = run / f"eval_{split}"
     per_view = []
-    for i, img, seconds in render_views(scene, truth.poses, progress, desc=f"evaluating {split}"):
+    for i, img, seconds, evaluated in render_views(scene, truth.poses, progress, desc=f"evaluating {split}"):
         render, gt = np.clip(img[..., :3], 0, 1), truth.images[i]
         per_view.append({"view": i, "file": str(truth.files[i]), "psnr": metrics.psnr(render, gt),
-                         "ssim": metrics.ssim(render, gt), "seconds": seconds})
+                         "ssim": metrics.ssim(render, gt), "seconds": seconds,
+                         "samples_per_ray": evaluated / (truth.width * truth.height)})
         error = np.clip(np.abs(render - gt) * 4.0, 0, 1)
         images.write_png(out_dir / f"r_{i}.png", np.concatenate([gt, render, error], axis=1))
     result = {
         "split": split, "views": len(per_view), "width": truth.width, "height": truth.height,
         "samples": samples,
+        "field": scene.integrator().field.kind,
+        "params": scene.integrator().field.n_params(),
+        "param_bytes": 4 * scene.integrator().field.n_params(),
+        "occupied": scene.integrator().grid.occupied_fraction() if scene.integrator().grid else 1.0,
+        "samples_per_ray": float(np.mean([v["samples_per_ray"] for v in per_view])),
         "psnr": float(np.mean([v["psnr"] for v in per_view])),
         "ssim": float(np.mean([v["ssim"] for v in per_view])),
         # The first view includes kernel compilation; report the steady-state time as well.

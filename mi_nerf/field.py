@@ -5,7 +5,8 @@ Every field has ``kind`` (the name used in XML and on the command line), ``confi
 ``mi.TensorXf``) and ``__call__(x, d) -> (sigma, rgb)`` on ``mi.Point3f`` / ``mi.Vector3f``
 arrays of width M. Densities are per scene unit; colours sRGB.
 
-``make_field(kind, **config)`` builds one; ``ClassicField`` is the report's network.
+``make_field(kind, **config)`` builds one; ``ClassicField`` is the report's network,
+``HashField`` an Instant-NGP-style hash-grid field.
 """
 from __future__ import annotations
 
@@ -27,6 +28,10 @@ class Field:
 
     def __call__(self, x, d):
         raise NotImplementedError
+
+    def density(self, x):
+        """sigma (M,) alone, at points ``mi.Point3f`` (what the occupancy grid needs)."""
+        return self(x, mi.Vector3f(0.0, 0.0, 1.0))[0]
 
     def set_params(self, values) -> None:
         """Replace parameters by name (for example from an optimiser), checking shapes."""
@@ -55,8 +60,8 @@ class ClassicField(Field):
     ``dir_freqs`` octaves plus d (27 inputs at L=4) -> one ReLU layer of ``view_width`` ->
     rgb through a sigmoid. ``encoding='none'`` feeds raw x and d (the report's ablation).
 
-    A concatenation [a, b] @ W is computed as a @ W_a + b @ W_b, which is the same
-    product without copying activations.
+    A product with a concatenation, W @ [a, b], is computed as W_a @ a + W_b @ b: the
+    same product without copying activations.
     """
     kind = "classic"
 
@@ -74,18 +79,21 @@ class ClassicField(Field):
         for i in range(depth):
             fan_in = n_x if i == 0 else width + (n_x if i == skip + 1 else 0)
             w, b = mlp.init_dense(rng, fan_in, width)
-            if i == skip + 1:  # split the skip layer's weights: [h, gamma(x)] @ W
-                self._put(f"layer{i}.weight", w[:width])
-                self._put(f"layer{i}.weight_input", w[width:])
+            if i == skip + 1:  # split the skip layer's weights: W @ [h, gamma(x)]
+                self._put(f"layer{i}.weight", w[:, :width])
+                self._put(f"layer{i}.weight_input", w[:, width:])
             else:
                 self._put(f"layer{i}.weight", w)
             self._put(f"layer{i}.bias", b)
         w, b = mlp.init_dense(rng, width, 1 + width)     # sigma and the feature
+        # A ReLU density that starts negative everywhere gets no gradient and never
+        # recovers (small networks do this often): start it slightly positive.
+        b[0] = 0.1
         self._put("sigma_feature.weight", w)
         self._put("sigma_feature.bias", b)
         w, b = mlp.init_dense(rng, width + n_d, view_width)
-        self._put("view.weight", w[:width])
-        self._put("view.weight_dir", w[width:])
+        self._put("view.weight", w[:, :width])
+        self._put("view.weight_dir", w[:, width:])
         self._put("view.bias", b)
         w, b = mlp.init_dense(rng, view_width, 3)
         self._put("rgb.weight", w)
@@ -113,23 +121,88 @@ class ClassicField(Field):
     def __call__(self, x, d):
         p = self.params
         ex, ed = self._encode(x, d)
-        gx, gd = mlp.rows(ex), mlp.rows(ed)
+        gx, gd = mlp.stack(ex), mlp.stack(ed)
         h = gx
         for i in range(self.depth):
-            z = h @ p[f"layer{i}.weight"] + p[f"layer{i}.bias"]
+            z = p[f"layer{i}.weight"] @ h + p[f"layer{i}.bias"]
             if i == self.skip + 1:
-                z = z + gx @ p[f"layer{i}.weight_input"]
+                z = z + p[f"layer{i}.weight_input"] @ gx
             h = mlp.relu(z)
-        sf = h @ p["sigma_feature.weight"] + p["sigma_feature.bias"]
-        sigma = mlp.relu(mlp.column(sf, 0))
-        feature = sf[:, 1:]
-        v = mlp.relu(feature @ p["view.weight"] + gd @ p["view.weight_dir"] + p["view.bias"])
-        c = mlp.sigmoid(v @ p["rgb.weight"] + p["rgb.bias"])
-        rgb = mi.Color3f(mlp.column(c, 0), mlp.column(c, 1), mlp.column(c, 2))
+        sf = p["sigma_feature.weight"] @ h + p["sigma_feature.bias"]
+        sigma = mlp.relu(mlp.row(sf, 0))
+        feature = sf[1:]
+        v = mlp.relu(p["view.weight"] @ feature + p["view.weight_dir"] @ gd + p["view.bias"])
+        c = mlp.sigmoid(p["rgb.weight"] @ v + p["rgb.bias"])
+        rgb = mi.Color3f(mlp.row(c, 0), mlp.row(c, 1), mlp.row(c, 2))
         return sigma, rgb
 
 
-FIELDS = {"classic": ClassicField}
+class HashField(Field):
+    """A hash-grid field in the manner of Instant-NGP, sized for a CPU.
+
+    x in the box [-bound, bound]^3 -> multiresolution hash encoding (``levels`` x
+    ``features`` values) -> density MLP (one hidden ReLU layer of ``hidden``) -> log-density
+    and ``geo_features`` features; sigma = exp(log-density) (clamped at e^15), zero outside
+    the box. Features plus spherical harmonics of d up to ``sh_degree`` -> colour MLP (two
+    hidden ReLU layers of ``color_hidden``) -> rgb through a sigmoid.
+    """
+    kind = "hash"
+
+    def __init__(self, levels: int = 16, features: int = 2, log2_table: int = 17, base_resolution: int = 16,
+                 max_resolution: int = 1024, hidden: int = 64, geo_features: int = 15,
+                 color_hidden: int = 64, sh_degree: int = 3, bound: float = 1.5, seed: int = 0):
+        super().__init__()
+        if min(levels, features, hidden, geo_features, color_hidden) < 1 or not bound > 0:
+            raise ValueError("hash field: levels, features, hidden, geo_features, color_hidden and bound must be positive")
+        self.options = dict(levels=levels, features=features, log2_table=log2_table,
+                            base_resolution=base_resolution, max_resolution=max_resolution, hidden=hidden,
+                            geo_features=geo_features, color_hidden=color_hidden, sh_degree=sh_degree,
+                            bound=bound, seed=seed)
+        self.bound, self.sh_degree = bound, sh_degree
+        self.grid = encoding.hash_grid(levels, features, log2_table, base_resolution, max_resolution, seed)
+        self.params["grid"] = mi.TensorXf(self.grid.data)
+        rng = np.random.default_rng(seed)
+        n_sh = (sh_degree + 1) ** 2
+        for name, fan_in, fan_out in (("density0", levels * features, hidden), ("density1", hidden, 1 + geo_features),
+                                      ("color0", geo_features + n_sh, color_hidden),
+                                      ("color1", color_hidden, color_hidden), ("color2", color_hidden, 3)):
+            w, b = mlp.init_dense(rng, fan_in, fan_out)
+            if name == "color0":  # W @ [geo, sh(d)] as W_geo @ geo + W_dir @ sh
+                self._put("color0.weight", w[:, :geo_features])
+                self._put("color0.weight_dir", w[:, geo_features:])
+            else:
+                self._put(f"{name}.weight", w)
+            self._put(f"{name}.bias", b)
+
+    def config(self) -> dict:
+        return dict(self.options)
+
+    def _density_head(self, x):
+        """(sigma (M,), density-MLP output tensor (1 + geo_features, M))."""
+        p = self.params
+        u = (mi.Vector3f(x) + self.bound) * (0.5 / self.bound)
+        inside = dr.all((u >= 0.0) & (u <= 1.0))
+        self.grid.data = p["grid"].array
+        features = self.grid(dr.clip(u, 0.0, 1.0))
+        h = mlp.relu(p["density0.weight"] @ mlp.stack(list(features)) + p["density0.bias"])
+        out = p["density1.weight"] @ h + p["density1.bias"]
+        sigma = dr.select(inside, dr.exp(dr.minimum(mlp.row(out, 0), 15.0)), 0.0)
+        return sigma, out
+
+    def density(self, x):
+        return self._density_head(x)[0]  # skips the colour network
+
+    def __call__(self, x, d):
+        p = self.params
+        sigma, out = self._density_head(x)
+        sh = mlp.stack(encoding.spherical_harmonics(d, self.sh_degree))
+        h = mlp.relu(p["color0.weight"] @ out[1:] + p["color0.weight_dir"] @ sh + p["color0.bias"])
+        h = mlp.relu(p["color1.weight"] @ h + p["color1.bias"])
+        c = mlp.sigmoid(p["color2.weight"] @ h + p["color2.bias"])
+        return sigma, mi.Color3f(mlp.row(c, 0), mlp.row(c, 1), mlp.row(c, 2))
+
+
+FIELDS = {"classic": ClassicField, "hash": HashField}
 
 
 def make_field(kind: str, **config) -> Field:

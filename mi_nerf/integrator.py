@@ -11,7 +11,8 @@ AOVs ``depth`` (expected t) and ``opacity`` are available with ``aovs="depth,opa
 Plugin parameters (XML or ``mi.load_dict``):
 
     checkpoint   string   a trained field (``.npz``); without it a freshly initialised one
-    field        string   field type, ``classic`` (default: the checkpoint's, else classic)
+    field        string   field type, ``classic`` or ``hash`` (default: the checkpoint's,
+                          else classic)
     encoding     string   ``frequency`` (default) or ``none``; fresh fields only
     samples      integer  samples per ray (192)
     near, far    float    sampling range along the ray (2.0, 6.0; far > near >= 0)
@@ -22,6 +23,8 @@ Plugin parameters (XML or ``mi.load_dict``):
     seed         integer  initialisation seed of a fresh field (0)
     chunk        integer  samples evaluated per pass, to bound memory (2^19)
     aovs         string   comma-separated extra channels: ``depth``, ``opacity``
+    occupancy    boolean  skip empty space with the checkpoint's occupancy grid, where it
+                          has one (true)
 
 ``mi.traverse(integrator)`` exposes the field's parameters (``layer0.weight``, ...) as
 differentiable tensors. Gradients (``mi.render`` followed by ``dr.backward``) recompute
@@ -37,7 +40,7 @@ from . import volume
 from .field import FIELDS, make_field
 
 _KNOWN = {"checkpoint", "field", "encoding", "samples", "near", "far", "background", "jitter",
-          "seed", "chunk", "aovs"}
+          "seed", "chunk", "aovs", "occupancy"}
 _AOVS = ("depth", "opacity")
 
 
@@ -80,7 +83,9 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         bad = [a for a in self.aovs if a not in _AOVS]
         if bad:
             raise ValueError(f"nerf integrator: unknown aovs {', '.join(bad)}; available: {', '.join(_AOVS)}")
-        self.field = self._make_field(props)
+        self.field, grid = self._make_field(props)
+        self.grid = grid if bool(props.get("occupancy", True)) else None
+        self.evaluated = 0  # field evaluations of the last render
 
     @staticmethod
     def _make_field(props):
@@ -89,16 +94,18 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise ValueError(f"nerf integrator: field must be one of {', '.join(FIELDS)}, not {kind!r}")
         path = props.get("checkpoint", "")
         if path:
-            field, _ = ckpt.load(path, kind=kind)
+            field, _, grid = ckpt.load(path, kind=kind)
             enc = props.get("encoding", None)
             if enc is not None and field.config().get("encoding") != enc:
                 raise ValueError(f"nerf integrator: checkpoint {path} was trained with encoding "
                                  f"{field.config().get('encoding')!r}, not {enc!r}")
-            return field
+            return field, grid
         config = {"seed": int(props.get("seed", 0))}
         if "encoding" in props:
             config["encoding"] = props.get("encoding")
-        return make_field(kind or "classic", **config)
+        if "encoding" in config and kind == "hash":
+            raise ValueError("nerf integrator: 'encoding' applies to the classic field only")
+        return make_field(kind or "classic", **config), None
 
     # ------------------------------------------------------------------ Mitsuba interface
     def aov_names(self):
@@ -190,6 +197,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         per_chunk = max(1, self.chunk // self.samples)
         seed = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF)
         outs = None if adjoint else [dr.zeros(mi.Color3f, n), dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)]
+        self.evaluated = 0
         for start in range(0, n, per_chunk):
             idx = dr.arange(mi.UInt32, min(per_chunk, n - start)) + dr.opaque(mi.UInt32, start)
             o, d = dr.gather(mi.Point3f, ray.o, idx), dr.gather(mi.Vector3f, ray.d, idx)
@@ -197,7 +205,8 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                 out = volume.render_rays(self.field, o, d, self.near, self.far, self.samples,
                                          self._background(scene, d),
                                          seed if self.jitter else None,
-                                         dr.opaque(mi.UInt32, start * self.samples))
+                                         dr.opaque(mi.UInt32, start * self.samples), grid=self.grid)
+                self.evaluated += out.evaluated
                 values = (srgb_to_linear(out.rgb), out.depth, out.opacity)
                 if adjoint is not None:
                     da = [dr.gather(type(a), a, idx) for a in adjoint]

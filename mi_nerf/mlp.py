@@ -1,12 +1,16 @@
 """Dense layers on Dr.Jit tensors: the building blocks of the fields' networks.
 
-Activations are ``mi.TensorXf`` of shape (M, F): one row per sample, one column per
-feature. A layer is ``act(x @ W + b)`` with ``W`` (F_in, F_out) and ``b`` (1, F_out).
+Activations are ``mi.TensorXf`` of shape (F, M): one row per feature, one column per
+sample (the layout of a list of F ``mi.Float`` arrays laid end to end, so building one
+is a concatenation and reading a feature back a contiguous slice). A layer is
+``act(W @ x + b)`` with ``W`` (F_out, F_in) and ``b`` (F_out, 1), as in PyTorch.
 
-Why tensors: on the 2-core AVX-512 CPU this project is developed on, Dr.Jit's tensor
-``@`` ran a 4-layer 256-wide MLP forward+backward at ~130 GFLOP/s in the (M, F) layout,
-~110 GFLOP/s in the transposed (F, M) layout, and the cooperative-vector path of
-``drjit.nn`` at ~24 GFLOP/s (docs/benchmarks.md).
+Why tensors, and why this layout (measured on the 2-core AVX-512 CPU this project is
+developed on, forward+backward, docs/benchmarks.md): Dr.Jit's tensor ``@`` ran 256-wide
+layers at ~110 GFLOP/s in this layout and ~130 GFLOP/s transposed, but the transposed
+layout needs a scatter to build inputs and a gather per output, which made a 32-64-16
+MLP 1.6x slower (2.6 against 1.6 M samples/s). The cooperative vectors of ``drjit.nn``
+ran the 32-64-16 MLP at 0.76 M samples/s and 8x256 layers at ~24 GFLOP/s.
 """
 from __future__ import annotations
 
@@ -15,31 +19,25 @@ import mitsuba as mi
 import numpy as np
 
 
-def rows(features: list) -> "mi.TensorXf":
-    """Stack a list of F ``mi.Float`` arrays of width M into a tensor (M, F)."""
-    f_count, m = len(features), dr.width(features[0])
-    out = dr.zeros(mi.Float, m * f_count)
-    base = dr.arange(mi.UInt32, m) * f_count
-    for k, value in enumerate(features):
-        dr.scatter(out, value, base + k)
-    return mi.TensorXf(out, shape=(m, f_count))
+def stack(features: list) -> "mi.TensorXf":
+    """Stack a list of F ``mi.Float`` arrays of width M into a tensor (F, M)."""
+    return mi.TensorXf(dr.concat([mi.Float(f) for f in features]), shape=(len(features), dr.width(features[0])))
 
 
-def column(x: "mi.TensorXf", k: int) -> "mi.Float":
-    """Column ``k`` of a tensor (M, F) as a ``mi.Float`` of width M."""
-    m, f_count = x.shape
-    return dr.gather(mi.Float, x.array, dr.arange(mi.UInt32, m) * f_count + k)
+def row(x: "mi.TensorXf", k: int) -> "mi.Float":
+    """Feature ``k`` of a tensor (F, M) as a ``mi.Float`` of width M."""
+    return x[k].array
 
 
 def init_dense(rng: np.random.Generator, fan_in: int, fan_out: int, scale: float = 1.0):
-    """Weights (fan_in, fan_out) and bias (1, fan_out), uniform in +-scale/sqrt(fan_in).
+    """Weights (fan_out, fan_in) and bias (fan_out, 1), uniform in +-scale/sqrt(fan_in).
 
     This is PyTorch's default initialisation of ``nn.Linear``, which the report's network
     (and the reference NeRF implementation) were trained from.
     """
     bound = scale / np.sqrt(fan_in)
-    w = rng.uniform(-bound, bound, (fan_in, fan_out)).astype(np.float32)
-    b = rng.uniform(-bound, bound, (1, fan_out)).astype(np.float32)
+    w = rng.uniform(-bound, bound, (fan_out, fan_in)).astype(np.float32)
+    b = rng.uniform(-bound, bound, (fan_out, 1)).astype(np.float32)
     return w, b
 
 

@@ -9,8 +9,10 @@ rescales the gradient Adam normalises anyway).
 A run folder holds::
 
     config.json        the TrainConfig it was started with
-    checkpoint.npz     the field and Adam's state (see ``checkpoint``), written atomically
-    train_log.csv      step, seconds, loss, psnr, rays/s, samples/s
+    checkpoint.npz     the field, its occupancy grid and Adam's state (see ``checkpoint``),
+                       written atomically
+    train_log.csv      step, seconds, loss, psnr, rays/s, samples/s (field evaluations),
+                       samples per ray, occupied fraction of the grid
     loss.png           loss against iterations (the report's "SSD vs iterations")
 
 A folder that already holds a run is refused unless ``resume`` is set. A NaN or Inf loss
@@ -35,8 +37,11 @@ from . import cameras, checkpoint, data, volume
 from .field import make_field
 from .images import atomic_path, atomic_write_text
 from .metrics import mse_to_psnr
+from .occupancy import OccupancyGrid
 
-LOG_COLUMNS = ("step", "seconds", "loss", "psnr", "rays_per_s", "samples_per_s")
+LOG_COLUMNS = ("step", "seconds", "loss", "psnr", "rays_per_s", "samples_per_s", "samples_per_ray",
+               "occupied")
+DEFAULT_LR = {"classic": 5e-4, "hash": 1e-2}
 
 
 class TrainingDiverged(RuntimeError):
@@ -51,7 +56,7 @@ class TrainConfig:
     res: int | None = None           # train at this width (a divisor of the images'), None: as stored
     samples: int = 192
     batch: int = 1024
-    lr: float = 5e-4
+    lr: float | None = None          # None: 5e-4 for classic (the report's), 1e-2 for hash
     epochs: float | None = None      # passes over all training pixels
     iters: int | None = None
     minutes: float | None = None     # wall-clock budget of this invocation
@@ -60,9 +65,22 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 500
     background: tuple = (1.0, 1.0, 1.0)
+    occupancy: bool | None = None    # skip empty space; None: on for hash, off for classic
+    bound: float = 1.5               # the scene box [-bound, bound]^3 of the grid
+    grid_resolution: int = 64
+    grid_threshold: float = 1.0      # density below which a cell is empty (per unit)
+    grid_every: int = 16             # steps between grid updates
+    grid_warmup: int = 64            # steps before the first update (all cells occupied)
+
+    def __post_init__(self):
+        if self.lr is None:
+            self.lr = DEFAULT_LR.get(self.field, 5e-4)
+        if self.occupancy is None:
+            self.occupancy = self.field == "hash"
+        self.background = tuple(self.background)
 
     def check(self) -> None:
-        for name in ("samples", "batch", "checkpoint_every"):
+        for name in ("samples", "batch", "checkpoint_every", "grid_resolution", "grid_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least 1 (got {getattr(self, name)})")
         if not self.lr > 0:
@@ -73,6 +91,11 @@ class TrainConfig:
             v = getattr(self, name)
             if v is not None and not v > 0:
                 raise ValueError(f"--{name} must be positive (got {v})")
+
+    def new_grid(self):
+        if not self.occupancy:
+            return None
+        return OccupancyGrid(self.bound, self.grid_resolution, self.grid_threshold)
 
     def new_field(self):
         options = dict(self.field_options)
@@ -165,10 +188,12 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
 
     opt = mi.ad.Adam(lr=config.lr)
     if resume:
-        field, meta = checkpoint.load(ckpt_path, kind=config.field, optimizer=opt)
+        field, meta, grid = checkpoint.load(ckpt_path, kind=config.field, optimizer=opt)
         start_step = meta["step"]
+        if config.occupancy and grid is None:
+            grid = config.new_grid()
     else:
-        field, start_step = config.new_field(), 0
+        field, grid, start_step = config.new_field(), config.new_grid(), 0
         checkpoint.attach(opt, field)
         run.mkdir(parents=True, exist_ok=True)
         atomic_write_text(config_path, json.dumps(asdict(config), indent=2))
@@ -192,9 +217,11 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     while step < last_step and time.perf_counter() < deadline:
         t0 = time.perf_counter()
         field.set_params({k: opt[k] for k in field.params})
+        if grid is not None and step >= config.grid_warmup and step % config.grid_every == 0:
+            grid.update(field.density, seed=step)
         o, d, target, seed = batches.draw(step)
         out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
-                                 jitter_seed=seed)
+                                 jitter_seed=seed, grid=grid)
         loss = dr.mean(dr.square(out.rgb - target), axis=None)
         dr.backward(loss)
         loss_value = float(loss.numpy().reshape(-1)[0])
@@ -208,25 +235,32 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
         dt = time.perf_counter() - t0
         elapsed += dt
         rays_s = config.batch / dt
+        per_ray = out.evaluated / config.batch
+        occupied = grid.occupied_fraction() if grid is not None and step % 16 == 0 else (
+            float(rows[-1]["occupied"]) if rows else 1.0)
         row = dict(step=step, seconds=f"{elapsed:.3f}", loss=f"{loss_value:.6g}",
                    psnr=f"{mse_to_psnr(loss_value):.3f}", rays_per_s=f"{rays_s:.0f}",
-                   samples_per_s=f"{rays_s * config.samples:.0f}")
+                   samples_per_s=f"{out.evaluated / dt:.0f}", samples_per_ray=f"{per_ray:.1f}",
+                   occupied=f"{occupied:.4f}")
         rows.append(row)
         bar.update(1)
         bar.set_postfix(loss=f"{loss_value:.4g}", psnr=f"{mse_to_psnr(loss_value):.2f}",
-                        rays_s=f"{rays_s:.0f}")
+                        rays_s=f"{rays_s:.0f}", spr=f"{per_ray:.0f}", occ=f"{occupied:.3f}")
         if step % config.checkpoint_every == 0:
-            _save(run, field, opt, step, rows)
+            _save(run, field, opt, step, rows, grid)
     bar.close()
     field.set_params({k: opt[k] for k in field.params})
-    _save(run, field, opt, step, rows)
+    _save(run, field, opt, step, rows, grid)
     plot_loss(run, rows)
     return {"steps": step, "seconds": elapsed, "loss": loss_value,
             "psnr": mse_to_psnr(loss_value) if math.isfinite(loss_value) else math.nan,
-            "checkpoint": str(ckpt_path)}
+            "checkpoint": str(ckpt_path), "params": field.n_params(),
+            "param_bytes": 4 * field.n_params(),
+            "samples_per_ray": float(rows[-1]["samples_per_ray"]) if rows else math.nan,
+            "occupied": grid.occupied_fraction() if grid is not None else 1.0}
 
 
-def _save(run: Path, field, opt, step: int, rows: list) -> None:
+def _save(run: Path, field, opt, step: int, rows: list, grid) -> None:
     field.set_params({k: opt[k] for k in field.params})
-    checkpoint.save(run / "checkpoint.npz", field, step=step, optimizer=opt)
+    checkpoint.save(run / "checkpoint.npz", field, step=step, optimizer=opt, grid=grid)
     _write_log(run / "train_log.csv", rows)

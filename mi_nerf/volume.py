@@ -2,6 +2,13 @@
 
 ``render_rays`` is the one code path shared by the ``nerf`` integrator (through
 ``mi.render``) and by training (on batches of rays drawn from the dataset).
+
+Without an occupancy grid every sample of every ray is evaluated (the report's method).
+With one, the samples are the same, but the field is evaluated only at those in occupied
+cells of the grid's box, in ``segments`` passes along the rays, each dropping the rays
+whose transmittance fell below ``stop_transmittance`` (early termination). Skipped
+samples count as zero density, so the compositing is the same sum over the same layout:
+the two agree exactly up to the culled densities and the terminated tails.
 """
 from __future__ import annotations
 
@@ -10,9 +17,12 @@ import mitsuba as mi
 
 from . import compositing, sampler
 
+STOP_TRANSMITTANCE = 1e-4
+
 
 def render_rays(field, origin, direction, near: float, far: float, samples: int,
-                background, jitter_seed=None, jitter_offset=0) -> compositing.Composited:
+                background, jitter_seed=None, jitter_offset=0, grid=None, segments: int = 4,
+                stop_transmittance: float = STOP_TRANSMITTANCE) -> compositing.Composited:
     """Render R rays through ``field``.
 
     Args:
@@ -22,13 +32,49 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
         jitter_seed: None for bin centres, else an int or opaque ``mi.UInt32`` seed for
             the stratified jitter; jitter_offset: index of the first sample in the
             jitter stream (so that chunks of one image draw different numbers).
+        grid: an ``OccupancyGrid`` to skip empty space with, or None.
     Returns:
-        ``compositing.Composited`` with per-ray rgb, depth, opacity (and per-sample weights).
+        ``compositing.Composited`` with per-ray rgb, depth, opacity, per-sample weights
+        and ``evaluated``, the number of field evaluations.
     """
     n_rays = dr.width(origin)
     jitter = None if jitter_seed is None else sampler.uniform_jitter(n_rays * samples, jitter_seed, jitter_offset)
+    if grid is None:
+        s = sampler.stratified(n_rays, samples, near, far, jitter)
+        o = dr.gather(mi.Point3f, origin, s.ray)
+        d = dr.gather(mi.Vector3f, direction, s.ray)
+        sigma, rgb = field(o + d * s.t, d)
+        out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
+        out.evaluated = n_rays * samples
+        return out
+
+    # The same samples as without the grid; the grid only decides which to evaluate.
     s = sampler.stratified(n_rays, samples, near, far, jitter)
-    o = dr.gather(mi.Point3f, origin, s.ray)
     d = dr.gather(mi.Vector3f, direction, s.ray)
-    sigma, rgb = field(o + d * s.t, d)
-    return compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
+    x = mi.Point3f(dr.gather(mi.Point3f, origin, s.ray) + d * s.t)
+    candidate = grid.lookup(x)
+    position = dr.arange(mi.UInt32, n_rays * samples) % samples
+    sigma = dr.zeros(mi.Float, n_rays * samples)
+    rgb = dr.zeros(mi.Color3f, n_rays * samples)
+    alive = dr.full(mi.Bool, True, n_rays)
+    evaluated = 0
+    bounds = [samples * k // segments for k in range(segments + 1)]
+    for k in range(segments):
+        mask = candidate & (position >= bounds[k]) & (position < bounds[k + 1])
+        if k > 0:
+            mask &= dr.gather(mi.Bool, alive, s.ray)
+        idx = dr.compress(mask)
+        count = dr.width(idx)
+        if count:
+            sig_k, rgb_k = field(dr.gather(mi.Point3f, x, idx), dr.gather(mi.Vector3f, d, idx))
+            dr.scatter_add(sigma, sig_k, idx)
+            dr.scatter_add(rgb, rgb_k, idx)
+            evaluated += count
+        if k + 1 < segments:
+            with dr.suspend_grad():  # which rays go on is a decision, not a differentiable value
+                tau = dr.select(position < bounds[k + 1], dr.detach(sigma) * s.delta, 0.0)
+                alive = dr.exp(-dr.block_sum(tau, samples)) > stop_transmittance
+                dr.eval(alive, sigma, rgb)
+    out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
+    out.evaluated = evaluated
+    return out

@@ -15,10 +15,10 @@ def test_report_architecture_parameter_count():
     expected = (63 * 256 + 256) + 4 * (256 * 256 + 256) + (319 * 256 + 256) + 2 * (256 * 256 + 256) \
         + (256 * 257 + 257) + (283 * 128 + 128) + (128 * 3 + 3)
     assert f.n_params() == expected
-    assert f.params["layer5.weight_input"].shape == (63, 256)
+    assert f.params["layer5.weight_input"].shape == (256, 63)
     none = field.ClassicField(encoding="none")
-    assert none.params["layer0.weight"].shape == (3, 256)
-    assert none.params["view.weight_dir"].shape == (3, 128)
+    assert none.params["layer0.weight"].shape == (256, 3)
+    assert none.params["view.weight_dir"].shape == (128, 3)
 
 
 def test_outputs_are_valid(rng):
@@ -42,12 +42,12 @@ def test_gradients_match_finite_differences(rng, encoding):
                            dir_freqs=2, seed=7)
     # Raise the densities so that opacity and depth depend on the weights noticeably.
     f.params["sigma_feature.bias"] = mi.TensorXf(f.params["sigma_feature.bias"].numpy() + np.array(
-        [[1.5] + [0.0] * 16], np.float32))
+        [[1.5]] + [[0.0]] * 16, np.float32))
     o = mi.Point3f(np.array([[0.0, 4.0, 0.3], [3.5, 1.0, 1.0], [-2.0, -3.0, 1.5]], np.float32).T)
     d = dr.normalize(-o + mi.Vector3f(0.1, -0.05, 0.0))
     weights = mi.Color3f(0.7, -0.4, 1.1)
-    picks = [("layer0.weight", (1, 2)), ("layer1.bias", (0, 3)), ("sigma_feature.weight", (4, 0)),
-             ("view.weight_dir", (2, 5)), ("rgb.bias", (0, 1)), ("layer2.weight", (7, 9))]
+    picks = [("layer0.weight", (2, 1)), ("layer1.bias", (3, 0)), ("sigma_feature.weight", (0, 4)),
+             ("view.weight_dir", (5, 2)), ("rgb.bias", (1, 0)), ("layer2.weight", (9, 7))]
     for name in f.params:
         dr.enable_grad(f.params[name])
     dr.backward(_render_loss(f, o, d, weights))
@@ -72,7 +72,8 @@ def test_checkpoint_round_trip(tmp_path, rng):
     f = field.ClassicField(**SMALL, seed=3)
     path = tmp_path / "c.npz"
     checkpoint.save(path, f, step=12, info={"note": "x"})
-    g, meta = checkpoint.load(path)
+    g, meta, grid = checkpoint.load(path)
+    assert grid is None
     assert meta["step"] == 12 and meta["kind"] == "classic" and meta["info"] == {"note": "x"}
     assert g.config() == f.config()
     x = mi.Point3f(rng.uniform(-1, 1, (3, 50)).astype(np.float32))
@@ -121,4 +122,4 @@ def test_bad_field_configuration():
         field.make_field("mystery")
     f = field.ClassicField(**SMALL)
     with pytest.raises(ValueError, match="shape"):
-        f.set_params({"rgb.bias": mi.TensorXf(np.zeros((1, 4), np.float32))})
+        f.set_params({"rgb.bias": mi.TensorXf(np.zeros((4, 1), np.float32))})

@@ -55,8 +55,8 @@ def test_resume_equals_uninterrupted(tiny_dataset, tmp_path):
     train.train(tiny_dataset, a, train.TrainConfig(iters=20, **FAST), progress=False)
     train.train(tiny_dataset, b, train.TrainConfig(iters=10, **FAST), progress=False)
     train.train(tiny_dataset, b, train.TrainConfig(iters=20), resume=True, progress=False)
-    fa, _ = checkpoint.load(a / "checkpoint.npz")
-    fb, _ = checkpoint.load(b / "checkpoint.npz")
+    fa, _, _ = checkpoint.load(a / "checkpoint.npz")
+    fb, _, _ = checkpoint.load(b / "checkpoint.npz")
     # Not bit-identical: gradients are summed by atomic scatter-adds in varying order. A
     # lost Adam state would show as differences of the order of the step size (5e-3).
     for k in fa.params:
