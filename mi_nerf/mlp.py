@@ -20,8 +20,13 @@ import numpy as np
 
 
 def stack(features: list) -> "mi.TensorXf":
-    """Stack a list of F ``mi.Float`` arrays of width M into a tensor (F, M)."""
-    return mi.TensorXf(dr.concat([mi.Float(f) for f in features]), shape=(len(features), dr.width(features[0])))
+    """Stack a list of F ``mi.Float`` arrays of width M into a tensor (F, M).
+
+    Width-1 entries (constants, such as the degree-0 spherical harmonic) are broadcast.
+    """
+    m = max(dr.width(f) for f in features)
+    rows = [mi.Float(f) if dr.width(f) == m else dr.full(mi.Float, 0.0, m) + f for f in features]
+    return mi.TensorXf(dr.concat(rows), shape=(len(features), m))
 
 
 def row(x: "mi.TensorXf", k: int) -> "mi.Float":

@@ -4,7 +4,7 @@ As in Instant-NGP, a grid of G^3 cells over [-bound, bound]^3 keeps a running es
 of the largest density in each cell: every ``update`` evaluates the field's density at
 one random point per cell and sets
 
-    estimate = max(decay * estimate, sigma),   occupied = estimate > threshold
+    estimate = max(decay * estimate, sigma),   occupied = estimate > min(threshold, mean estimate)
 
 Rays then evaluate the field only at samples in occupied cells (``volume.render_rays``).
 A cell whose density at the sampled point exceeds the threshold is never culled (the
@@ -65,9 +65,15 @@ class OccupancyGrid:
                 dr.eval(sigma)
             previous = dr.select(dr.isinf(self.estimate), 0.0, self.estimate)
             self.estimate = dr.maximum(previous * self.decay, sigma)
-            self.occupied = self.estimate > self.threshold
+            self.occupied = self.estimate > self._effective_threshold()
             dr.eval(self.estimate, self.occupied)
         self.updates += 1
+
+    def _effective_threshold(self):
+        # As in Instant-NGP, never above the mean estimate: a young field whose density
+        # is still below the threshold everywhere must not be culled away entirely
+        # (culled cells get no gradient and could never come back).
+        return dr.minimum(self.threshold, dr.mean(self.estimate))
 
     def occupied_fraction(self) -> float:
         return float(dr.mean(mi.Float(self.occupied)).numpy().reshape(-1)[0])
@@ -82,7 +88,7 @@ class OccupancyGrid:
         if estimate.size != grid.resolution ** 3:
             raise ValueError(f"occupancy grid has {estimate.size} cells, expected {grid.resolution ** 3}")
         grid.estimate = mi.Float(estimate)
-        grid.occupied = grid.estimate > grid.threshold
+        grid.occupied = grid.estimate > grid._effective_threshold()
         grid.updates = 1
         return grid
 

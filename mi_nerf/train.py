@@ -223,7 +223,8 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
         out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
                                  jitter_seed=seed, grid=grid)
         loss = dr.mean(dr.square(out.rgb - target), axis=None)
-        dr.backward(loss)
+        # (A batch can miss every occupied cell; then there is no gradient this step.)
+        dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         loss_value = float(loss.numpy().reshape(-1)[0])
         if not math.isfinite(loss_value):
             bar.close()

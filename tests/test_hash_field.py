@@ -1,0 +1,81 @@
+"""The hash-grid field: values, gradients against finite differences, and training."""
+import csv
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from conftest import SMALL
+from mi_nerf import field, train, volume
+
+TINY_HASH = dict(levels=4, features=2, log2_table=12, base_resolution=4, max_resolution=32, hidden=16,
+                 geo_features=7, color_hidden=16, sh_degree=2)
+
+
+def test_density_zero_outside_the_box_and_colours_valid(rng):
+    f = field.HashField(**TINY_HASH)
+    x = mi.Point3f(np.array([[0.1, 0.2, 0.3], [1.6, 0, 0], [0, -2.0, 0], [0, 0, 1.49]], np.float32).T)
+    sigma, rgb = f(x, dr.normalize(mi.Vector3f(1, 2, 3)))
+    s = np.array(sigma)
+    assert s[1] == 0 and s[2] == 0 and s[0] > 0 and s[3] > 0
+    assert np.all((np.array(rgb) > 0) & (np.array(rgb) < 1))
+    np.testing.assert_array_equal(np.array(f.density(x)), s)
+    assert f.n_params() == int(np.prod(f.params["grid"].shape)) + sum(
+        int(np.prod(v.shape)) for k, v in f.params.items() if k != "grid")
+
+
+def test_gradients_match_finite_differences(rng):
+    f = field.HashField(**TINY_HASH, seed=3)
+    grid = f.params["grid"].numpy().copy()
+    f.set_params({"grid": mi.TensorXf(rng.normal(0, 0.5, grid.shape).astype(np.float32))})
+    o = mi.Point3f(np.array([[0.0, 4.0, 0.3], [3.5, 1.0, 1.0], [-2.0, -3.0, 1.5]], np.float32).T)
+    d = mi.Vector3f(dr.normalize(-o))
+    w = mi.Color3f(0.7, -0.4, 1.1)
+
+    def loss(g):
+        out = volume.render_rays(g, o, d, 2.0, 6.0, 32, mi.Color3f(1.0))
+        return dr.sum(dr.dot(out.rgb, w) + 0.3 * out.opacity)
+
+    for k in f.params:
+        dr.enable_grad(f.params[k])
+    dr.backward(loss(f))
+    # The grid entries that matter most: the ones with the largest gradient.
+    g_grid = f.params["grid"].grad.numpy()
+    picks = [("grid", (int(i),)) for i in np.argsort(-np.abs(g_grid))[:3]]
+    picks += [("density0.weight", (1, 2)), ("density1.bias", (0, 0)), ("color0.weight_dir", (3, 1)),
+              ("color2.bias", (2, 0))]
+    for name, idx in picks:
+        ad = float(f.params[name].grad.numpy()[idx])
+        vals = []
+        for sign in (1, -1):
+            g = field.HashField(**f.config())
+            g.set_params({k: mi.TensorXf(v.numpy().copy()) for k, v in f.params.items()})
+            pert = g.params[name].numpy().copy()
+            pert[idx] += sign * 1e-2
+            g.set_params({name: mi.TensorXf(pert)})
+            vals.append(float(loss(g).numpy().reshape(-1)[0]))
+        fd = (vals[0] - vals[1]) / 2e-2
+        assert ad == pytest.approx(fd, rel=0.03, abs=5e-4), (name, idx, ad, fd)
+
+
+def test_hash_beats_classic_at_the_same_step_count(tiny_dataset, tmp_path):
+    common = dict(samples=32, batch=256, iters=80, checkpoint_every=80, occupancy=False)
+    psnr = {}
+    for kind, options in (("classic", SMALL), ("hash", TINY_HASH | {"levels": 8, "max_resolution": 64})):
+        cfg = train.TrainConfig(field=kind, field_options=options, **common)
+        train.train(tiny_dataset, tmp_path / kind, cfg, progress=False)
+        with open(tmp_path / kind / "train_log.csv") as f:
+            rows = list(csv.DictReader(f))
+        psnr[kind] = np.mean([float(r["psnr"]) for r in rows[-20:]])
+    assert psnr["hash"] > psnr["classic"] + 1.0, psnr
+
+
+def test_hash_training_with_occupancy(tiny_dataset, tmp_path):
+    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, batch=256, iters=60,
+                            grid_resolution=16, grid_warmup=16, grid_every=8, checkpoint_every=60)
+    s = train.train(tiny_dataset, tmp_path / "run", cfg, progress=False)
+    assert 0.0 < s["occupied"] < 1.0 and s["samples_per_ray"] < 32
+    with open(tmp_path / "run" / "train_log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert float(rows[-1]["loss"]) < float(rows[0]["loss"])

@@ -1,0 +1,105 @@
+"""The occupancy grid: what it culls, and that culling does not change the image."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_nerf import checkpoint, field, occupancy, volume
+
+G, BOUND = 16, 1.5
+CELL = 2 * BOUND / G
+
+
+class CellField:
+    """Density constant within each grid cell (values given per cell); colour from position."""
+
+    def __init__(self, per_cell: np.ndarray):
+        self.per_cell = mi.Float(per_cell.astype(np.float32))
+
+    def density(self, x):
+        u = (mi.Vector3f(x) + BOUND) / CELL
+        inside = dr.all((u >= 0) & (u < G))
+        c = mi.Vector3u(dr.clip(mi.Vector3i(dr.floor(u)), 0, G - 1))
+        return dr.gather(mi.Float, self.per_cell, (c.z * G + c.y) * G + c.x, inside)
+
+    def __call__(self, x, d):
+        p = mi.Vector3f(x)
+        return self.density(x), mi.Color3f(0.5 + 0.3 * dr.sin(3 * p.x), 0.5 + 0.3 * dr.cos(2 * p.y), 0.4 + 0 * p.z)
+
+
+def random_rays(rng, n=400, radius=4.0):
+    eye = rng.normal(size=(n, 3))
+    eye = radius * eye / np.linalg.norm(eye, axis=1, keepdims=True)
+    target = rng.uniform(-0.8, 0.8, (n, 3))
+    d = target - eye
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return mi.Point3f(eye.T.astype(np.float32)), mi.Vector3f(d.T.astype(np.float32))
+
+
+def test_never_culls_a_cell_above_threshold(rng):
+    per_cell = rng.exponential(1.0, G ** 3) * (rng.random(G ** 3) < 0.2)
+    f = CellField(per_cell)
+    grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.5)
+    grid.update(f.density, seed=1)
+    # The threshold never exceeds the mean estimate (so a young field is not culled away).
+    threshold = min(0.5, per_cell.astype(np.float32).mean())
+    assert threshold < 0.5
+    np.testing.assert_array_equal(np.array(grid.occupied), per_cell.astype(np.float32) > threshold)
+    assert grid.occupied_fraction() == pytest.approx(np.mean(per_cell.astype(np.float32) > threshold))
+    # Every cell whose density is above the threshold stays occupied.
+    assert np.all(np.array(grid.occupied)[per_cell > 0.5])
+    # Decay lowers estimates of cells that emptied, but never below what is measured now.
+    f2 = CellField(per_cell * 0.0)
+    grid.update(f2.density, seed=2)
+    np.testing.assert_allclose(np.array(grid.estimate), 0.95 * per_cell, rtol=1e-6)
+
+
+def test_grid_sampling_matches_dense_sampling(rng):
+    per_cell = np.zeros((G, G, G))
+    per_cell[5:11, 6:10, 4:12] = 3.0     # a box of 6 x 4 x 8 cells (indexed z, y, x)
+    per_cell[7, 7, 7] = 40.0             # and a dense core
+    f = CellField(per_cell.ravel())
+    grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.01)
+    grid.update(f.density)
+    o, d = random_rays(rng)
+    bg = mi.Color3f(0.9, 0.8, 1.0)
+    dense = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg)
+    culled = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg, grid=grid)
+    # Culled samples had zero density; terminated tails carry transmittance below 1e-4.
+    np.testing.assert_allclose(np.array(culled.rgb), np.array(dense.rgb), atol=2e-4)
+    np.testing.assert_allclose(np.array(culled.opacity), np.array(dense.opacity), atol=2e-4)
+    assert 0.1 < np.array(dense.opacity).mean() < 0.9
+    assert culled.evaluated < 0.2 * dense.evaluated
+
+
+def test_empty_field_is_background_and_evaluates_nothing(rng):
+    f = CellField(np.zeros(G ** 3))
+    grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.01)
+    grid.update(f.density)
+    assert grid.occupied_fraction() == 0.0
+    o, d = random_rays(rng, 100)
+    out = volume.render_rays(f, o, d, 2.0, 6.0, 64, mi.Color3f(0.25, 0.5, 0.75), grid=grid)
+    assert out.evaluated == 0
+    np.testing.assert_array_equal(np.array(out.rgb).T, np.broadcast_to([0.25, 0.5, 0.75], (100, 3)))
+
+
+def test_rays_outside_the_box_evaluate_nothing():
+    grid = occupancy.OccupancyGrid(BOUND, G)  # fresh: every cell counts as occupied
+    o = mi.Point3f(np.array([[0, 0, 5], [5, 5, 0], [-4, 2, 2]], np.float32).T)
+    d = mi.Vector3f(np.array([[1, 0, 0], [0, 0, 1], [0, 0, 1]], np.float32).T)  # parallel to axes
+    f = CellField(np.ones(G ** 3) * 10)
+    out = volume.render_rays(f, o, d, 0.0, 10.0, 32, mi.Color3f(1.0), grid=grid)
+    assert out.evaluated == 0 and np.array(out.opacity).tolist() == [0.0, 0.0, 0.0]
+
+
+def test_checkpoint_keeps_the_grid(tmp_path, rng):
+    per_cell = rng.exponential(1.0, G ** 3)
+    grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.7)
+    grid.update(CellField(per_cell).density)
+    path = tmp_path / "c.npz"
+    checkpoint.save(path, field.HashField(levels=2, log2_table=10, hidden=8, color_hidden=8), grid=grid)
+    _, meta, loaded = checkpoint.load(path)
+    assert meta["occupancy"] == grid.config()
+    np.testing.assert_array_equal(np.array(loaded.occupied), np.array(grid.occupied))
+    with pytest.raises(ValueError, match="resolution"):
+        occupancy.OccupancyGrid(BOUND, 0)
