@@ -209,6 +209,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                 self.evaluated += out.evaluated
                 values = (srgb_to_linear(out.rgb), out.depth, out.opacity)
                 if adjoint is not None:
+                    dr.eval(values)  # forward first, not recomputed inside the backward kernels
                     da = [dr.gather(type(a), a, idx) for a in adjoint]
                     dr.backward_from(dr.sum(dr.dot(values[0], da[0]) + values[1] * da[1]
                                             + values[2] * da[2]))

@@ -4,7 +4,9 @@ Each step draws ``batch`` pixels uniformly over every pixel of every training im
 jitters the ray inside its pixel (the ground truth integrates the pixel's area), renders
 the rays through ``volume.render_rays`` with jittered stratified samples, and takes an
 Adam step on the mean squared error (the report's SSD divided by 3 * batch, which only
-rescales the gradient Adam normalises anyway).
+rescales the gradient Adam normalises anyway). With an occupancy grid, training evaluates
+all kept samples in one pass (no early termination): one field evaluation per step keeps
+the number of distinct array sizes, and so of kernel compilations, small.
 
 A run folder holds::
 
@@ -70,7 +72,7 @@ class TrainConfig:
     grid_resolution: int = 64
     grid_threshold: float = 1.0      # density below which a cell is empty (per unit)
     grid_every: int = 16             # steps between grid updates
-    grid_warmup: int = 64            # steps before the first update (all cells occupied)
+    grid_warmup: int = 16            # steps before the first update (all cells occupied)
 
     def __post_init__(self):
         if self.lr is None:
@@ -221,8 +223,11 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
             grid.update(field.density, seed=step)
         o, d, target, seed = batches.draw(step)
         out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
-                                 jitter_seed=seed, grid=grid)
+                                 jitter_seed=seed, grid=grid, segments=1)
         loss = dr.mean(dr.square(out.rgb - target), axis=None)
+        # Evaluate the forward pass first: traced together with the backward pass, its
+        # values are recomputed inside each backward kernel (measured 4x slower).
+        dr.eval(loss)
         # (A batch can miss every occupied cell; then there is no gradient this step.)
         dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
         loss_value = float(loss.numpy().reshape(-1)[0])

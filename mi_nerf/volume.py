@@ -20,6 +20,18 @@ from . import compositing, sampler
 STOP_TRANSMITTANCE = 1e-4
 
 
+def bucket(n: int) -> int:
+    """The padded size for n field evaluations: 2^k * (1, 1.25, 1.5, 1.75), at least 1024.
+
+    At most 25% (on average ~10%) of the evaluations are padding, and a training run
+    meets only a few dozen distinct sizes, each compiled once (and cached on disk).
+    """
+    if n <= 1024:
+        return 1024
+    step = 1 << (n.bit_length() - 3)
+    return -(-n // step) * step
+
+
 def render_rays(field, origin, direction, near: float, far: float, samples: int,
                 background, jitter_seed=None, jitter_offset=0, grid=None, segments: int = 4,
                 stop_transmittance: float = STOP_TRANSMITTANCE) -> compositing.Composited:
@@ -66,9 +78,16 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
         idx = dr.compress(mask)
         count = dr.width(idx)
         if count:
-            sig_k, rgb_k = field(dr.gather(mi.Point3f, x, idx), dr.gather(mi.Vector3f, d, idx))
-            dr.scatter_add(sigma, sig_k, idx)
-            dr.scatter_add(rgb, rgb_k, idx)
+            # Pad to one of a few sizes: Dr.Jit compiles the field's kernels anew for
+            # every new array size it meets, and the number of kept samples changes
+            # with every batch.
+            slot = dr.arange(mi.UInt32, bucket(count))
+            valid = slot < dr.opaque(mi.UInt32, count)  # opaque: a literal would recompile
+            src = dr.gather(mi.UInt32, idx, slot, valid)
+            sig_k, rgb_k = field(dr.gather(mi.Point3f, x, src), dr.gather(mi.Vector3f, d, src))
+            # Kept samples are distinct: no two threads add to one element.
+            dr.scatter_add(sigma, sig_k, src, valid, mode=dr.ReduceMode.NoConflicts)
+            dr.scatter_add(rgb, rgb_k, src, valid, mode=dr.ReduceMode.NoConflicts)
             evaluated += count
         if k + 1 < segments:
             with dr.suspend_grad():  # which rays go on is a decision, not a differentiable value
