@@ -86,12 +86,14 @@ def build_parser() -> argparse.ArgumentParser:
                                    "checkpoints, train_log.csv and loss.png into RUN.")
     t.add_argument("data")
     t.add_argument("run")
-    t.add_argument("--field", default="classic", choices=["classic", "hash"])
+    t.add_argument("--field", default="hash", choices=["classic", "hash"],
+                   help="hash: hash grid + occupancy grid (fast on a CPU); classic: the report's 8x256 MLP")
     t.add_argument("--encoding", default="frequency", choices=["frequency", "none"],
                    help="input encoding of the classic field")
     t.add_argument("--res", type=_positive_int, default=None,
                    help="train at this width (a whole divisor of the images'); default: as stored")
-    t.add_argument("--samples", type=_positive_int, default=192, help="samples per ray")
+    t.add_argument("--samples", type=_positive_int, default=None,
+                   help="samples per ray (default: 192 for classic, as in the report; 256 candidates for hash)")
     t.add_argument("--batch", type=_positive_int, default=1024, help="rays per step")
     t.add_argument("--lr", type=_positive_float, default=None,
                    help="Adam learning rate (default: 5e-4 for classic, as in the report; 1e-2 for hash)")

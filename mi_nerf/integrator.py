@@ -21,7 +21,8 @@ Plugin parameters (XML or ``mi.load_dict``):
     jitter       boolean  jitter pixel positions and samples with the render seed, as in
                           training (false: pixel centres and bin centres, deterministic)
     seed         integer  initialisation seed of a fresh field (0)
-    chunk        integer  samples evaluated per pass, to bound memory (2^19)
+    chunk        integer  samples per pass, to bound memory (2^18 for classic, 2^22 for
+                          hash: the hash field evaluates only the samples it keeps)
     aovs         string   comma-separated extra channels: ``depth``, ``opacity``
     occupancy    boolean  skip empty space with the checkpoint's occupancy grid, where it
                           has one (true)
@@ -69,9 +70,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         if not (self.near >= 0.0 and self.far > self.near):
             raise ValueError(f"nerf integrator: need 0 <= near < far (got near={self.near}, far={self.far})")
         self.jitter = bool(props.get("jitter", False))
-        self.chunk = int(props.get("chunk", 1 << 19))
-        if self.chunk < 1:
-            raise ValueError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
+        chunk = props.get("chunk", None)
         bg = props.get("background", None)
         if isinstance(bg, str):
             if bg != "environment":
@@ -84,6 +83,9 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         if bad:
             raise ValueError(f"nerf integrator: unknown aovs {', '.join(bad)}; available: {', '.join(_AOVS)}")
         self.field, grid = self._make_field(props)
+        self.chunk = int(chunk) if chunk is not None else (1 << 22 if self.field.kind == "hash" else 1 << 18)
+        if self.chunk < 1:
+            raise ValueError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
         self.grid = grid if bool(props.get("occupancy", True)) else None
         self.evaluated = 0  # field evaluations of the last render
 

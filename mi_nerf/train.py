@@ -44,6 +44,8 @@ from .occupancy import OccupancyGrid
 LOG_COLUMNS = ("step", "seconds", "loss", "psnr", "rays_per_s", "samples_per_s", "samples_per_ray",
                "occupied")
 DEFAULT_LR = {"classic": 5e-4, "hash": 1e-2}
+# The hash field with its occupancy grid evaluates ~30 of 256 candidate samples per ray.
+DEFAULT_SAMPLES = {"classic": 192, "hash": 256}
 
 
 class TrainingDiverged(RuntimeError):
@@ -52,11 +54,11 @@ class TrainingDiverged(RuntimeError):
 
 @dataclass
 class TrainConfig:
-    field: str = "classic"
+    field: str = "hash"
     encoding: str = "frequency"
     field_options: dict = dc_field(default_factory=dict)  # extra keyword arguments of the field
     res: int | None = None           # train at this width (a divisor of the images'), None: as stored
-    samples: int = 192
+    samples: int | None = None       # None: 192 for classic (the report's), 256 for hash
     batch: int = 1024
     lr: float | None = None          # None: 5e-4 for classic (the report's), 1e-2 for hash
     epochs: float | None = None      # passes over all training pixels
@@ -72,9 +74,11 @@ class TrainConfig:
     grid_resolution: int = 64
     grid_threshold: float = 1.0      # density below which a cell is empty (per unit)
     grid_every: int = 16             # steps between grid updates
-    grid_warmup: int = 16            # steps before the first update (all cells occupied)
+    grid_warmup: int = 4             # steps before the first update (all cells occupied)
 
     def __post_init__(self):
+        if self.samples is None:
+            self.samples = DEFAULT_SAMPLES.get(self.field, 192)
         if self.lr is None:
             self.lr = DEFAULT_LR.get(self.field, 5e-4)
         if self.occupancy is None:

@@ -19,7 +19,8 @@ def test_help_lists_commands_and_defaults():
     for command in ("dataset", "train", "eval", "render"):
         assert command in r.stdout
     r = run("train", "--help")
-    assert "--samples" in r.stdout and "(default: 192)" in r.stdout and "5e-4 for classic" in r.stdout
+    assert "--samples" in r.stdout and "192 for classic" in r.stdout and "5e-4 for classic" in r.stdout
+    assert "(default: hash)" in r.stdout
 
 
 @pytest.mark.parametrize("args, message", [
