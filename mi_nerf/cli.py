@@ -132,7 +132,44 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-D", dest="defines", type=_define, action="append", default=[],
                    metavar="KEY=VALUE", help="override a <default> of the scene file")
     r.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel (default: the scene's)")
+    b = sub.add_parser("bench", formatter_class=fmt, help="speed against error of several configurations",
+                       description="Train each configuration under the same wall-clock budget, evaluate the "
+                                   "test split at time points along the way, and write bench.csv, bench.md "
+                                   "and two plots into OUT.")
+    b.add_argument("data")
+    b.add_argument("out")
+    b.add_argument("--configs", default=None,
+                   help="comma-separated: classic, classic-noenc, hash, hash-nogrid, hash-s64, hash-s128, "
+                        "hash-s192 (default: all)")
+    b.add_argument("--points", default="15,30,60,120,300,600", help="evaluation times, seconds of training")
+    b.add_argument("--budget", type=_positive_float, default=None, help="seconds of training per configuration "
+                   "(default: the last point)")
+    b.add_argument("--views", type=_positive_int, default=3, help="test views per evaluation")
+    b.add_argument("--eval-res", type=_positive_int, default=100, help="evaluation width (a divisor of the images')")
+
+    m = sub.add_parser("demo", formatter_class=fmt, help="the main job: dataset, training, report",
+                       description="Render the scene's dataset (or reuse it), train the hash field for a few "
+                                   "minutes, evaluate it and write a report folder with pictures.")
+    m.add_argument("--scene", default="lego", help="a scene name from scenes/ or a Mitsuba XML file")
+    m.add_argument("--res", type=_positive_int, default=200, help="image width and height")
+    m.add_argument("--minutes", type=_positive_float, default=4.0, help="training budget")
+    m.add_argument("--out", default="report", help="report folder")
+    m.add_argument("--data", default="data", help="folder that caches datasets and runs")
     return p
+
+
+def cmd_bench(args):
+    from .bench import run_bench
+    configs = [c.strip() for c in args.configs.split(",")] if args.configs else None
+    points = [float(p) for p in args.points.split(",")]
+    rows = run_bench(args.data, args.out, configs=configs, points=points, budget_s=args.budget,
+                     views=args.views, eval_res=args.eval_res)
+    print(f"{args.out}: {len(rows)} rows -> bench.csv, bench.md, psnr_vs_time.png, psnr_vs_render.png")
+
+
+def cmd_demo(args):
+    from .demo import run_demo
+    run_demo(scene=args.scene, res=args.res, minutes=args.minutes, out=args.out, cache=args.data)
 
 
 def cmd_dataset(args):
@@ -190,7 +227,8 @@ def cmd_render(args):
     print(f"{out}: {img.shape[1]}x{img.shape[0]}")
 
 
-COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "render": cmd_render}
+COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "render": cmd_render,
+            "bench": cmd_bench, "demo": cmd_demo}
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,135 @@
+"""The main job: from nothing to a trained NeRF of a Mitsuba scene, with a report to look at.
+
+``run_demo`` renders the scene's dataset into the cache folder (or reuses it), trains the
+hash field for ``minutes`` (or resumes a shorter run, or reuses a finished one), evaluates
+a few test views through the nerf integrator, and writes a self-contained report folder::
+
+    index.html                  the headline figures and every picture below
+    summary.json                the same figures, machine-readable
+    metrics.json                the evaluation (per-view PSNR / SSIM / render time)
+    compare_<i>.png             ground truth | render | error for a few test views
+    loss.png                    loss and training PSNR against iterations
+    depth.png, opacity.png      depth and opacity maps of one novel view
+    turntable.gif               a turntable of novel views rendered through the integrator
+"""
+from __future__ import annotations
+
+import html
+import json
+import shutil
+import time
+from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+
+from . import cameras, data, evaluate, groundtruth, images, scenes, train
+
+EVAL_VIEWS = 8
+TURNTABLE_FRAMES = 36
+
+
+def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="report", cache="data",
+             progress: bool = True) -> dict:
+    start = time.perf_counter()
+    path = scenes.resolve(scene)
+    cache, out = Path(cache), Path(out)
+    name = f"{path.stem}-{res}"
+    data_dir, run = cache / name, cache / "runs" / f"{name}-hash"
+
+    spec = groundtruth.DatasetSpec(scene=str(path), res=res, train=100, val=0, test=EVAL_VIEWS,
+                                   spp=128 if res <= 200 else 64)
+    print(f"[1/4] dataset {data_dir} ({spec.train} training views at {res}x{res})")
+    groundtruth.render_dataset(str(path), data_dir, spec, progress=progress)
+
+    done = 0.0
+    if (run / "train_log.csv").exists():
+        rows = (run / "train_log.csv").read_text().strip().splitlines()
+        done = float(rows[-1].split(",")[1]) if len(rows) > 1 else 0.0
+    remaining = 60.0 * minutes - done
+    print(f"[2/4] training the hash field in {run} "
+          f"({'reusing the finished run' if remaining <= 1 else f'{remaining / 60:.1f} min to go'})")
+    if remaining > 1:
+        config = train.TrainConfig(field="hash", minutes=remaining / 60.0)
+        train.train(data_dir, run, config, resume=(run / "checkpoint.npz").exists(), progress=progress)
+
+    print("[3/4] evaluating the test views through the nerf integrator")
+    metrics_file = run / "metrics.json"
+    if not metrics_file.exists() or metrics_file.stat().st_mtime < (run / "checkpoint.npz").stat().st_mtime:
+        evaluate.evaluate(run, data_dir, split="test", progress=progress)
+    m = json.loads(metrics_file.read_text())
+
+    print(f"[4/4] writing the report into {out}")
+    out.mkdir(parents=True, exist_ok=True)
+    for k in range(min(4, m["views"])):
+        shutil.copyfile(run / "eval_test" / f"r_{k}.png", out / f"compare_{k}.png")
+    shutil.copyfile(run / "loss.png", out / "loss.png")
+    shutil.copyfile(metrics_file, out / "metrics.json")
+    split = data.load_split(data_dir, "test", limit=1)
+    maps(run, split, out)
+    render_seconds = turntable(run, split, out / "turntable.gif", progress)
+    log = (run / "train_log.csv").read_text().strip().splitlines()
+    last = dict(zip(log[0].split(","), log[-1].split(",")))
+    summary = {"scene": path.stem, "res": res, "psnr": m["psnr"], "ssim": m["ssim"],
+               "train_seconds": float(last["seconds"]), "iterations": int(last["step"]),
+               "render_seconds_per_frame": render_seconds, "samples_per_ray": m["samples_per_ray"],
+               "occupied": m["occupied"], "params": m["params"], "report": str(out),
+               "demo_seconds": time.perf_counter() - start}
+    images.atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    images.atomic_write_text(out / "index.html", report_html(summary))
+    print(f"{path.stem} at {res}x{res}: test PSNR {summary['psnr']:.2f} dB, SSIM {summary['ssim']:.3f} after "
+          f"{summary['train_seconds']:.0f} s of training ({summary['iterations']} steps); "
+          f"{render_seconds:.2f} s per frame; report: {out / 'index.html'}")
+    return summary
+
+
+def _scene(run: Path, c2w, split, aovs: str = "") -> mi.Scene:
+    config = train.TrainConfig(**json.loads((run / "config.json").read_text()))
+    return evaluate.nerf_scene(run / "checkpoint.npz", c2w, split.width, split.height, split.camera_angle_x,
+                               config.samples, config.near, config.far, config.background, aovs=aovs)
+
+
+def maps(run: Path, split: data.Split, out: Path) -> None:
+    """Depth (near = bright) and opacity maps of the first test view."""
+    scene = _scene(run, split.poses[0], split, aovs="depth,opacity")
+    img = np.array(mi.render(scene), dtype=np.float32)
+    depth, opacity = img[..., 3], np.clip(img[..., 4], 0, 1)
+    valid = opacity > 0.5
+    d = depth / np.maximum(opacity, 1e-6)
+    lo, hi = (np.percentile(d[valid], [1, 99]) if valid.any() else (0.0, 1.0))
+    shade = np.where(valid, 1.0 - np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1), 0.0)
+    import matplotlib
+    matplotlib.use("Agg")
+    from matplotlib import colormaps
+    images.write_png(out / "depth.png", colormaps["magma"](shade)[..., :3] * valid[..., None])
+    images.write_png(out / "opacity.png", np.repeat(opacity[..., None], 3, -1))
+
+
+def turntable(run: Path, split: data.Split, path: Path, progress: bool) -> float:
+    """Write an animated GIF of an orbit of novel views; returns seconds per frame."""
+    import imageio.v3 as iio
+    poses = cameras.orbit_poses(TURNTABLE_FRAMES, 4.0, 25.0)
+    scene = _scene(run, poses[0], split)
+    frames, seconds = [], []
+    for _, img, s, _ in evaluate.render_views(scene, poses, progress, desc="turntable"):
+        frames.append(np.round(np.clip(img[..., :3], 0, 1) * 255).astype(np.uint8))
+        seconds.append(s)
+    with images.atomic_path(path) as tmp:
+        iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=80, loop=0)
+    return float(np.median(seconds))
+
+
+def report_html(s: dict) -> str:
+    rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(f'{v:.4g}' if isinstance(v, float) else str(v))}</td></tr>"
+                   for k, v in s.items())
+    compares = "".join(f'<img src="compare_{k}.png" alt="test view {k}"><br>' for k in range(4))
+    return f"""<!doctype html><html><head><meta charset="utf-8"><title>mi-nerf: {html.escape(s['scene'])}</title>
+<style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto}}img{{max-width:100%}}td{{padding:2px 12px}}</style></head>
+<body><h1>mi-nerf demo: {html.escape(s['scene'])}</h1>
+<p>Test PSNR <b>{s['psnr']:.2f} dB</b>, SSIM <b>{s['ssim']:.3f}</b> after {s['train_seconds']:.0f} s of training on this machine's CPU.</p>
+<img src="turntable.gif" alt="turntable of novel views">
+<h2>Ground truth | render | error (x4)</h2>{compares}
+<h2>Depth and opacity</h2><img src="depth.png" alt="depth"> <img src="opacity.png" alt="opacity">
+<h2>Training</h2><img src="loss.png" alt="loss and PSNR against iterations">
+<h2>Figures</h2><table>{rows}</table><p>Per-view values: <a href="metrics.json">metrics.json</a></p></body></html>
+"""
