@@ -11,7 +11,8 @@
     runs/<config>/       each configuration's run folder (checkpoints, logs, metrics)
 
 Peak memory is the largest resident set size of the process seen while a configuration
-trained (sampled every 0.2 s), so it includes the dataset held in memory.
+trained (sampled every 0.2 s): it includes the dataset held in memory and Dr.Jit's cache of
+freed allocations (flushed before each configuration).
 """
 from __future__ import annotations
 
@@ -21,6 +22,8 @@ import json
 import threading
 import time
 from pathlib import Path
+
+import drjit as dr
 
 from . import data, evaluate, train
 from .images import atomic_path, atomic_write_text
@@ -84,6 +87,7 @@ def run_bench(data_dir, out, configs=None, points=DEFAULT_POINTS, budget_s: floa
     for name in names:
         run = out / "runs" / name
         done = 0.0
+        dr.flush_malloc_cache()  # so that one configuration's peak memory is not the previous one's cache
         for point in points:
             config = train.TrainConfig(**CONFIGS[name], minutes=(point - done) / 60.0, checkpoint_every=10 ** 9)
             with PeakMemory() as mem:

@@ -59,3 +59,15 @@ def test_render_scene_with_nerf_integrator(tmp_path):
     assert exr.shape == png.shape == (6, 6, 4)
     np.testing.assert_allclose(images.linear_to_srgb(exr[..., :3]), png[..., :3], atol=1 / 255 + 1e-6)
     assert cli.main(["render", str(xml), str(tmp_path / "a.jpg")]) == 2
+
+
+def test_example_scene_renders_a_checkpoint_over_the_sky(tmp_path):
+    """scenes/nerf_example.xml: a novel camera, the environment seen through the field."""
+    ckpt = tmp_path / "f.npz"
+    f = field.HashField(levels=2, log2_table=10, hidden=8, color_hidden=8)
+    checkpoint.save(ckpt, f)
+    out = tmp_path / "x.exr"
+    assert cli.main(["render", "scenes/nerf_example.xml", str(out), "-D", f"checkpoint={ckpt}",
+                     "-D", "res=8"]) == 0
+    img = images.read_image(out)
+    assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.max() > 0

@@ -1,0 +1,61 @@
+"""The bench and demo commands on tiny inputs, and the Pareto front."""
+import csv
+import json
+
+import pytest
+
+from mi_nerf import bench, demo
+
+
+def test_pareto_front():
+    pts = [(1.0, 20.0), (2.0, 25.0), (3.0, 24.0), (0.5, 18.0), (2.0, 22.0)]
+    assert bench.pareto(pts) == [3, 0, 1]
+
+
+def test_bench_writes_table_and_plots(tiny_dataset, tmp_path, monkeypatch):
+    small = {"hash": dict(field="hash", samples=16, batch=128, grid_resolution=16,
+                          field_options=dict(levels=4, log2_table=12, max_resolution=32, hidden=16,
+                                             color_hidden=16)),
+             "classic-noenc": dict(field="classic", encoding="none", samples=8, batch=128,
+                                   field_options=dict(width=16, depth=2, view_width=8))}
+    monkeypatch.setattr(bench, "CONFIGS", small)
+    rows = bench.run_bench(tiny_dataset, tmp_path / "b", points=(1, 2), views=1, eval_res=16, progress=False)
+    assert [(r["config"], r["train_seconds"] >= p) for r, p in zip(rows, (1, 2, 1, 2))] == \
+        [("hash", True), ("hash", True), ("classic-noenc", True), ("classic-noenc", True)]
+    with open(tmp_path / "b" / "bench.csv") as f:
+        saved = list(csv.DictReader(f))
+    assert len(saved) == 4 and set(saved[0]) == set(bench.COLUMNS)
+    assert float(saved[1]["train_seconds"]) >= float(saved[0]["train_seconds"])
+    assert all(0 < float(r["peak_memory_mb"]) < 8000 and float(r["psnr"]) > 5 for r in saved)
+    assert (tmp_path / "b" / "bench.md").read_text().count("\n") == 6
+    for png in ("psnr_vs_time.png", "psnr_vs_render.png"):
+        assert (tmp_path / "b" / png).stat().st_size > 1000
+    with pytest.raises(FileExistsError, match="already holds a benchmark"):
+        bench.run_bench(tiny_dataset, tmp_path / "b", points=(1,), progress=False)
+    with pytest.raises(ValueError, match="unknown configuration"):
+        bench.run_bench(tiny_dataset, tmp_path / "c", configs=["nope"], progress=False)
+
+
+def test_demo_report_and_reuse(tmp_path, monkeypatch):
+    monkeypatch.setattr(demo, "TURNTABLE_FRAMES", 3)
+    monkeypatch.setattr(demo, "EVAL_VIEWS", 2)
+    real = demo.train.TrainConfig
+
+    def small(**kwargs):
+        tiny = dict(batch=128, samples=16, grid_resolution=16,
+                    field_options=dict(levels=4, log2_table=12, max_resolution=32, hidden=16, color_hidden=16))
+        return real(**{**tiny, **kwargs})
+    monkeypatch.setattr(demo.train, "TrainConfig", small)
+    s = demo.run_demo(scene="lego", res=24, minutes=0.05, out=tmp_path / "report", cache=tmp_path / "cache",
+                      progress=False)
+    for name in ("index.html", "summary.json", "metrics.json", "compare_0.png", "compare_1.png", "loss.png",
+                 "depth.png", "opacity.png", "turntable.gif"):
+        assert (tmp_path / "report" / name).stat().st_size > 100, name
+    assert s["psnr"] == json.loads((tmp_path / "report" / "metrics.json").read_text())["psnr"]
+    assert "turntable.gif" in (tmp_path / "report" / "index.html").read_text()
+    # A second run reuses the dataset, the finished training and the evaluation.
+    before = (tmp_path / "cache" / "runs" / "lego-24-hash" / "checkpoint.npz").stat().st_mtime
+    again = demo.run_demo(scene="lego", res=24, minutes=0.05, out=tmp_path / "report", cache=tmp_path / "cache",
+                          progress=False)
+    assert (tmp_path / "cache" / "runs" / "lego-24-hash" / "checkpoint.npz").stat().st_mtime == before
+    assert again["iterations"] == s["iterations"]

@@ -1,0 +1,83 @@
+"""Numerical stability on the cases where volume rendering usually breaks."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from conftest import SMALL
+from mi_nerf import field, groundtruth, occupancy, scenes, train, volume
+from test_compositing import Slab
+
+TINY_HASH = dict(levels=4, log2_table=12, base_resolution=4, max_resolution=32, hidden=16, color_hidden=16)
+
+
+def _finite(*arrays):
+    return all(np.all(np.isfinite(np.array(a))) for a in arrays)
+
+
+def test_last_interval_ends_at_far():
+    # A thin slab in the last bin only: the last sample's interval is the bin, not "to infinity".
+    out = volume.render_rays(Slab(3.0, 3.99, 4.0 + 1e-3), mi.Point3f(0, 0, 0), mi.Vector3f(1, 0, 0),
+                             0.0, 4.0, 400, mi.Color3f(1.0))
+    assert out.opacity[0] == pytest.approx(1 - np.exp(-3.0 * 0.01), rel=1e-3)
+
+
+@pytest.mark.parametrize("origin, direction", [
+    ((-4.0, 1.5, 0.0), (1.0, 0.0, 0.0)),        # grazing: along a face of the box
+    ((-4.0, 1.5, 1.5), (1.0, 0.0, 0.0)),        # along an edge
+    ((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)),         # camera inside the box
+    ((3.0, 0.0, 0.0), (0.0, 1.0, 0.0)),         # misses the box, parallel to an axis
+    ((1000.0, 0.0, 0.0), (-1.0, 0.0, 0.0)),     # camera 1e3 units away
+])
+@pytest.mark.parametrize("kind", ["classic", "hash"])
+def test_hard_rays_are_finite_with_and_without_grid(origin, direction, kind):
+    f = field.ClassicField(**SMALL) if kind == "classic" else field.HashField(**TINY_HASH)
+    for k in f.params:
+        dr.enable_grad(f.params[k])
+    o, d = mi.Point3f(origin), mi.Vector3f(direction)
+    near, far = (995.0, 1005.0) if origin[0] > 100 else (0.0, 6.0)
+    grid = occupancy.OccupancyGrid(1.5, 16)
+    for g in (None, grid):
+        out = volume.render_rays(f, o, d, near, far, 64, mi.Color3f(1.0), grid=g)
+        loss = dr.sum(out.rgb.x + out.depth + out.opacity)
+        dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+        assert _finite(out.rgb, out.depth, out.opacity)
+        assert all(_finite(f.params[k].grad.numpy()) for k in f.params)
+
+
+def test_far_camera_matches_closed_form():
+    out = volume.render_rays(Slab(2.0, -0.5, 0.5), mi.Point3f(1000.0, 0, 0), mi.Vector3f(-1.0, 0, 0),
+                             999.0, 1001.0, 200, mi.Color3f(1.0))
+    # The slab occupies [999.5, 1000.5) of the ray: 50 of the 200 bins of width 0.01.
+    assert out.opacity[0] == pytest.approx(1 - np.exp(-2.0), rel=2e-3)
+
+
+def test_hash_field_far_outside_the_box():
+    f = field.HashField(**TINY_HASH)
+    x = mi.Point3f(np.array([[1e3, 0, 0], [-1e6, 1e6, 3], [np.float32(3.4e38), 0, 0]], np.float32).T)
+    sigma, rgb = f(x, mi.Vector3f(0, 0, 1))
+    assert np.array(sigma).tolist() == [0.0, 0.0, 0.0] and _finite(rgb)
+
+
+@pytest.fixture(scope="module")
+def hard_datasets(tmp_path_factory):
+    root = tmp_path_factory.mktemp("hard")
+    out = {}
+    for name in ("thin", "glossy", "tiny", "empty", "glass"):
+        spec = groundtruth.DatasetSpec(scene=str(scenes.resolve(name)), res=16, train=6, val=0, test=1, spp=4)
+        groundtruth.render_dataset(name, root / name, spec, progress=False)
+        out[name] = root / name
+    return out
+
+
+@pytest.mark.parametrize("name", ["thin", "glossy", "tiny", "empty", "glass"])
+def test_training_on_hard_scenes_is_finite(hard_datasets, tmp_path, name):
+    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, batch=128, iters=25,
+                            grid_resolution=16, checkpoint_every=25)
+    s = train.train(hard_datasets[name], tmp_path / name, cfg, progress=False)
+    assert np.isfinite(s["loss"])
+    if name == "empty":
+        # Nothing but the white background to learn: the field must learn to be empty.
+        from mi_nerf import evaluate
+        m = evaluate.evaluate(tmp_path / name, hard_datasets[name], progress=False)
+        assert m["psnr"] > 25.0
