@@ -18,15 +18,13 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import threading
-import time
 from pathlib import Path
 
 import drjit as dr
 
 from . import data, evaluate, train
-from .images import atomic_path, atomic_write_text
+from .images import atomic_write_text, save_figure
 
 CONFIGS = {
     "classic": dict(field="classic", encoding="frequency"),        # the report's
@@ -145,10 +143,7 @@ def plot(out: Path, rows: list) -> None:
     ax.set(xscale="log", xlabel="training time (s)", ylabel="test PSNR (dB)", title="PSNR against training time")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(out / "psnr_vs_time.png") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "psnr_vs_time.png")
 
     last = [[r for r in rows if r["config"] == n][-1] for n in names]
     pts = [(r["render_seconds"], r["psnr"]) for r in last]
@@ -162,7 +157,4 @@ def plot(out: Path, rows: list) -> None:
            title="PSNR against render time (end of budget)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(out / "psnr_vs_render.png") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, out / "psnr_vs_render.png")

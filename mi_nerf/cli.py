@@ -7,7 +7,6 @@ a bad option) end with one line ``mi-nerf: error: ...`` and exit status 2.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -132,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-D", dest="defines", type=_define, action="append", default=[],
                    metavar="KEY=VALUE", help="override a <default> of the scene file")
     r.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel (default: the scene's)")
+
     b = sub.add_parser("bench", formatter_class=fmt, help="speed against error of several configurations",
                        description="Train each configuration under the same wall-clock budget, evaluate the "
                                    "test split at time points along the way, and write bench.csv, bench.md "

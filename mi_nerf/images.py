@@ -39,6 +39,15 @@ def atomic_write_text(path, text: str) -> None:
         tmp.write_text(text)
 
 
+def save_figure(fig, path, dpi: int = 110) -> None:
+    """Save and close a matplotlib figure, atomically."""
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+
+
 def srgb_to_linear(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
 

@@ -32,12 +32,11 @@ from pathlib import Path
 
 import drjit as dr
 import mitsuba as mi
-import numpy as np
 from tqdm import tqdm
 
 from . import cameras, checkpoint, data, volume
 from .field import make_field
-from .images import atomic_path, atomic_write_text
+from .images import atomic_write_text, save_figure
 from .metrics import mse_to_psnr
 from .occupancy import OccupancyGrid
 
@@ -164,10 +163,7 @@ def plot_loss(run: Path, rows: list) -> None:
     ax[0].set(xlabel="iteration", ylabel="MSE loss", yscale="log", title="loss vs iterations")
     ax[1].plot(steps, [float(r["psnr"]) for r in rows], lw=0.8, color="C1")
     ax[1].set(xlabel="iteration", ylabel="training PSNR (dB)", title="PSNR vs iterations")
-    fig.tight_layout()
-    with atomic_path(run / "loss.png") as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, run / "loss.png")
 
 
 def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = False,

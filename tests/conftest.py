@@ -2,7 +2,7 @@ import os
 
 os.environ.setdefault("MI_NERF_VARIANT", "llvm_ad_rgb")
 
-import mitsuba as mi  # noqa: E402
+
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 

@@ -1,7 +1,6 @@
 """Poses and rays against independent float64 numpy implementations and Mitsuba's sensor."""
 import math
 
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
