@@ -40,13 +40,16 @@ fi
 
 # Runs one small kernel that uses dr.minimum (which LLVM <= 16 cannot select on AVX-512)
 # in a child process, because a broken LLVM aborts the whole process.
+# (The subshell keeps bash's "Aborted" report of a crashing probe off the terminal.)
 _mi_nerf_llvm_works() {
-  "$MI_NERF_VENV/bin/python" - >/dev/null 2>&1 <<'PY'
+  ( "$MI_NERF_VENV/bin/python" - <<'PY'
 import drjit as dr
 from drjit.llvm import Float
 x = dr.minimum(dr.arange(Float, 64) * 0.5, 3.0)
 assert x.numpy().max() == 3.0
 PY
+    exit $?  # a second command, so that the subshell (not this shell) waits for the probe
+  ) >/dev/null 2>&1
 }
 
 _mi_nerf_candidates() {
@@ -71,8 +74,8 @@ if ! _mi_nerf_llvm_works; then
   if ! _mi_nerf_pick_llvm; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
       echo "mi-nerf set-up: Dr.Jit found no working libLLVM; installing Debian's libllvm19" >&2
-      { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19; } >/dev/null \
-        || _mi_nerf_fail "apt-get could not install libllvm19"
+      { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19; } >/dev/null 2>&1 \
+        || _mi_nerf_fail "apt-get could not install libllvm19 (try: apt-get update && apt-get install libllvm19)"
       _mi_nerf_pick_llvm || _mi_nerf_llvm_works \
         || _mi_nerf_fail "libllvm19 is installed but Dr.Jit's LLVM backend still fails; set DRJIT_LIBLLVM_PATH to a working libLLVM (version 17 or later)"
     else
