@@ -23,13 +23,6 @@ class Samples:
     per_ray: int         # S
 
 
-def check_range(near: float, far: float, samples: int) -> None:
-    if not (near >= 0.0 and far > near):
-        raise ValueError(f"need 0 <= near < far, got near={near}, far={far}")
-    if samples < 1:
-        raise ValueError(f"samples must be at least 1, got {samples}")
-
-
 def uniform_jitter(count: int, seed, offset=0) -> "mi.Float":
     """``count`` uniform numbers in [0, 1): element k is the first draw of PCG32 stream
     ``seed`` started at state ``offset + k``.

@@ -82,10 +82,6 @@ def test_stratified_samples_cover_the_range():
     t = np.array(s.t).reshape(2, 4)
     assert np.all((t >= [2, 3, 4, 5]) & (t < [3, 4, 5, 6]))
     assert not np.allclose(np.array(sampler.uniform_jitter(8, 3)), np.array(sampler.uniform_jitter(8, 4)))
-    with pytest.raises(ValueError, match="near"):
-        sampler.check_range(6.0, 2.0, 4)
-    with pytest.raises(ValueError, match="samples"):
-        sampler.check_range(2.0, 6.0, 0)
 
 
 @pytest.mark.parametrize("sigma", [0.0, 1.0, 1e3, 1e6, 1e30])
