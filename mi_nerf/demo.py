@@ -34,6 +34,8 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
     start = time.perf_counter()
     path = scenes.resolve(scene)
     cache, out = Path(cache), Path(out)
+    if out.exists() and any(out.iterdir()) and not (out / "summary.json").exists():
+        raise FileExistsError(f"{out} is not empty and holds no demo report; choose another --out")
     name = f"{path.stem}-{res}"
     data_dir, run = cache / name, cache / "runs" / f"{name}-hash"
 

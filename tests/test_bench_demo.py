@@ -59,3 +59,9 @@ def test_demo_report_and_reuse(tmp_path, monkeypatch):
                           progress=False)
     assert (tmp_path / "cache" / "runs" / "lego-24-hash" / "checkpoint.npz").stat().st_mtime == before
     assert again["iterations"] == s["iterations"]
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep")
+    with pytest.raises(FileExistsError, match="holds no demo report"):
+        demo.run_demo(scene="lego", res=24, out=other, cache=tmp_path / "cache", progress=False)
+    assert (other / "notes.txt").read_text() == "keep"
