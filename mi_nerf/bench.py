@@ -91,9 +91,7 @@ def run_bench(data_dir, out, configs=None, points=DEFAULT_POINTS, budget_s: floa
             with PeakMemory() as mem:
                 summary = train.train(data_dir, run, config, resume=done > 0, progress=progress, split=split)
             done = summary["seconds"]
-            with open(run / "train_log.csv") as f:
-                log = list(csv.DictReader(f))
-            recent = log[-20:]
+            recent = train.read_log(run)[-20:]
             m = evaluate.evaluate(run, data_dir, views=views, res=eval_res, progress=progress)
             rows.append({
                 "config": name, "train_seconds": round(done, 1), "iterations": summary["steps"],

@@ -44,10 +44,8 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
     print(f"[1/4] dataset {data_dir} ({spec.train} training views at {res}x{res})")
     groundtruth.render_dataset(str(path), data_dir, spec, progress=progress)
 
-    done = 0.0
-    if (run / "train_log.csv").exists():
-        rows = (run / "train_log.csv").read_text().strip().splitlines()
-        done = float(rows[-1].split(",")[1]) if len(rows) > 1 else 0.0
+    log = train.read_log(run)
+    done = float(log[-1]["seconds"]) if log else 0.0
     remaining = 60.0 * minutes - done
     print(f"[2/4] training the hash field in {run} "
           f"({'reusing the finished run' if remaining <= 1 else f'{remaining / 60:.1f} min to go'})")
@@ -70,8 +68,7 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
     split = data.load_split(data_dir, "test", limit=1)
     maps(run, split, out)
     render_seconds = turntable(run, split, out / "turntable.gif", progress)
-    log = (run / "train_log.csv").read_text().strip().splitlines()
-    last = dict(zip(log[0].split(","), log[-1].split(",")))
+    last = train.read_log(run)[-1]
     summary = {"scene": path.stem, "res": res, "psnr": m["psnr"], "ssim": m["ssim"],
                "train_seconds": float(last["seconds"]), "iterations": int(last["step"]),
                "render_seconds_per_frame": render_seconds, "samples_per_ray": m["samples_per_ray"],

@@ -136,7 +136,9 @@ class RayBatches:
         return o, d, target, seed
 
 
-def _read_log(path: Path, upto: int) -> list:
+def read_log(run, upto: float = math.inf) -> list:
+    """Rows (dicts of strings) of ``run/train_log.csv`` up to step ``upto``; [] without a log."""
+    path = Path(run) / "train_log.csv"
     if not path.exists():
         return []
     with open(path, newline="") as f:
@@ -170,7 +172,7 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
           progress: bool = True, split: data.Split | None = None) -> dict:
     """Train (or resume) a run; returns a summary dict (steps, seconds, final loss/psnr)."""
     run = Path(run_dir)
-    ckpt_path, config_path, log_path = run / "checkpoint.npz", run / "config.json", run / "train_log.csv"
+    ckpt_path, config_path = run / "checkpoint.npz", run / "config.json"
     if resume:
         if not ckpt_path.exists():
             raise FileNotFoundError(f"cannot resume: {ckpt_path} does not exist")
@@ -199,7 +201,7 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
         checkpoint.attach(opt, field)
         run.mkdir(parents=True, exist_ok=True)
         atomic_write_text(config_path, json.dumps(asdict(config), indent=2))
-    rows = _read_log(log_path, start_step)
+    rows = read_log(run, start_step)
     background = mi.Color3f(config.background)
 
     limits = [math.inf]
@@ -255,7 +257,6 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
         if step % config.checkpoint_every == 0:
             _save(run, field, opt, step, rows, grid)
     bar.close()
-    field.set_params({k: opt[k] for k in field.params})
     _save(run, field, opt, step, rows, grid)
     plot_loss(run, rows)
     return {"steps": step, "seconds": elapsed, "loss": loss_value,

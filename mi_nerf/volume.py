@@ -51,19 +51,16 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
     """
     n_rays = dr.width(origin)
     jitter = None if jitter_seed is None else sampler.uniform_jitter(n_rays * samples, jitter_seed, jitter_offset)
+    s = sampler.stratified(n_rays, samples, near, far, jitter)
+    d = dr.gather(mi.Vector3f, direction, s.ray)
+    x = mi.Point3f(dr.gather(mi.Point3f, origin, s.ray) + d * s.t)
     if grid is None:
-        s = sampler.stratified(n_rays, samples, near, far, jitter)
-        o = dr.gather(mi.Point3f, origin, s.ray)
-        d = dr.gather(mi.Vector3f, direction, s.ray)
-        sigma, rgb = field(o + d * s.t, d)
+        sigma, rgb = field(x, d)
         out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
         out.evaluated = n_rays * samples
         return out
 
     # The same samples as without the grid; the grid only decides which to evaluate.
-    s = sampler.stratified(n_rays, samples, near, far, jitter)
-    d = dr.gather(mi.Vector3f, direction, s.ray)
-    x = mi.Point3f(dr.gather(mi.Point3f, origin, s.ray) + d * s.t)
     candidate = grid.lookup(x)
     position = dr.arange(mi.UInt32, n_rays * samples) % samples
     sigma = dr.zeros(mi.Float, n_rays * samples)
