@@ -12,6 +12,8 @@ import os
 
 import mitsuba as mi
 
+from .errors import InputError
+
 DEFAULT_VARIANT = "llvm_ad_rgb"
 SUPPORTED_VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb")
 ENV_VARIANT = "MI_NERF_VARIANT"
@@ -25,12 +27,12 @@ def use_variant(variant: str | None = None) -> str:
     global _registered_for
     name = variant or os.environ.get(ENV_VARIANT) or mi.variant() or DEFAULT_VARIANT
     if name not in SUPPORTED_VARIANTS:
-        raise ValueError(
+        raise InputError(
             f"variant {name!r} is not supported (from "
             f"{'--variant' if variant else ENV_VARIANT if os.environ.get(ENV_VARIANT) else 'mi.variant()'}); "
             f"choose one of {', '.join(SUPPORTED_VARIANTS)}")
     if name not in mi.variants():
-        raise ValueError(f"this Mitsuba build has no variant {name!r}")
+        raise InputError(f"this Mitsuba build has no variant {name!r}")
     if mi.variant() != name:
         mi.set_variant(name)
     # Gradients of gathers (hash-grid lookups, sample gathers) are scatter-adds. On the

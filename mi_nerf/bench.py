@@ -25,6 +25,7 @@ import drjit as dr
 
 from . import data, evaluate, train
 from .images import atomic_write_text, save_figure
+from .errors import ExistsError, InputError
 
 CONFIGS = {
     "classic": dict(field="classic", encoding="frequency"),        # the report's
@@ -74,12 +75,12 @@ def run_bench(data_dir, out, configs=None, points=DEFAULT_POINTS, budget_s: floa
     names = list(configs or CONFIGS)
     unknown = [n for n in names if n not in CONFIGS]
     if unknown:
-        raise ValueError(f"unknown configuration(s) {', '.join(unknown)}; known: {', '.join(CONFIGS)}")
+        raise InputError(f"unknown configuration(s) {', '.join(unknown)}; known: {', '.join(CONFIGS)}")
     points = sorted(p for p in points if budget_s is None or p <= budget_s)
     if not points:
-        raise ValueError("no time point within the budget")
+        raise InputError("no time point within the budget")
     if (out / "bench.csv").exists():
-        raise FileExistsError(f"{out} already holds a benchmark (bench.csv); choose another folder")
+        raise ExistsError(f"{out} already holds a benchmark (bench.csv); choose another folder")
     split = data.load_split(data_dir, "train")
     rows = []
     for name in names:

@@ -20,6 +20,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .errors import InputError
+
 DEFAULT_CAMERA_ANGLE_X = 0.6911112070083618  # NeRF-synthetic's value (39.6 degrees)
 
 # Mitsuba's cameras look down +Z with +X to the left of the image; OpenGL's down -Z with
@@ -39,7 +41,7 @@ def look_at(eye, target=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> np.ndarray:
     back /= np.linalg.norm(back)
     right = np.cross(up, back)
     if np.linalg.norm(right) < 1e-9:
-        raise ValueError(f"look_at: the view direction from {eye} is parallel to up={up}")
+        raise InputError(f"look_at: the view direction from {eye} is parallel to up={up}")
     right /= np.linalg.norm(right)
     c2w = np.eye(4)
     c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = right, np.cross(back, right), back, eye

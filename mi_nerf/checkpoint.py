@@ -3,11 +3,12 @@
 The file is a zip of ``.npy`` arrays that loads with ``allow_pickle=False``:
 
     format               "mi-nerf-checkpoint/1"
-    meta                 JSON: {"kind", "config", "step", "info", "occupancy"}
+    meta                 JSON: {"kind", "config", "step", "info", "occupancy", "render"};
+                         "render" holds samples, near, far and background of training
     param/<name>         float32 parameter arrays of the field
     adam/<name>/m, /v    Adam's moment estimates (optional), adam/<name>/t its step count
-    occupancy/estimate   the occupancy grid's density estimates (optional; its settings
-                         are meta["occupancy"])
+    occupancy/estimate   the occupancy grid's density estimates and which cells a training
+    occupancy/seen       camera sees (optional; the grid's settings are meta["occupancy"])
 
 Writes are atomic (temporary file, then rename), so a crash never leaves a torn file.
 """
@@ -24,16 +25,22 @@ import numpy as np
 from .field import make_field
 from .images import atomic_path
 from .occupancy import OccupancyGrid
+from .errors import InputError, MissingFileError
 
 FORMAT = "mi-nerf-checkpoint/1"
 
 
-def save(path, field, step: int = 0, optimizer=None, info: dict | None = None, grid=None) -> None:
+def save(path, field, step: int = 0, optimizer=None, info: dict | None = None, grid=None,
+         render: dict | None = None) -> None:
+    """Write a checkpoint; ``render``: how to render the field (samples, near, far,
+    background), the defaults of the ``nerf`` integrator for it."""
     meta = {"kind": field.kind, "config": field.config(), "step": int(step), "info": info or {},
+            "render": render or {},
             "occupancy": grid.config() if grid is not None else None}
     arrays = {"format": np.array(FORMAT), "meta": np.array(json.dumps(meta))}
     if grid is not None:
-        arrays["occupancy/estimate"] = grid.arrays()["estimate"]
+        for key, value in grid.arrays().items():
+            arrays[f"occupancy/{key}"] = value
     for name, value in field.params.items():
         arrays[f"param/{name}"] = value.numpy()
     if optimizer is not None:
@@ -52,18 +59,18 @@ def read(path) -> tuple:
     """(meta dict, dict of numpy arrays) of a checkpoint file, with errors naming it."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
+        raise MissingFileError(f"checkpoint {path} does not exist")
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as e:
-        raise ValueError(f"checkpoint {path} is corrupt or truncated ({e})") from None
+        raise InputError(f"checkpoint {path} is corrupt or truncated ({e})") from None
     if "format" not in arrays or str(arrays["format"]) != FORMAT or "meta" not in arrays:
-        raise ValueError(f"{path} is not a mi-nerf checkpoint ({FORMAT})")
+        raise InputError(f"{path} is not a mi-nerf checkpoint ({FORMAT})")
     try:
         meta = json.loads(str(arrays["meta"]))
     except ValueError:
-        raise ValueError(f"checkpoint {path} has unreadable metadata") from None
+        raise InputError(f"checkpoint {path} has unreadable metadata") from None
     return meta, arrays
 
 
@@ -75,26 +82,27 @@ def load(path, kind: str | None = None, optimizer=None):
     """
     meta, arrays = read(path)
     if kind is not None and meta["kind"] != kind:
-        raise ValueError(f"checkpoint {path} holds a {meta['kind']!r} field, not {kind!r}")
+        raise InputError(f"checkpoint {path} holds a {meta['kind']!r} field, not {kind!r}")
     try:
         field = make_field(meta["kind"], **meta["config"])
     except (TypeError, ValueError) as e:
-        raise ValueError(f"checkpoint {path} has an invalid field configuration: {e}") from None
+        raise InputError(f"checkpoint {path} has an invalid field configuration: {e}") from None
     missing = [n for n in field.params if f"param/{n}" not in arrays]
     if missing:
-        raise ValueError(f"checkpoint {path} lacks parameters {', '.join(missing)}")
+        raise InputError(f"checkpoint {path} lacks parameters {', '.join(missing)}")
     try:
         field.set_params({n: mi.TensorXf(arrays[f"param/{n}"].astype(np.float32)) for n in field.params})
     except ValueError as e:
-        raise ValueError(f"checkpoint {path}: {e}") from None
+        raise InputError(f"checkpoint {path}: {e}") from None
     if optimizer is not None:
         attach(optimizer, field, arrays)
     grid = None
     if meta.get("occupancy"):
         try:
-            grid = OccupancyGrid.from_arrays(meta["occupancy"], {"estimate": arrays["occupancy/estimate"]})
+            grid = OccupancyGrid.from_arrays(meta["occupancy"], {k[len("occupancy/"):]: v for k, v in arrays.items()
+                                                                 if k.startswith("occupancy/")})
         except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"checkpoint {path} has an invalid occupancy grid: {e}") from None
+            raise InputError(f"checkpoint {path} has an invalid occupancy grid: {e}") from None
     return field, meta, grid
 
 

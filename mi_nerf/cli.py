@@ -50,6 +50,16 @@ def _number(text):
     return text
 
 
+def _seconds_list(text):
+    try:
+        values = [float(p) for p in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated seconds, got {text!r}") from None
+    if not values or not all(v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected positive seconds, got {text!r}")
+    return values
+
+
 def _define(text):
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"expected key=value, got {text!r}")
@@ -96,6 +106,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--batch", type=_positive_int, default=1024, help="rays per step")
     t.add_argument("--lr", type=_positive_float, default=None,
                    help="Adam learning rate (default: 5e-4 for classic, as in the report; 1e-2 for hash)")
+    t.add_argument("--lr-end", type=_positive_float, default=None,
+                   help="learning rate at the end of the budget relative to --lr, decayed exponentially "
+                        "(default: 1, constant, for classic; 0.05 for hash)")
+    t.add_argument("--random-background", action=argparse.BooleanOptionalAction, default=None,
+                   help="train over a random colour per ray where images have alpha (default: on for hash)")
     t.add_argument("--epochs", type=_positive_float, default=None, help="passes over all training pixels")
     t.add_argument("--iters", type=_positive_int, default=None, help="training steps")
     t.add_argument("--minutes", type=_positive_float, default=None,
@@ -141,7 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--configs", default=None,
                    help="comma-separated: classic, classic-noenc, hash, hash-nogrid, hash-s64, hash-s128, "
                         "hash-s192 (default: all)")
-    b.add_argument("--points", default="15,30,60,120,300,600", help="evaluation times, seconds of training")
+    b.add_argument("--points", type=_seconds_list, default="15,30,60,120,300,600",
+                   help="evaluation times, seconds of training")
     b.add_argument("--budget", type=_positive_float, default=None, help="seconds of training per configuration "
                    "(default: the last point)")
     b.add_argument("--views", type=_positive_int, default=3, help="test views per evaluation")
@@ -161,8 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
 def cmd_bench(args):
     from .bench import run_bench
     configs = [c.strip() for c in args.configs.split(",")] if args.configs else None
-    points = [float(p) for p in args.points.split(",")]
-    rows = run_bench(args.data, args.out, configs=configs, points=points, budget_s=args.budget,
+    rows = run_bench(args.data, args.out, configs=configs, points=args.points, budget_s=args.budget,
                      views=args.views, eval_res=args.eval_res)
     print(f"{args.out}: {len(rows)} rows -> bench.csv, bench.md, psnr_vs_time.png, psnr_vs_render.png")
 
@@ -184,7 +199,8 @@ def cmd_train(args):
     from .train import TrainConfig, train
     options = {k: _number(v) for k, v in args.field_options}
     config = TrainConfig(field=args.field, encoding=args.encoding, res=args.res, samples=args.samples,
-                         batch=args.batch, lr=args.lr, epochs=args.epochs, iters=args.iters,
+                         batch=args.batch, lr=args.lr, lr_end=args.lr_end,
+                         random_background=args.random_background, epochs=args.epochs, iters=args.iters,
                          minutes=args.minutes, near=args.near, far=args.far, seed=args.seed,
                          checkpoint_every=args.checkpoint_every, background=args.background,
                          occupancy=args.occupancy, grid_resolution=args.grid_resolution,
@@ -208,16 +224,17 @@ def cmd_render(args):
     import mitsuba as mi
     import numpy as np
     from . import images
+    from .errors import InputError, MissingFileError
     path = Path(args.scene)
     if not path.is_file():
-        raise FileNotFoundError(f"scene file {path} does not exist")
+        raise MissingFileError(f"scene file {path} does not exist")
     out = Path(args.out)
     if out.suffix.lower() not in (".png", ".exr"):
-        raise ValueError(f"output {out} must end in .png (sRGB) or .exr (linear)")
+        raise InputError(f"output {out} must end in .png (sRGB) or .exr (linear)")
     try:
         scene = mi.load_file(str(path), **dict(args.defines))
     except Exception as e:
-        raise ValueError(f"Mitsuba cannot load {path}: {e}") from None
+        raise InputError(f"Mitsuba cannot load {path}: {e}") from None
     img = np.array(mi.render(scene, spp=args.spp or 0), dtype=np.float32)
     if out.suffix.lower() == ".exr":
         images.write_exr(out, img[..., :4] if img.shape[-1] >= 4 else img[..., :3])
@@ -234,13 +251,13 @@ COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "rende
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     from .backend import use_variant
+    from .errors import UserError
     from .train import TrainingDiverged
     try:
         use_variant(args.variant)
         COMMANDS[args.command](args)
-    except (ValueError, FileNotFoundError, FileExistsError, KeyError, TrainingDiverged) as e:
-        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
-        print(f"mi-nerf: error: {msg}", file=sys.stderr)
+    except (UserError, TrainingDiverged) as e:  # anything else is a bug: keep its traceback
+        print(f"mi-nerf: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("mi-nerf: interrupted", file=sys.stderr)

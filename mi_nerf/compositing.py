@@ -49,3 +49,87 @@ def composite(sigma, rgb, t, delta, per_ray: int, background) -> Composited:
     color = mi.Color3f(*(dr.block_sum(w * rgb[k], per_ray) for k in range(3)))
     depth = dr.block_sum(w * t, per_ray)
     return Composited(rgb=color + (1.0 - opacity) * background, depth=depth, opacity=opacity, weights=w)
+
+
+# ---------------------------------------------------------------------- packed samples
+#
+# Samples of ray r at entries offset[r] .. offset[r] + count[r] - 1 (``march``). Each ray
+# is composited by one loop lane, front to back, summing its optical depth sequentially
+# (so the float32 error grows with the samples of one ray, never with the batch), and
+# stops once its transmittance falls below ``stop`` (early termination: what lies behind
+# has weight below ``stop``).
+#
+# The derivatives come from a second loop rather than from AD through the first (as in
+# Instant-NGP). The loop's outputs are A = sum_i w_i c_i, D = sum_i w_i t_i and
+# O = sum_i w_i. With g_A, g_D, g_O their gradients and v_i = g_A . c_i + g_D t_i + g_O,
+# L = sum_i w_i v_i; since dw_i/dtau_i = T_{i+1} and dw_j/dtau_i = -w_j for j > i,
+#
+#     dL/dc_i = w_i g_A,    dL/dsigma_i = delta_i (T_{i+1} v_i - sum_{j>i} w_j v_j)
+#
+# with sum_{j>i} w_j v_j = S - sum_{j<=i} w_j v_j and S = g_A . A + g_D D + g_O O taken
+# from the forward pass's outputs.
+
+
+def _sample(sigma, rgb, t, delta, idx, tau_sum):
+    """One step of the loops: (sigma_i, tau_i, T_{i+1} optical depth, w_i, c_i, t_i)."""
+    s = dr.gather(mi.Float, sigma, idx)
+    tau = dr.minimum(dr.maximum(s, 0.0), MAX_DENSITY) * dr.gather(mi.Float, delta, idx)
+    w = dr.exp(-tau_sum) * (1.0 - dr.exp(-tau))
+    return s, tau, tau_sum + tau, w, dr.gather(mi.Color3f, rgb, idx), dr.gather(mi.Float, t, idx)
+
+
+class _PackedComposite(dr.CustomOp):
+    def eval(self, sigma, rgb, t, delta, offset, count, stop):
+        self.inputs = sigma, rgb, t, delta, offset, count, stop
+        n = dr.width(offset)
+
+        def body(j, tau_sum, acc, depth):
+            _, _, tau_sum, w, c, t_i = _sample(sigma, rgb, t, delta, offset + j, tau_sum)
+            return j + 1, tau_sum, acc + w * c, depth + w * t_i
+
+        _, tau_sum, acc, depth = dr.while_loop(
+            (dr.zeros(mi.UInt32, n), dr.zeros(mi.Float, n), dr.zeros(mi.Color3f, n), dr.zeros(mi.Float, n)),
+            lambda j, tau_sum, acc, depth: (j < count) & (dr.exp(-tau_sum) > stop), body, label="composite")
+        self.outputs = acc, depth, 1.0 - dr.exp(-tau_sum)
+        return self.outputs
+
+    def backward(self):
+        sigma, rgb, t, delta, offset, count, stop = self.inputs
+        g_acc, g_depth, g_opacity = self.grad_out()
+        acc, depth, opacity = self.outputs
+        total = dr.dot(g_acc, acc) + g_depth * depth + g_opacity * opacity
+        d_sigma = dr.zeros(mi.Float, dr.width(sigma))
+        d_rgb = dr.zeros(mi.Color3f, dr.width(sigma))
+        n = dr.width(offset)
+
+        def body(j, tau_sum, partial):
+            idx = offset + j
+            s, tau, tau_sum, w, c, t_i = _sample(sigma, rgb, t, delta, idx, tau_sum)
+            v = dr.dot(g_acc, c) + g_depth * t_i + g_opacity
+            partial = partial + w * v
+            d_tau = dr.exp(-tau_sum) * v - (total - partial)
+            unclamped = (s >= 0.0) & (s <= MAX_DENSITY)
+            dr.scatter(d_sigma, dr.select(unclamped, d_tau * dr.gather(mi.Float, delta, idx), 0.0), idx)
+            dr.scatter(d_rgb, g_acc * w, idx)
+            return j + 1, tau_sum, partial
+
+        dr.while_loop((dr.zeros(mi.UInt32, n), dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)),
+                      lambda j, tau_sum, partial: (j < count) & (dr.exp(-tau_sum) > stop), body,
+                      label="composite_backward")
+        self.set_grad_in("sigma", d_sigma)
+        self.set_grad_in("rgb", d_rgb)
+
+    def name(self):
+        return "composite_packed"
+
+
+def composite_packed(sigma, rgb, samples, background, stop: float = 0.0) -> Composited:
+    """Composite packed samples (``march.PackedSamples``) into per-ray colour, depth, opacity.
+
+    Args: sigma ``mi.Float`` and rgb ``mi.Color3f`` per packed sample (differentiable);
+    background ``mi.Color3f`` of width 1 or R; stop: transmittance below which a ray
+    stops (0: never). ``weights`` of the result is None (they are not stored).
+    """
+    acc, depth, opacity = dr.custom(_PackedComposite, sigma, rgb, samples.t, samples.delta,
+                                    samples.offset, samples.count, stop)
+    return Composited(rgb=acc + (1.0 - opacity) * background, depth=depth, opacity=opacity, weights=None)

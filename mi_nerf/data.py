@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import cameras, images
+from .errors import InputError, MissingFileError
 
 
 @dataclass
@@ -53,14 +54,14 @@ def _frame_image(folder: Path, transforms: Path, k: int, file_path: str, prefer_
         p = base.with_name(base.name + ext)
         if p.is_file():
             return p
-    raise FileNotFoundError(f"{transforms}: frame {k} names {file_path!r}, but neither "
+    raise MissingFileError(f"{transforms}: frame {k} names {file_path!r}, but neither "
                             f"{base.name}.png nor {base.name}.exr exists in {base.parent}")
 
 
 def _to_srgb_over(rgba: np.ndarray, path: Path, background) -> tuple:
     """(rgb sRGB over background (H, W, 3), alpha (H, W)) from a file's pixels."""
     if not np.all(np.isfinite(rgba)):
-        raise ValueError(f"image {path} has NaN or Inf pixels")
+        raise InputError(f"image {path} has NaN or Inf pixels")
     alpha = np.clip(rgba[..., 3], 0.0, 1.0) if rgba.shape[-1] == 4 else np.ones(rgba.shape[:2], np.float32)
     if path.suffix.lower() == ".exr":
         a = alpha[..., None]
@@ -79,7 +80,7 @@ def _downscale(rgba: np.ndarray, width: int, path: Path) -> np.ndarray:
     if width == w:
         return rgba
     if width > w or w % width or h % (w // width):
-        raise ValueError(f"image {path} is {w}x{h}; --res {width} must divide its width "
+        raise InputError(f"image {path} is {w}x{h}; --res {width} must divide its width "
                          f"(and height) by a whole factor")
     f = w // width
     premul = rgba.copy()
@@ -94,13 +95,13 @@ def _downscale(rgba: np.ndarray, width: int, path: Path) -> np.ndarray:
 
 def _read_json(path: Path) -> dict:
     if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist")
+        raise MissingFileError(f"{path} does not exist")
     try:
         meta = json.loads(path.read_text())
     except (OSError, ValueError) as e:
-        raise ValueError(f"{path} is not valid JSON: {e}") from None
+        raise InputError(f"{path} is not valid JSON: {e}") from None
     if not isinstance(meta, dict):
-        raise ValueError(f"{path}: expected a JSON object at the top level")
+        raise InputError(f"{path}: expected a JSON object at the top level")
     return meta
 
 
@@ -118,34 +119,34 @@ def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: in
     meta = _read_json(transforms)
     for key in ("camera_angle_x", "frames"):
         if key not in meta:
-            raise ValueError(f"{transforms} has no key {key!r}")
+            raise InputError(f"{transforms} has no key {key!r}")
     angle = meta["camera_angle_x"]
     if not isinstance(angle, (int, float)) or not np.isfinite(angle) or not 0 < angle < np.pi:
-        raise ValueError(f"{transforms}: camera_angle_x must be a number in (0, pi), got {angle!r}")
+        raise InputError(f"{transforms}: camera_angle_x must be a number in (0, pi), got {angle!r}")
     frames = meta["frames"]
     if not isinstance(frames, list) or not frames:
-        raise ValueError(f"{transforms}: 'frames' must be a non-empty list")
+        raise InputError(f"{transforms}: 'frames' must be a non-empty list")
     frames = frames[:limit] if limit else frames
 
     rgbs, alphas, poses, files = [], [], [], []
     for k, frame in enumerate(frames):
         for key in ("file_path", "transform_matrix"):
             if not isinstance(frame, dict) or key not in frame:
-                raise ValueError(f"{transforms}: frame {k} has no key {key!r}")
+                raise InputError(f"{transforms}: frame {k} has no key {key!r}")
         try:
             c2w = np.asarray(frame["transform_matrix"], dtype=np.float64)
         except (TypeError, ValueError):
-            raise ValueError(f"{transforms}: frame {k} transform_matrix is not a 4x4 matrix of numbers") from None
+            raise InputError(f"{transforms}: frame {k} transform_matrix is not a 4x4 matrix of numbers") from None
         if c2w.shape != (4, 4):
-            raise ValueError(f"{transforms}: frame {k} transform_matrix has shape {c2w.shape}, expected (4, 4)")
+            raise InputError(f"{transforms}: frame {k} transform_matrix has shape {c2w.shape}, expected (4, 4)")
         if not np.all(np.isfinite(c2w)):
-            raise ValueError(f"{transforms}: frame {k} transform_matrix has NaN or Inf entries")
+            raise InputError(f"{transforms}: frame {k} transform_matrix has NaN or Inf entries")
         path = _frame_image(folder, transforms, k, frame["file_path"], prefer_exr)
         rgba = images.read_image(path)
         if res:
             rgba = _downscale(rgba, res, path)
         if rgbs and rgba.shape[:2] != rgbs[0].shape[:2]:
-            raise ValueError(f"image {path} is {rgba.shape[1]}x{rgba.shape[0]}, but {files[0]} is "
+            raise InputError(f"image {path} is {rgba.shape[1]}x{rgba.shape[0]}, but {files[0]} is "
                              f"{rgbs[0].shape[1]}x{rgbs[0].shape[0]}: all images of a split must match")
         rgb, alpha = _to_srgb_over(rgba, path, background)
         rgbs.append(rgb)

@@ -23,7 +23,8 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, data, evaluate, groundtruth, images, scenes, train
+from . import cameras, data, evaluate, groundtruth, images, rundir, scenes, train
+from .errors import ExistsError
 
 EVAL_VIEWS = 8
 TURNTABLE_FRAMES = 36
@@ -35,7 +36,7 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
     path = scenes.resolve(scene)
     cache, out = Path(cache), Path(out)
     if out.exists() and any(out.iterdir()) and not (out / "summary.json").exists():
-        raise FileExistsError(f"{out} is not empty and holds no demo report; choose another --out")
+        raise ExistsError(f"{out} is not empty and holds no demo report; choose another --out")
     name = f"{path.stem}-{res}"
     data_dir, run = cache / name, cache / "runs" / f"{name}-hash"
 
@@ -51,17 +52,18 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
           f"({'reusing the finished run' if remaining <= 1 else f'{remaining / 60:.1f} min to go'})")
     if remaining > 1:
         config = train.TrainConfig(field="hash", minutes=remaining / 60.0)
-        train.train(data_dir, run, config, resume=(run / "checkpoint.npz").exists(), progress=progress)
+        train.train(data_dir, run, config, resume=rundir.checkpoint_path(run).exists(), progress=progress)
 
     print("[3/4] evaluating the test views through the nerf integrator")
-    metrics_file = run / "metrics.json"
-    if not metrics_file.exists() or metrics_file.stat().st_mtime < (run / "checkpoint.npz").stat().st_mtime:
+    metrics_file = rundir.metrics_path(run)
+    if not metrics_file.exists() or metrics_file.stat().st_mtime < rundir.checkpoint_path(run).stat().st_mtime:
         evaluate.evaluate(run, data_dir, split="test", progress=progress)
     m = json.loads(metrics_file.read_text())
 
     print(f"[4/4] writing the report into {out}")
     out.mkdir(parents=True, exist_ok=True)
-    for k in range(min(4, m["views"])):
+    compares = min(4, m["views"])
+    for k in range(compares):
         shutil.copyfile(run / "eval_test" / f"r_{k}.png", out / f"compare_{k}.png")
     shutil.copyfile(run / "loss.png", out / "loss.png")
     shutil.copyfile(metrics_file, out / "metrics.json")
@@ -73,6 +75,7 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
                "train_seconds": float(last["seconds"]), "iterations": int(last["step"]),
                "render_seconds_per_frame": render_seconds, "samples_per_ray": m["samples_per_ray"],
                "occupied": m["occupied"], "params": m["params"], "report": str(out),
+               "compare_views": compares, "device": device_name(),
                "demo_seconds": time.perf_counter() - start}
     images.atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     images.atomic_write_text(out / "index.html", report_html(summary))
@@ -83,9 +86,9 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
 
 
 def _scene(run: Path, c2w, split, aovs: str = "") -> mi.Scene:
-    config = train.TrainConfig(**json.loads((run / "config.json").read_text()))
-    return evaluate.nerf_scene(run / "checkpoint.npz", c2w, split.width, split.height, split.camera_angle_x,
-                               config.samples, config.near, config.far, config.background, aovs=aovs)
+    # The integrator renders as the checkpoint was trained (samples, near, far, background).
+    return evaluate.nerf_scene(rundir.checkpoint_path(run), c2w, split.width, split.height,
+                               split.camera_angle_x, aovs=aovs)
 
 
 def maps(run: Path, split: data.Split, out: Path) -> None:
@@ -118,14 +121,19 @@ def turntable(run: Path, split: data.Split, path: Path, progress: bool) -> float
     return float(np.median(seconds))
 
 
+def device_name() -> str:
+    """What trained and rendered: the CPU (LLVM backend) or the GPU (CUDA backend)."""
+    return "GPU (CUDA)" if mi.variant().startswith("cuda") else "CPU (LLVM)"
+
+
 def report_html(s: dict) -> str:
     rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(f'{v:.4g}' if isinstance(v, float) else str(v))}</td></tr>"
                    for k, v in s.items())
-    compares = "".join(f'<img src="compare_{k}.png" alt="test view {k}"><br>' for k in range(4))
+    compares = "".join(f'<img src="compare_{k}.png" alt="test view {k}"><br>' for k in range(s["compare_views"]))
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>mi-nerf: {html.escape(s['scene'])}</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto}}img{{max-width:100%}}td{{padding:2px 12px}}</style></head>
 <body><h1>mi-nerf demo: {html.escape(s['scene'])}</h1>
-<p>Test PSNR <b>{s['psnr']:.2f} dB</b>, SSIM <b>{s['ssim']:.3f}</b> after {s['train_seconds']:.0f} s of training on this machine's CPU.</p>
+<p>Test PSNR <b>{s['psnr']:.2f} dB</b>, SSIM <b>{s['ssim']:.3f}</b> after {s['train_seconds']:.0f} s of training on this machine's {html.escape(s['device'])}.</p>
 <img src="turntable.gif" alt="turntable of novel views">
 <h2>Ground truth | render | error (x4)</h2>{compares}
 <h2>Depth and opacity</h2><img src="depth.png" alt="depth"> <img src="opacity.png" alt="opacity">

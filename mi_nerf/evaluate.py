@@ -15,22 +15,26 @@ from pathlib import Path
 
 import mitsuba as mi
 import numpy as np
-from tqdm import tqdm
 
-from . import cameras, checkpoint, data, images, metrics
-from .train import TrainConfig
+from . import cameras, checkpoint, data, images, metrics, rundir
+from .progress import bar as progress_bar
 
 
-def nerf_scene(checkpoint_path, c2w, width: int, height: int, camera_angle_x: float, samples: int,
-               near: float, far: float, background=(1.0, 1.0, 1.0), aovs: str = "") -> mi.Scene:
-    """A scene of one perspective camera and the nerf integrator rendering a checkpoint."""
+def nerf_scene(checkpoint_path, c2w, width: int, height: int, camera_angle_x: float, aovs: str = "",
+               **integrator) -> mi.Scene:
+    """A scene of one perspective camera and the nerf integrator rendering a checkpoint.
+
+    ``integrator``: parameters of the integrator to set (samples, near, far, background);
+    the others default to how the checkpoint was trained.
+    """
     sensor = cameras.perspective_sensor_dict(c2w, width, height, camera_angle_x)
     sensor["film"]["pixel_format"] = "rgb"
+    if "background" in integrator:
+        integrator["background"] = mi.ScalarColor3f(integrator["background"])
     return mi.load_dict({
         "type": "scene",
-        "integrator": {"type": "nerf", "checkpoint": str(checkpoint_path), "samples": samples,
-                       "near": near, "far": far, "background": mi.ScalarColor3f(background),
-                       "aovs": aovs},
+        "integrator": {"type": "nerf", "checkpoint": str(checkpoint_path), "aovs": aovs,
+                       **{k: v for k, v in integrator.items() if v is not None}},
         "sensor": sensor,
     })
 
@@ -39,7 +43,7 @@ def render_views(scene: mi.Scene, poses, progress: bool = True, desc: str = "ren
     """Yield (index, sRGB image (H, W, C) float32, seconds, field evaluations) per pose."""
     sensor = scene.sensors()[0]
     params = mi.traverse(sensor)
-    for i, c2w in enumerate(tqdm(poses, desc=desc, unit="view", disable=not progress)):
+    for i, c2w in enumerate(progress_bar(poses, desc=desc, unit="view", disable=not progress)):
         params["to_world"] = cameras.mitsuba_to_world(c2w)
         params.update()
         t0 = time.perf_counter()
@@ -52,15 +56,16 @@ def render_views(scene: mi.Scene, poses, progress: bool = True, desc: str = "ren
 def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
              res: int | None = None, samples: int | None = None, progress: bool = True) -> dict:
     run = Path(run_dir)
-    ckpt = run / "checkpoint.npz"
-    checkpoint.read(ckpt)  # fail early, naming the file, if it is missing or broken
-    config_file = run / "config.json"
-    config = TrainConfig(**json.loads(config_file.read_text())) if config_file.exists() else TrainConfig()
-    truth = data.load_split(data_dir, split, background=config.background, res=res or config.res,
-                            limit=views)
-    samples = samples or config.samples
+    ckpt = rundir.checkpoint_path(run)
+    meta, _ = checkpoint.read(ckpt)  # fail early, naming the file, if it is missing or broken
+    trained = meta.get("render") or {}
+    background = tuple(trained.get("background", (1.0, 1.0, 1.0)))
+    if res is None and rundir.config_path(run).exists():
+        res = rundir.read_config(run).get("res")  # the width it was trained at
+    truth = data.load_split(data_dir, split, background=background, res=res, limit=views)
     scene = nerf_scene(ckpt, truth.poses[0], truth.width, truth.height, truth.camera_angle_x,
-                       samples, config.near, config.far, config.background)
+                       samples=samples)
+    samples = scene.integrator().samples
     out_dir = run / f"eval_{split}"
     per_view = []
     for i, img, seconds, evaluated in render_views(scene, truth.poses, progress, desc=f"evaluating {split}"):
@@ -86,5 +91,5 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
         if len(per_view) > 1 else per_view[0]["seconds"],
         "per_view": per_view,
     }
-    images.atomic_write_text(run / "metrics.json", json.dumps(result, indent=2))
+    images.atomic_write_text(rundir.metrics_path(run), json.dumps(result, indent=2))
     return result

@@ -15,6 +15,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import encoding, mlp
+from .errors import InputError
 
 
 class Field:
@@ -40,7 +41,7 @@ class Field:
                 raise KeyError(f"{self.kind} field has no parameter {name!r}")
             old = self.params[name]
             if tuple(value.shape) != tuple(old.shape):
-                raise ValueError(f"parameter {name!r} has shape {tuple(value.shape)}, "
+                raise InputError(f"parameter {name!r} has shape {tuple(value.shape)}, "
                                  f"the {self.kind} field expects {tuple(old.shape)}")
             self.params[name] = value if isinstance(value, mi.TensorXf) else mi.TensorXf(value)
 
@@ -69,9 +70,9 @@ class ClassicField(Field):
                  view_width: int = 128, pos_freqs: int = 10, dir_freqs: int = 4, seed: int = 0):
         super().__init__()
         if encoding not in ("frequency", "none"):
-            raise ValueError(f"encoding must be 'frequency' or 'none', not {encoding!r}")
+            raise InputError(f"encoding must be 'frequency' or 'none', not {encoding!r}")
         if depth < 1 or width < 1 or view_width < 1:
-            raise ValueError("depth, width and view_width must be at least 1")
+            raise InputError("depth, width and view_width must be at least 1")
         self.encoding, self.width, self.depth, self.skip = encoding, width, depth, skip
         self.view_width, self.pos_freqs, self.dir_freqs, self.seed = view_width, pos_freqs, dir_freqs, seed
         n_x, n_d = self._input_widths()
@@ -143,29 +144,33 @@ class HashField(Field):
     x in the box [-bound, bound]^3 -> multiresolution hash encoding (``levels`` x
     ``features`` values) -> density MLP (one hidden ReLU layer of ``hidden``) -> log-density
     and ``geo_features`` features; sigma = exp(log-density) (clamped at e^15), zero outside
-    the box. Features plus spherical harmonics of d up to ``sh_degree`` -> colour MLP (two
-    hidden ReLU layers of ``color_hidden``) -> rgb through a sigmoid.
+    the box. Features plus spherical harmonics of d up to ``sh_degree`` -> colour MLP
+    (``color_layers`` hidden ReLU layers of ``color_hidden``) -> rgb through a sigmoid.
     """
     kind = "hash"
 
     def __init__(self, levels: int = 16, features: int = 2, log2_table: int = 17, base_resolution: int = 16,
                  max_resolution: int = 1024, hidden: int = 64, geo_features: int = 15,
-                 color_hidden: int = 64, sh_degree: int = 3, bound: float = 1.5, seed: int = 0):
+                 color_hidden: int = 64, color_layers: int = 2, sh_degree: int = 3, bound: float = 1.5,
+                 seed: int = 0):
         super().__init__()
-        if min(levels, features, hidden, geo_features, color_hidden) < 1 or not bound > 0:
-            raise ValueError("hash field: levels, features, hidden, geo_features, color_hidden and bound must be positive")
+        if min(levels, features, hidden, geo_features, color_hidden, color_layers) < 1 or not bound > 0:
+            raise InputError("hash field: levels, features, hidden, geo_features, color_hidden, color_layers "
+                             "and bound must be positive")
         self.options = dict(levels=levels, features=features, log2_table=log2_table,
                             base_resolution=base_resolution, max_resolution=max_resolution, hidden=hidden,
-                            geo_features=geo_features, color_hidden=color_hidden, sh_degree=sh_degree,
-                            bound=bound, seed=seed)
-        self.bound, self.sh_degree = bound, sh_degree
+                            geo_features=geo_features, color_hidden=color_hidden, color_layers=color_layers,
+                            sh_degree=sh_degree, bound=bound, seed=seed)
+        self.bound, self.sh_degree, self.color_layers = bound, sh_degree, color_layers
         self.grid = encoding.hash_grid(levels, features, log2_table, base_resolution, max_resolution, seed)
         self.params["grid"] = mi.TensorXf(self.grid.data)
         rng = np.random.default_rng(seed)
         n_sh = (sh_degree + 1) ** 2
-        for name, fan_in, fan_out in (("density0", levels * features, hidden), ("density1", hidden, 1 + geo_features),
-                                      ("color0", geo_features + n_sh, color_hidden),
-                                      ("color1", color_hidden, color_hidden), ("color2", color_hidden, 3)):
+        layers = [("density0", levels * features, hidden), ("density1", hidden, 1 + geo_features),
+                  ("color0", geo_features + n_sh, color_hidden)]
+        layers += [(f"color{i}", color_hidden, color_hidden) for i in range(1, color_layers)]
+        layers += [(f"color{color_layers}", color_hidden, 3)]
+        for name, fan_in, fan_out in layers:
             w, b = mlp.init_dense(rng, fan_in, fan_out)
             if name == "color0":  # W @ [geo, sh(d)] as W_geo @ geo + W_dir @ sh
                 self._put("color0.weight", w[:, :geo_features])
@@ -197,8 +202,10 @@ class HashField(Field):
         sigma, out = self._density_head(x)
         sh = mlp.stack(encoding.spherical_harmonics(d, self.sh_degree))
         h = mlp.relu(p["color0.weight"] @ out[1:] + p["color0.weight_dir"] @ sh + p["color0.bias"])
-        h = mlp.relu(p["color1.weight"] @ h + p["color1.bias"])
-        c = mlp.sigmoid(p["color2.weight"] @ h + p["color2.bias"])
+        for i in range(1, self.color_layers):
+            h = mlp.relu(p[f"color{i}.weight"] @ h + p[f"color{i}.bias"])
+        last = self.color_layers
+        c = mlp.sigmoid(p[f"color{last}.weight"] @ h + p[f"color{last}.bias"])
         return sigma, mi.Color3f(mlp.row(c, 0), mlp.row(c, 1), mlp.row(c, 2))
 
 
@@ -207,5 +214,5 @@ FIELDS = {"classic": ClassicField, "hash": HashField}
 
 def make_field(kind: str, **config) -> Field:
     if kind not in FIELDS:
-        raise ValueError(f"unknown field {kind!r}; choose one of {', '.join(FIELDS)}")
+        raise InputError(f"unknown field {kind!r}; choose one of {', '.join(FIELDS)}")
     return FIELDS[kind](**config)

@@ -21,9 +21,10 @@ from pathlib import Path
 
 import mitsuba as mi
 import numpy as np
-from tqdm import tqdm
 
 from . import cameras, images, scenes
+from .errors import ExistsError, InputError
+from .progress import bar as progress_bar
 
 SPLITS = ("train", "val", "test")
 MANIFEST = "dataset.json"
@@ -46,12 +47,12 @@ class DatasetSpec:
     def check(self):
         for name in ("res", "spp"):
             if getattr(self, name) < 1:
-                raise ValueError(f"--{name} must be at least 1 (got {getattr(self, name)})")
+                raise InputError(f"--{name} must be at least 1 (got {getattr(self, name)})")
         for name in SPLITS:
             if getattr(self, name) < 0:
-                raise ValueError(f"--{name} must be 0 or more (got {getattr(self, name)})")
+                raise InputError(f"--{name} must be 0 or more (got {getattr(self, name)})")
         if not 0.0 < self.camera_angle_x < np.pi:
-            raise ValueError(f"camera_angle_x must be in (0, pi) radians (got {self.camera_angle_x})")
+            raise InputError(f"camera_angle_x must be in (0, pi) radians (got {self.camera_angle_x})")
 
 
 def poses(spec: DatasetSpec) -> dict:
@@ -68,16 +69,16 @@ def _check_manifest(out: Path, spec: DatasetSpec) -> None:
         try:
             old = json.loads(path.read_text())
         except (OSError, ValueError) as e:
-            raise ValueError(f"{path} is unreadable ({e}); remove it or choose another folder") from None
+            raise InputError(f"{path} is unreadable ({e}); remove it or choose another folder") from None
         new = asdict(spec)
         diff = [k for k in new if old.get(k) != new[k]]
         if diff:
-            raise FileExistsError(
+            raise ExistsError(
                 f"{out} already holds a dataset made with other parameters "
                 f"({', '.join(f'{k}: {old.get(k)!r} there, {new[k]!r} asked' for k in diff)}); "
                 "choose another folder or remove it")
     elif out.exists() and any(out.iterdir()):
-        raise FileExistsError(f"{out} is not empty and holds no {MANIFEST}; choose another folder")
+        raise ExistsError(f"{out} is not empty and holds no {MANIFEST}; choose another folder")
 
 
 def render_dataset(scene: str, out, spec: DatasetSpec | None = None, progress: bool = True) -> dict:
@@ -93,7 +94,7 @@ def render_dataset(scene: str, out, spec: DatasetSpec | None = None, progress: b
     try:
         scene_obj = mi.load_file(str(path))
     except Exception as e:
-        raise ValueError(f"Mitsuba cannot load scene {path}: {e}") from None
+        raise InputError(f"Mitsuba cannot load scene {path}: {e}") from None
     sensor = mi.load_dict(cameras.perspective_sensor_dict(
         np.eye(4), spec.res, spec.res, spec.camera_angle_x, spp=spec.spp))
     params = mi.traverse(sensor)
@@ -101,7 +102,7 @@ def render_dataset(scene: str, out, spec: DatasetSpec | None = None, progress: b
     all_poses = poses(spec)
     jobs = [(split, i, c2w) for split in SPLITS for i, c2w in enumerate(all_poses[split])]
     start, rendered = time.perf_counter(), 0
-    bar = tqdm(jobs, desc=f"rendering {path.stem}", unit="view", disable=not progress)
+    bar = progress_bar(jobs, desc=f"rendering {path.stem}", unit="view", disable=not progress)
     for split, i, c2w in bar:
         png = out / split / f"r_{i}.png"
         exr = png.with_suffix(".exr")

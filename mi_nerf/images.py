@@ -15,6 +15,8 @@ import imageio.v3 as iio
 import numpy as np
 import OpenEXR
 
+from .errors import InputError, MissingFileError
+
 
 @contextmanager
 def atomic_path(path, suffix: str | None = None):
@@ -81,7 +83,7 @@ def read_image(path) -> np.ndarray:
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"image {path} does not exist")
+        raise MissingFileError(f"image {path} does not exist")
     if path.suffix.lower() == ".exr":
         try:
             with OpenEXR.File(str(path)) as f:
@@ -93,13 +95,13 @@ def read_image(path) -> np.ndarray:
                 else:
                     data = np.stack([channels[c].pixels for c in "RGBA" if c in channels], -1)
         except Exception as e:
-            raise ValueError(f"cannot read EXR image {path}: {e}") from None
+            raise InputError(f"cannot read EXR image {path}: {e}") from None
         data = np.asarray(data, np.float32)
     else:
         try:
             raw = iio.imread(path, plugin="pillow")
         except Exception as e:
-            raise ValueError(f"cannot read image {path}: {e}") from None
+            raise InputError(f"cannot read image {path}: {e}") from None
         scale = 65535.0 if raw.dtype == np.uint16 else 255.0
         data = raw.astype(np.float32) / scale
     if data.ndim == 2:
@@ -107,5 +109,5 @@ def read_image(path) -> np.ndarray:
     if data.shape[-1] in (1, 2):  # grey or grey+alpha
         data = np.concatenate([np.repeat(data[..., :1], 3, -1), data[..., 1:]], -1)
     if data.ndim != 3 or data.shape[-1] not in (3, 4):
-        raise ValueError(f"image {path} has shape {data.shape}; expected (H, W, 3 or 4)")
+        raise InputError(f"image {path} has shape {data.shape}; expected (H, W, 3 or 4)")
     return data

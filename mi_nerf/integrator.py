@@ -14,9 +14,11 @@ Plugin parameters (XML or ``mi.load_dict``):
     field        string   field type, ``classic`` or ``hash`` (default: the checkpoint's,
                           else classic)
     encoding     string   ``frequency`` (default) or ``none``; fresh fields only
-    samples      integer  samples per ray (192)
-    near, far    float    sampling range along the ray (2.0, 6.0; far > near >= 0)
-    background   rgb      colour behind the field (white), or the string ``environment``:
+    samples      integer  stratified samples per ray over [near, far]: with an occupancy
+                          grid, the step count of the march (dt = (far - near) / samples),
+                          of which only those in occupied cells exist
+    near, far    float    sampling range along the ray (far > near >= 0)
+    background   rgb      colour behind the field, or the string ``environment``:
                           the scene's environment emitter, seen through the field
     jitter       boolean  jitter pixel positions and samples with the render seed, as in
                           training (false: pixel centres and bin centres, deterministic)
@@ -24,8 +26,12 @@ Plugin parameters (XML or ``mi.load_dict``):
     chunk        integer  samples per pass, to bound memory (2^18 for classic, 2^22 for
                           hash: the hash field evaluates only the samples it keeps)
     aovs         string   comma-separated extra channels: ``depth``, ``opacity``
-    occupancy    boolean  skip empty space with the checkpoint's occupancy grid, where it
-                          has one (true)
+    occupancy    boolean  march through the checkpoint's occupancy grid, where it has
+                          one (true): no sample in empty cells, early termination
+
+``samples``, ``near``, ``far`` and ``background`` default to the values the checkpoint was
+trained with (its ``render`` record), else to 192, 2, 6 and white: an XML naming only the
+checkpoint renders what ``mi-nerf eval`` scores.
 
 ``mi.traverse(integrator)`` exposes the field's parameters (``layer0.weight``, ...) as
 differentiable tensors. Gradients (``mi.render`` followed by ``dr.backward``) recompute
@@ -39,6 +45,7 @@ import mitsuba as mi
 from . import checkpoint as ckpt
 from . import volume
 from .field import FIELDS, make_field
+from .errors import InputError
 
 _KNOWN = {"checkpoint", "field", "encoding", "samples", "near", "far", "background", "jitter",
           "seed", "chunk", "aovs", "occupancy"}
@@ -59,33 +66,34 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
     def __init__(self, props: mi.Properties):
         unknown = sorted(set(props.keys()) - _KNOWN)
         if unknown:
-            raise ValueError(f"nerf integrator: unknown parameter(s) {', '.join(unknown)}; "
+            raise InputError(f"nerf integrator: unknown parameter(s) {', '.join(unknown)}; "
                              f"known: {', '.join(sorted(_KNOWN))}")
         super().__init__(mi.Properties())
-        self.samples = int(props.get("samples", 192))
-        self.near = float(props.get("near", 2.0))
-        self.far = float(props.get("far", 6.0))
+        self.field, grid, trained = self._make_field(props)
+        # Where the XML is silent, render as the checkpoint was trained (its "render" record).
+        self.samples = int(props.get("samples", trained.get("samples", 192)))
+        self.near = float(props.get("near", trained.get("near", 2.0)))
+        self.far = float(props.get("far", trained.get("far", 6.0)))
         if self.samples < 1:
-            raise ValueError(f"nerf integrator: samples must be at least 1 (got {self.samples})")
+            raise InputError(f"nerf integrator: samples must be at least 1 (got {self.samples})")
         if not (self.near >= 0.0 and self.far > self.near):
-            raise ValueError(f"nerf integrator: need 0 <= near < far (got near={self.near}, far={self.far})")
+            raise InputError(f"nerf integrator: need 0 <= near < far (got near={self.near}, far={self.far})")
         self.jitter = bool(props.get("jitter", False))
         chunk = props.get("chunk", None)
         bg = props.get("background", None)
         if isinstance(bg, str):
             if bg != "environment":
-                raise ValueError(f"nerf integrator: background must be an rgb value or 'environment', not {bg!r}")
+                raise InputError(f"nerf integrator: background must be an rgb value or 'environment', not {bg!r}")
             self.background = "environment"
         else:
-            self.background = mi.ScalarColor3f(bg) if bg is not None else mi.ScalarColor3f(1.0)
+            self.background = mi.ScalarColor3f(bg if bg is not None else trained.get("background", 1.0))
         self.aovs = [a.strip() for a in str(props.get("aovs", "")).split(",") if a.strip()]
         bad = [a for a in self.aovs if a not in _AOVS]
         if bad:
-            raise ValueError(f"nerf integrator: unknown aovs {', '.join(bad)}; available: {', '.join(_AOVS)}")
-        self.field, grid = self._make_field(props)
+            raise InputError(f"nerf integrator: unknown aovs {', '.join(bad)}; available: {', '.join(_AOVS)}")
         self.chunk = int(chunk) if chunk is not None else (1 << 22 if self.field.kind == "hash" else 1 << 18)
         if self.chunk < 1:
-            raise ValueError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
+            raise InputError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
         self.grid = grid if bool(props.get("occupancy", True)) else None
         self.evaluated = 0  # field evaluations of the last render
 
@@ -93,21 +101,21 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
     def _make_field(props):
         kind = props.get("field", None)
         if kind is not None and kind not in FIELDS:
-            raise ValueError(f"nerf integrator: field must be one of {', '.join(FIELDS)}, not {kind!r}")
+            raise InputError(f"nerf integrator: field must be one of {', '.join(FIELDS)}, not {kind!r}")
         path = props.get("checkpoint", "")
         if path:
-            field, _, grid = ckpt.load(path, kind=kind)
+            field, meta, grid = ckpt.load(path, kind=kind)
             enc = props.get("encoding", None)
             if enc is not None and field.config().get("encoding") != enc:
-                raise ValueError(f"nerf integrator: checkpoint {path} was trained with encoding "
+                raise InputError(f"nerf integrator: checkpoint {path} was trained with encoding "
                                  f"{field.config().get('encoding')!r}, not {enc!r}")
-            return field, grid
+            return field, grid, meta.get("render") or {}
         config = {"seed": int(props.get("seed", 0))}
         if "encoding" in props:
             config["encoding"] = props.get("encoding")
         if "encoding" in config and kind == "hash":
-            raise ValueError("nerf integrator: 'encoding' applies to the classic field only")
-        return make_field(kind or "classic", **config), None
+            raise InputError("nerf integrator: 'encoding' applies to the classic field only")
+        return make_field(kind or "classic", **config), None, {}
 
     # ------------------------------------------------------------------ Mitsuba interface
     def aov_names(self):
@@ -126,7 +134,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         if not develop:
-            raise ValueError("nerf integrator: develop=False is not supported")
+            raise InputError("nerf integrator: develop=False is not supported")
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         with dr.suspend_grad():
             sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
@@ -183,7 +191,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         if isinstance(self.background, str):
             env = scene.environment()
             if env is None:
-                raise ValueError("nerf integrator: background='environment', but the scene has no environment emitter")
+                raise InputError("nerf integrator: background='environment', but the scene has no environment emitter")
             si = dr.zeros(mi.SurfaceInteraction3f, dr.width(direction))
             si.wi = -direction
             return linear_to_srgb(mi.Color3f(env.eval(si)))

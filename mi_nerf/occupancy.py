@@ -4,7 +4,8 @@ As in Instant-NGP, a grid of G^3 cells over [-bound, bound]^3 keeps a running es
 of the largest density in each cell: every ``update`` evaluates the field's density at
 one random point per cell and sets
 
-    estimate = max(decay * estimate, sigma),   occupied = estimate > min(threshold, mean estimate)
+    estimate = max(decay * estimate, sigma)
+    occupied = estimate > clip(mean estimate, 0.01 threshold, threshold)
 
 Rays then evaluate the field only at samples in occupied cells (``volume.render_rays``).
 A cell whose density at the sampled point exceeds the threshold is never culled (the
@@ -17,15 +18,25 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from .errors import InputError
+
+
+MIN_THRESHOLD_FRACTION = 0.01
+# Per update (every 16 training steps): a cell that emptied falls from a density of 1 to
+# 0.01 in 20 updates (~330 steps). Instant-NGP's 0.95 takes 90 updates, most of a
+# 2-minute run here, during which the emptied cells are still sampled.
+DEFAULT_DECAY = 0.8
+
 
 class OccupancyGrid:
     def __init__(self, bound: float = 1.5, resolution: int = 64, threshold: float = 1.0,
-                 decay: float = 0.95):
+                 decay: float = DEFAULT_DECAY):
         if resolution < 1 or not bound > 0 or threshold < 0 or not 0 < decay <= 1:
-            raise ValueError("occupancy grid: need resolution >= 1, bound > 0, threshold >= 0, 0 < decay <= 1")
+            raise InputError("occupancy grid: need resolution >= 1, bound > 0, threshold >= 0, 0 < decay <= 1")
         self.bound, self.resolution, self.threshold, self.decay = float(bound), int(resolution), float(threshold), float(decay)
         self.estimate = dr.full(mi.Float, np.inf, resolution ** 3)  # unknown: occupied
         self.occupied = dr.full(mi.Bool, True, resolution ** 3)
+        self.seen = dr.full(mi.Bool, True, resolution ** 3)   # by some training camera
         self.updates = 0
 
     def config(self) -> dict:
@@ -43,6 +54,39 @@ class OccupancyGrid:
         """``mi.Bool``: the points lie inside the box, in occupied cells."""
         index, inside = self.cell(x)
         return inside & dr.gather(mi.Bool, self.occupied, index, inside)
+
+    def mark_unseen(self, poses, focal: float, width: int, height: int) -> int:
+        """Empty, for good, every cell that no camera sees (Instant-NGP does the same).
+
+        No training ray passes through such a cell, so the field there is never trained:
+        whatever density it starts with would stay, and be rendered from new viewpoints.
+        A cell counts as seen when one of its 8 corners projects into some image
+        (``poses``: (N, 4, 4) OpenGL camera-to-world, ``focal`` in pixels). Returns the
+        number of cells that stay.
+        """
+        g = self.resolution
+        axis = np.linspace(-self.bound, self.bound, g + 1)
+        corners = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)  # (x, y, z)
+        corner_seen = np.zeros(len(corners), bool)
+        for c2w in np.asarray(poses, np.float64):
+            p = (corners - c2w[:3, 3]) @ c2w[:3, :3]      # camera frame: looking down -z
+            z = -p[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                px = 0.5 * width + focal * p[:, 0] / z
+                py = 0.5 * height - focal * p[:, 1] / z
+            corner_seen |= (z > 0) & (px >= 0) & (px <= width) & (py >= 0) & (py <= height)
+        c = corner_seen.reshape(g + 1, g + 1, g + 1)  # indexed (x, y, z)
+        cell = np.zeros((g, g, g), bool)
+        for dx in (0, 1):
+            for dy in (0, 1):
+                for dz in (0, 1):
+                    cell |= c[dx:dx + g, dy:dy + g, dz:dz + g]
+        seen = np.ascontiguousarray(cell.transpose(2, 1, 0)).reshape(-1)  # flat index (z * g + y) * g + x
+        self.seen = mi.Bool(seen)
+        self.estimate = dr.select(self.seen, self.estimate, 0.0)
+        self.occupied &= self.seen
+        dr.eval(self.seen, self.estimate, self.occupied)
+        return int(seen.sum())
 
     def cell_points(self, seed: int):
         """One uniformly random point in every cell (``mi.Point3f`` of width G^3)."""
@@ -64,7 +108,7 @@ class OccupancyGrid:
                 dr.scatter(sigma, density_fn(dr.gather(mi.Point3f, points, idx)), idx)
                 dr.eval(sigma)
             previous = dr.select(dr.isinf(self.estimate), 0.0, self.estimate)
-            self.estimate = dr.maximum(previous * self.decay, sigma)
+            self.estimate = dr.select(self.seen, dr.maximum(previous * self.decay, sigma), 0.0)
             self.occupied = self.estimate > self._effective_threshold()
             dr.eval(self.estimate, self.occupied)
         self.updates += 1
@@ -72,23 +116,30 @@ class OccupancyGrid:
     def _effective_threshold(self):
         # As in Instant-NGP, never above the mean estimate: a young field whose density
         # is still below the threshold everywhere must not be culled away entirely
-        # (culled cells get no gradient and could never come back).
-        return dr.minimum(self.threshold, dr.mean(self.estimate))
+        # (culled cells get no gradient and could never come back). But never below 1%
+        # of the threshold either: in a scene with little or nothing in it the mean is
+        # itself tiny, and half the (empty) cells would stay above it.
+        return dr.clip(dr.mean(self.estimate), MIN_THRESHOLD_FRACTION * self.threshold, self.threshold)
 
     def occupied_fraction(self) -> float:
         return float(dr.mean(mi.Float(self.occupied)).numpy().reshape(-1)[0])
 
     def arrays(self) -> dict:
-        return {"estimate": self.estimate.numpy().copy()}
+        return {"estimate": self.estimate.numpy().copy(), "seen": self.seen.numpy().copy()}
 
     @classmethod
     def from_arrays(cls, config: dict, arrays: dict) -> "OccupancyGrid":
         grid = cls(**config)
         estimate = np.asarray(arrays["estimate"], np.float32).reshape(-1)
         if estimate.size != grid.resolution ** 3:
-            raise ValueError(f"occupancy grid has {estimate.size} cells, expected {grid.resolution ** 3}")
+            raise InputError(f"occupancy grid has {estimate.size} cells, expected {grid.resolution ** 3}")
         grid.estimate = mi.Float(estimate)
-        grid.occupied = grid.estimate > grid._effective_threshold()
+        if "seen" in arrays:
+            seen = np.asarray(arrays["seen"], bool).reshape(-1)
+            if seen.size != estimate.size:
+                raise InputError(f"occupancy grid has {seen.size} seen flags, expected {estimate.size}")
+            grid.seen = mi.Bool(seen)
+        grid.occupied = grid.seen & (grid.estimate > grid._effective_threshold())
         grid.updates = 1
         return grid
 

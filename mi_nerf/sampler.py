@@ -24,15 +24,19 @@ class Samples:
 
 
 def uniform_jitter(count: int, seed, offset=0) -> "mi.Float":
-    """``count`` uniform numbers in [0, 1): element k is the first draw of PCG32 stream
-    ``seed`` started at state ``offset + k``.
+    """``count`` uniform numbers in [0, 1): element k is ``jitter(seed, offset + k)``."""
+    return jitter(seed, dr.arange(mi.UInt32, count) + offset)
 
-    ``seed`` and ``offset`` may be ints or opaque ``mi.UInt32`` (which keeps the kernel
+
+def jitter(seed, index) -> "mi.Float":
+    """A uniform number in [0, 1) for each ``index`` (``mi.UInt32``) of stream ``seed``.
+
+    A stateless hash (TEA, 4 rounds), so that the dense sampler and the grid marcher,
+    which visits a ray's bins in a loop, draw the same number for the same sample.
+    ``seed`` and ``index`` may be ints or opaque ``mi.UInt32`` (which keeps the kernel
     cached across steps and chunks).
     """
-    idx = dr.arange(mi.UInt32, count) + offset
-    rng = mi.PCG32(size=count, initstate=mi.UInt64(idx), initseq=mi.UInt64(mi.UInt32(seed)))
-    return rng.next_float32()
+    return mi.sample_tea_float32(mi.UInt32(index), mi.UInt32(seed), 4)
 
 
 def stratified(n_rays: int, per_ray: int, near, far, jitter=None) -> Samples:

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import MissingFileError
+
 SCENE_DIR = Path(__file__).resolve().parent.parent / "scenes"
 SCENE_BOX = 1.5  # every scene fits in [-SCENE_BOX, SCENE_BOX]^3
 
@@ -22,12 +24,12 @@ def resolve(scene: str) -> Path:
     p = Path(scene)
     if p.suffix == ".xml" or p.exists():
         if not p.is_file():
-            raise FileNotFoundError(f"scene file {p} does not exist")
+            raise MissingFileError(f"scene file {p} does not exist")
         return p
     named = SCENE_DIR / f"{scene}.xml"
     if not named.is_file():
         known = ", ".join(sorted(SCENES))
-        raise FileNotFoundError(f"unknown scene {scene!r}: not a file and not one of {known}")
+        raise MissingFileError(f"unknown scene {scene!r}: not a file and not one of {known}")
     return named
 
 

@@ -1,50 +1,52 @@
 """Training a field on posed images: random rays across all training views, Adam, MSE.
 
-Each step draws ``batch`` pixels uniformly over every pixel of every training image,
-jitters the ray inside its pixel (the ground truth integrates the pixel's area), renders
-the rays through ``volume.render_rays`` with jittered stratified samples, and takes an
-Adam step on the mean squared error (the report's SSD divided by 3 * batch, which only
-rescales the gradient Adam normalises anyway). With an occupancy grid, training evaluates
-all kept samples in one pass (no early termination): one field evaluation per step keeps
-the number of distinct array sizes, and so of kernel compilations, small.
+Each step draws pixels uniformly over every pixel of every training image, jitters the
+ray inside its pixel (the ground truth integrates the pixel's area), renders the rays
+through ``volume.render_rays`` with jittered stratified samples, and takes an Adam step
+on the mean squared error (the report's SSD divided by 3 * rays, which only rescales the
+gradient Adam normalises anyway). ``Trainer.step`` is that step; ``train`` runs it in a
+run folder (``rundir``) with checkpoints, a log and a budget.
 
-A run folder holds::
+How many rays a step draws: ``batch`` for the classic field (the report's 1024). For the
+hash field, whose cost is per sample and whose samples per ray follow the occupancy grid
+(over 100 while the grid is still full, ~25 once it is pruned), the step instead aims at
+``batch_samples`` samples placed (as Instant-NGP keeps its samples per step fixed): the
+ray count follows the samples per ray of the steps before, rounded down to a power of
+two between 256 and 16 384 rays, so that only a few array sizes (and kernels) occur.
 
-    config.json        the TrainConfig it was started with
-    checkpoint.npz     the field, its occupancy grid and Adam's state (see ``checkpoint``),
-                       written atomically
-    train_log.csv      step, seconds, loss, psnr, rays/s, samples/s (field evaluations),
-                       samples per ray, occupied fraction of the grid
-    loss.png           loss against iterations (the report's "SSD vs iterations")
+The learning rate decays exponentially over the budget, from ``lr`` to ``lr * lr_end``
+(``learning_rate``); the budget is --iters (or --epochs) steps, or --minutes of training.
 
 A folder that already holds a run is refused unless ``resume`` is set. A NaN or Inf loss
 stops training with an error and leaves the last good checkpoint in place.
 """
 from __future__ import annotations
 
-import csv
-import io
-import json
 import math
 import time
-from dataclasses import asdict, dataclass, field as dc_field
+from dataclasses import asdict, dataclass, field as dc_field, fields
 from pathlib import Path
 
 import drjit as dr
 import mitsuba as mi
-from tqdm import tqdm
+import numpy as np
 
-from . import cameras, checkpoint, data, volume
-from .field import make_field
-from .images import atomic_write_text, save_figure
+from . import cameras, checkpoint, data, rundir, volume
+from .errors import ExistsError, InputError, MissingFileError
+from .field import FIELDS, make_field
+from .images import save_figure
 from .metrics import mse_to_psnr
-from .occupancy import OccupancyGrid
+from .occupancy import DEFAULT_DECAY, OccupancyGrid
+from .progress import bar as progress_bar
 
-LOG_COLUMNS = ("step", "seconds", "loss", "psnr", "rays_per_s", "samples_per_s", "samples_per_ray",
-               "occupied")
 DEFAULT_LR = {"classic": 5e-4, "hash": 1e-2}
-# The hash field with its occupancy grid evaluates ~30 of 256 candidate samples per ray.
+# Learning rate at the end of the budget, relative to the start (the classic field keeps
+# the report's constant rate). Measured on lego and ship, docs/benchmarks.md.
+DEFAULT_LR_END = {"classic": 1.0, "hash": 0.3}
+# Bins per ray over [near, far]: the report's 192 for classic; for hash the step count of
+# the grid march (only the samples in occupied cells exist).
 DEFAULT_SAMPLES = {"classic": 192, "hash": 256}
+MIN_RAYS, MAX_RAYS = 256, 16384
 
 
 class TrainingDiverged(RuntimeError):
@@ -53,13 +55,21 @@ class TrainingDiverged(RuntimeError):
 
 @dataclass
 class TrainConfig:
+    """Everything a run is trained with; each default is defined here (the command line
+    shows them). ``None`` means: the field's own default (see the comments)."""
     field: str = "hash"
     encoding: str = "frequency"
     field_options: dict = dc_field(default_factory=dict)  # extra keyword arguments of the field
     res: int | None = None           # train at this width (a divisor of the images'), None: as stored
     samples: int | None = None       # None: 192 for classic (the report's), 256 for hash
-    batch: int = 1024
+    batch: int = 1024                # rays per step (classic), rays of the first steps (hash)
+    batch_samples: int | None = None  # samples placed per step (hash; the ray count follows);
+                                     # None: 2^15 for hash, off (fixed rays) for classic
     lr: float | None = None          # None: 5e-4 for classic (the report's), 1e-2 for hash
+    lr_end: float | None = None      # lr at the end of the budget / lr (exponential decay);
+                                     # None: 1 for classic (constant), 0.3 for hash
+    random_background: bool | None = None  # train over random colours where images have
+                                     # alpha; None: on for hash, off for classic
     epochs: float | None = None      # passes over all training pixels
     iters: int | None = None
     minutes: float | None = None     # wall-clock budget of this invocation
@@ -68,89 +78,216 @@ class TrainConfig:
     seed: int = 0
     checkpoint_every: int = 500
     background: tuple = (1.0, 1.0, 1.0)
-    occupancy: bool | None = None    # skip empty space; None: on for hash, off for classic
-    bound: float = 1.5               # the scene box [-bound, bound]^3 of the grid
+    occupancy: bool | None = None    # march through an occupancy grid; None: on for hash, off for classic
+    bound: float = 1.5               # the scene box [-bound, bound]^3 of the grid and the hash field
     grid_resolution: int = 64
     grid_threshold: float = 1.0      # density below which a cell is empty (per unit)
     grid_every: int = 16             # steps between grid updates
+    grid_decay: float = DEFAULT_DECAY  # of the grid's density estimates, per update
     grid_warmup: int = 4             # steps before the first update (all cells occupied)
 
     def __post_init__(self):
+        if self.field not in FIELDS:
+            raise InputError(f"field must be one of {', '.join(FIELDS)}, not {self.field!r}")
+        hash_field = self.field == "hash"
         if self.samples is None:
-            self.samples = DEFAULT_SAMPLES.get(self.field, 192)
+            self.samples = DEFAULT_SAMPLES[self.field]
         if self.lr is None:
-            self.lr = DEFAULT_LR.get(self.field, 5e-4)
+            self.lr = DEFAULT_LR[self.field]
+        if self.lr_end is None:
+            self.lr_end = DEFAULT_LR_END[self.field]
+        if self.random_background is None:
+            self.random_background = hash_field
         if self.occupancy is None:
-            self.occupancy = self.field == "hash"
+            self.occupancy = hash_field
+        if self.batch_samples is None and hash_field:
+            self.batch_samples = 1 << 15
         self.background = tuple(self.background)
+
+    @classmethod
+    def from_dict(cls, values: dict, source) -> "TrainConfig":
+        """A configuration from saved values, with errors naming ``source``."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise InputError(f"{source}: unknown training setting(s) {', '.join(unknown)}")
+        return cls(**values)
 
     def check(self) -> None:
         for name in ("samples", "batch", "checkpoint_every", "grid_resolution", "grid_every"):
             if getattr(self, name) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be at least 1 (got {getattr(self, name)})")
+                raise InputError(f"{name} must be at least 1 (got {getattr(self, name)})")
+        if self.batch_samples is not None and self.batch_samples < 1:
+            raise InputError(f"batch_samples must be at least 1 (got {self.batch_samples})")
         if not self.lr > 0:
-            raise ValueError(f"--lr must be positive (got {self.lr})")
+            raise InputError(f"lr must be positive (got {self.lr})")
+        if not 0 < self.lr_end <= 1:
+            raise InputError(f"lr_end must be in (0, 1] (got {self.lr_end})")
         if not (self.near >= 0 and self.far > self.near):
-            raise ValueError(f"need 0 <= --near < --far (got {self.near}, {self.far})")
+            raise InputError(f"need 0 <= near < far (got near={self.near}, far={self.far})")
+        if not self.bound > 0:
+            raise InputError(f"bound must be positive (got {self.bound})")
         for name in ("epochs", "iters", "minutes"):
             v = getattr(self, name)
             if v is not None and not v > 0:
-                raise ValueError(f"--{name} must be positive (got {v})")
+                raise InputError(f"{name} must be positive (got {v})")
+
+    def render_settings(self) -> dict:
+        """How the trained field is rendered (stored in its checkpoint)."""
+        return dict(samples=self.samples, near=self.near, far=self.far, background=list(self.background))
 
     def new_grid(self):
         if not self.occupancy:
             return None
-        return OccupancyGrid(self.bound, self.grid_resolution, self.grid_threshold)
+        return OccupancyGrid(self.bound, self.grid_resolution, self.grid_threshold, self.grid_decay)
 
     def new_field(self):
         options = dict(self.field_options)
         if self.field == "classic":
             options.setdefault("encoding", self.encoding)
+        else:
+            options.setdefault("bound", self.bound)  # the field's box is the grid's
         options.setdefault("seed", self.seed)
-        return make_field(self.field, **options)
+        try:
+            return make_field(self.field, **options)
+        except TypeError as e:  # an unknown field option
+            raise InputError(f"field option: {e}") from None
+
+
+def learning_rate(config: TrainConfig, progress: float) -> float:
+    """The learning rate at ``progress`` in [0, 1] of the budget: lr * lr_end^progress."""
+    return config.lr * config.lr_end ** min(max(progress, 0.0), 1.0)
+
+
+def new_optimizer(config: TrainConfig):
+    """Adam; for the hash field with Instant-NGP's settings (beta_2 0.99, epsilon 1e-15)."""
+    if config.field == "hash":
+        return mi.ad.Adam(lr=config.lr, beta_1=0.9, beta_2=0.99, epsilon=1e-15)
+    return mi.ad.Adam(lr=config.lr)
+
+
+def rays_for(config: TrainConfig, samples_per_ray: float) -> int:
+    """Rays of the next step: ``batch``, or a power of two giving ~``batch_samples`` samples."""
+    if config.batch_samples is None or not samples_per_ray > 0:
+        return config.batch
+    want = config.batch_samples / samples_per_ray
+    return int(min(max(2 ** math.floor(math.log2(max(want, 1.0))), MIN_RAYS), MAX_RAYS))
+
+
+def draw_pixels(rng, pixels: int):
+    """Uniform pixel indices in [0, pixels) (``mi.UInt32``, one per lane of ``rng``).
+
+    An integer draw: a float32 in [0, 1) has 23 random bits, so scaling one would reach
+    only every other pixel of a split of more than 2^23 pixels (100 views of 400x400).
+    """
+    return rng.next_uint32_bounded(pixels)
 
 
 class RayBatches:
-    """Draws random training rays (and their target colours) from a split held in memory."""
+    """Draws random training rays (and their target colours) from a split held in memory.
 
-    def __init__(self, split: data.Split, batch: int, seed: int = 0):
+    With ``random_background`` and images that have transparent pixels, every ray gets
+    its own uniformly random background colour, and its target is the pixel composited
+    over that colour (Instant-NGP trains so): over one fixed colour, a haze of that colour
+    in empty space would cost nothing, and would keep empty cells of the grid occupied.
+    """
+
+    def __init__(self, split: data.Split, seed: int = 0, random_background: bool = False):
         self.n, self.h, self.w = split.images.shape[:3]
-        self.batch, self.seed = batch, seed
+        self.seed = seed
         self.focal = split.focal
         self.pixels = self.n * self.h * self.w
         self.colors = mi.Float(split.images.reshape(-1))
+        self.background = mi.Color3f(split.background)
+        self.random_background = bool(random_background) and bool(np.any(split.alpha < 1.0))
+        self.transparency = mi.Float((1.0 - split.alpha).reshape(-1)) if self.random_background else None
         self.poses = cameras.flatten_poses(split.poses)
 
-    def draw(self, step: int):
-        """(origin, direction, target rgb) of ``batch`` rays for training step ``step``."""
+    def draw(self, step: int, rays: int):
+        """(origin, direction, target rgb, jitter seed, background) of ``rays`` rays for ``step``.
+
+        The background is ``mi.Color3f`` of width 1 (the split's) or ``rays`` (random).
+        """
         seed = dr.opaque(mi.UInt32, (step * 0x9E3779B1 + self.seed) & 0xFFFFFFFF)
-        rng = mi.PCG32(size=self.batch, initstate=mi.UInt64(dr.arange(mi.UInt32, self.batch)),
-                       initseq=mi.UInt64(seed))
-        pixel = dr.minimum(mi.UInt32(rng.next_float32() * self.pixels), self.pixels - 1)
+        rng = mi.PCG32(size=rays, initstate=mi.UInt64(dr.arange(mi.UInt32, rays)), initseq=mi.UInt64(seed))
+        pixel = draw_pixels(rng, self.pixels)
         image = pixel // (self.h * self.w)
         rest = pixel - image * (self.h * self.w)
         py, px = rest // self.w, rest % self.w
         pos = mi.Point2f(mi.Float(px) + rng.next_float32(), mi.Float(py) + rng.next_float32())
         o, d = cameras.rays(self.poses, self.focal, self.w, self.h, image, pos)
         target = dr.gather(mi.Color3f, self.colors, pixel)
-        return o, d, target, seed
+        background = self.background
+        if self.random_background:
+            background = mi.Color3f(rng.next_float32(), rng.next_float32(), rng.next_float32())
+            target += dr.gather(mi.Float, self.transparency, pixel) * (background - self.background)
+        return o, d, target, seed, background
+
+
+@dataclass
+class StepResult:
+    loss: float
+    rays: int
+    evaluated: int      # field evaluations with gradients
+    generated: int      # samples placed (with a grid: in occupied cells)
+    lr: float
+
+
+class Trainer:
+    """The training step: a field, its optimiser and occupancy grid, and the rays to draw."""
+
+    def __init__(self, config: TrainConfig, split: data.Split, field=None, optimizer=None, grid=None,
+                 samples_per_ray: float = math.nan):
+        self.config = config
+        self.batches = RayBatches(split, config.seed, config.random_background)
+        self.field = field if field is not None else config.new_field()
+        if optimizer is None:
+            optimizer = new_optimizer(config)
+            checkpoint.attach(optimizer, self.field)
+        self.opt = optimizer
+        if grid is None:
+            grid = config.new_grid()
+            if grid is not None:
+                grid.mark_unseen(split.poses, split.focal, split.width, split.height)
+        self.grid = grid
+        self.samples_per_ray = samples_per_ray  # of the last step: sizes the next one
+
+    def step(self, step: int, progress: float) -> StepResult:
+        """Step number ``step`` at ``progress`` (in [0, 1]) of the budget."""
+        config, field, opt, grid = self.config, self.field, self.opt, self.grid
+        lr = learning_rate(config, progress)
+        opt.set_learning_rate(lr)
+        field.set_params({k: opt[k] for k in field.params})
+        if grid is not None and step >= config.grid_warmup and step % config.grid_every == 0:
+            grid.update(field.density, seed=step)
+        rays = rays_for(config, self.samples_per_ray)
+        o, d, target, seed, background = self.batches.draw(step, rays)
+        out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
+                                 jitter_seed=seed, grid=grid, waves=1)
+        loss = dr.mean(dr.square(out.rgb - target), axis=None)
+        # Evaluate the forward pass first: traced together with the backward pass, its
+        # values are recomputed inside each backward kernel (measured 4x slower).
+        dr.eval(loss)
+        # (A batch can miss every occupied cell; then there is no gradient this step.)
+        dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+        loss_value = float(loss.numpy().reshape(-1)[0])
+        if not math.isfinite(loss_value):
+            raise TrainingDiverged(f"loss became {loss_value} at step {step}")
+        opt.step()
+        dr.eval(*[opt[k] for k in field.params])
+        self.samples_per_ray = out.generated / rays
+        return StepResult(loss_value, rays, out.evaluated, out.generated, lr)
+
+    def save(self, path, step: int) -> None:
+        """Write the checkpoint (field, Adam's state, grid, render settings), atomically."""
+        self.field.set_params({k: self.opt[k] for k in self.field.params})
+        checkpoint.save(path, self.field, step=step, optimizer=self.opt, grid=self.grid,
+                        render=self.config.render_settings())
 
 
 def read_log(run, upto: float = math.inf) -> list:
-    """Rows (dicts of strings) of ``run/train_log.csv`` up to step ``upto``; [] without a log."""
-    path = Path(run) / "train_log.csv"
-    if not path.exists():
-        return []
-    with open(path, newline="") as f:
-        return [r for r in csv.DictReader(f) if int(r["step"]) <= upto]
-
-
-def _write_log(path: Path, rows: list) -> None:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=LOG_COLUMNS)
-    w.writeheader()
-    w.writerows(rows)
-    atomic_write_text(path, buf.getvalue())
+    """Rows (dicts of strings) of a run's training log up to step ``upto`` (``rundir``)."""
+    return rundir.read_log(run, upto)
 
 
 def plot_loss(run: Path, rows: list) -> None:
@@ -168,106 +305,103 @@ def plot_loss(run: Path, rows: list) -> None:
     save_figure(fig, run / "loss.png")
 
 
+def load_config(run) -> TrainConfig:
+    """The configuration a run folder was started with."""
+    return TrainConfig.from_dict(rundir.read_config(run), rundir.config_path(run))
+
+
 def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = False,
           progress: bool = True, split: data.Split | None = None) -> dict:
-    """Train (or resume) a run; returns a summary dict (steps, seconds, final loss/psnr)."""
+    """Train (or resume) a run; returns a summary dict (steps, seconds, final loss/psnr).
+
+    On resume, the run's saved configuration is used, with the stopping criteria (iters,
+    epochs, minutes) of ``config``.
+    """
     run = Path(run_dir)
-    ckpt_path, config_path = run / "checkpoint.npz", run / "config.json"
+    ckpt_path = rundir.checkpoint_path(run)
     if resume:
         if not ckpt_path.exists():
-            raise FileNotFoundError(f"cannot resume: {ckpt_path} does not exist")
-        saved = TrainConfig(**json.loads(config_path.read_text()))
-        if config is not None:  # only the stopping criteria may change on resume
+            raise MissingFileError(f"cannot resume: {ckpt_path} does not exist")
+        saved = load_config(run)
+        if config is not None:
             saved.iters, saved.epochs, saved.minutes = config.iters, config.epochs, config.minutes
         config = saved
     else:
         config = config or TrainConfig()
-        if ckpt_path.exists() or config_path.exists():
-            raise FileExistsError(f"{run} already holds a run; pass --resume to continue it, "
-                                  "or choose another folder")
+        if rundir.holds_run(run):
+            raise ExistsError(f"{run} already holds a run; pass --resume to continue it, "
+                              "or choose another folder")
     config.check()
     if split is None:
         split = data.load_split(data_dir, "train", background=config.background, res=config.res)
-    batches = RayBatches(split, config.batch, config.seed)
 
-    opt = mi.ad.Adam(lr=config.lr)
+    rows = []
     if resume:
+        opt = new_optimizer(config)
         field, meta, grid = checkpoint.load(ckpt_path, kind=config.field, optimizer=opt)
         start_step = meta["step"]
-        if config.occupancy and grid is None:
-            grid = config.new_grid()
+        rows = read_log(run, start_step)
+        last_spr = float(rows[-1]["samples_per_ray"]) if rows else math.nan
+        trainer = Trainer(config, split, field, opt, grid if grid is not None else config.new_grid(), last_spr)
     else:
-        field, grid, start_step = config.new_field(), config.new_grid(), 0
-        checkpoint.attach(opt, field)
+        trainer, start_step = Trainer(config, split), 0
         run.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(config_path, json.dumps(asdict(config), indent=2))
-    rows = read_log(run, start_step)
-    background = mi.Color3f(config.background)
+        rundir.write_config(run, asdict(config))
 
     limits = [math.inf]
     if config.iters:
         limits.append(config.iters)
     if config.epochs:
-        limits.append(math.ceil(config.epochs * batches.pixels / config.batch))
+        limits.append(math.ceil(config.epochs * trainer.batches.pixels / config.batch))
     if len(limits) == 1 and not config.minutes:
-        limits.append(math.ceil(3 * batches.pixels / config.batch))  # the report's 3 epochs
+        limits.append(math.ceil(3 * trainer.batches.pixels / config.batch))  # the report's 3 epochs
     last_step = min(limits)
     deadline = time.perf_counter() + 60.0 * config.minutes if config.minutes else math.inf
 
     elapsed = float(rows[-1]["seconds"]) if rows else 0.0
+    # The schedule runs over the whole budget: a run resumed with the minutes it has left
+    # (or with the same --iters) continues it where it stopped.
+    horizon_s = elapsed + 60.0 * config.minutes if config.minutes else math.inf
     step, loss_value = start_step, math.nan
-    bar = tqdm(total=None if math.isinf(last_step) else last_step, initial=start_step,
-               desc="training", unit="it", disable=not progress)
+    grid = trainer.grid
+    bar = progress_bar(total=None if math.isinf(last_step) else last_step, initial=start_step,
+                       desc="training", unit="it", disable=not progress)
     while step < last_step and time.perf_counter() < deadline:
         t0 = time.perf_counter()
-        field.set_params({k: opt[k] for k in field.params})
-        if grid is not None and step >= config.grid_warmup and step % config.grid_every == 0:
-            grid.update(field.density, seed=step)
-        o, d, target, seed = batches.draw(step)
-        out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
-                                 jitter_seed=seed, grid=grid, segments=1)
-        loss = dr.mean(dr.square(out.rgb - target), axis=None)
-        # Evaluate the forward pass first: traced together with the backward pass, its
-        # values are recomputed inside each backward kernel (measured 4x slower).
-        dr.eval(loss)
-        # (A batch can miss every occupied cell; then there is no gradient this step.)
-        dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-        loss_value = float(loss.numpy().reshape(-1)[0])
-        if not math.isfinite(loss_value):
+        try:
+            r = trainer.step(step, max(step / last_step, elapsed / horizon_s))
+        except TrainingDiverged as e:
             bar.close()
-            raise TrainingDiverged(f"loss became {loss_value} at step {step}; training stopped, "
-                                   f"the last good checkpoint is {ckpt_path} (lower --lr?)")
-        opt.step()
-        dr.eval(*[opt[k] for k in field.params])
+            raise TrainingDiverged(f"{e}; training stopped, the last good checkpoint is {ckpt_path} "
+                                   "(lower --lr?)") from None
+        loss_value = r.loss
         step += 1
         dt = time.perf_counter() - t0
         elapsed += dt
-        rays_s = config.batch / dt
-        per_ray = out.evaluated / config.batch
+        per_ray = r.evaluated / r.rays
         occupied = grid.occupied_fraction() if grid is not None and step % 16 == 0 else (
             float(rows[-1]["occupied"]) if rows else 1.0)
-        row = dict(step=step, seconds=f"{elapsed:.3f}", loss=f"{loss_value:.6g}",
-                   psnr=f"{mse_to_psnr(loss_value):.3f}", rays_per_s=f"{rays_s:.0f}",
-                   samples_per_s=f"{out.evaluated / dt:.0f}", samples_per_ray=f"{per_ray:.1f}",
-                   occupied=f"{occupied:.4f}")
-        rows.append(row)
+        rows.append(dict(step=step, seconds=f"{elapsed:.3f}", loss=f"{loss_value:.6g}",
+                         psnr=f"{mse_to_psnr(loss_value):.3f}", rays_per_s=f"{r.rays / dt:.0f}",
+                         samples_per_s=f"{r.evaluated / dt:.0f}", samples_per_ray=f"{per_ray:.1f}",
+                         occupied=f"{occupied:.4f}", lr=f"{r.lr:.4g}"))
         bar.update(1)
         bar.set_postfix(loss=f"{loss_value:.4g}", psnr=f"{mse_to_psnr(loss_value):.2f}",
-                        rays_s=f"{rays_s:.0f}", spr=f"{per_ray:.0f}", occ=f"{occupied:.3f}")
+                        rays=r.rays, rays_s=f"{r.rays / dt:.0f}", spr=f"{per_ray:.0f}", occ=f"{occupied:.3f}",
+                        refresh=False)
         if step % config.checkpoint_every == 0:
-            _save(run, field, opt, step, rows, grid)
+            _save(run, trainer, step, rows)
     bar.close()
-    _save(run, field, opt, step, rows, grid)
+    _save(run, trainer, step, rows)
     plot_loss(run, rows)
     return {"steps": step, "seconds": elapsed, "loss": loss_value,
             "psnr": mse_to_psnr(loss_value) if math.isfinite(loss_value) else math.nan,
-            "checkpoint": str(ckpt_path), "params": field.n_params(),
-            "param_bytes": 4 * field.n_params(),
+            "checkpoint": str(ckpt_path), "params": trainer.field.n_params(),
+            "param_bytes": 4 * trainer.field.n_params(),
             "samples_per_ray": float(rows[-1]["samples_per_ray"]) if rows else math.nan,
             "occupied": grid.occupied_fraction() if grid is not None else 1.0}
 
 
-def _save(run: Path, field, opt, step: int, rows: list, grid) -> None:
-    field.set_params({k: opt[k] for k in field.params})
-    checkpoint.save(run / "checkpoint.npz", field, step=step, optimizer=opt, grid=grid)
-    _write_log(run / "train_log.csv", rows)
+def _save(run: Path, trainer: Trainer, step: int, rows: list) -> None:
+    trainer.save(rundir.checkpoint_path(run), step)
+    rundir.write_log(run, rows)

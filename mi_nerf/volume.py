@@ -3,82 +3,114 @@
 ``render_rays`` is the one code path shared by the ``nerf`` integrator (through
 ``mi.render``) and by training (on batches of rays drawn from the dataset).
 
-Without an occupancy grid every sample of every ray is evaluated (the report's method).
-With one, the samples are the same, but the field is evaluated only at those in occupied
-cells of the grid's box, in ``segments`` passes along the rays, each dropping the rays
-whose transmittance fell below ``stop_transmittance`` (early termination). Skipped
-samples count as zero density, so the compositing is the same sum over the same layout:
-the two agree exactly up to the culled densities and the terminated tails.
+Without an occupancy grid every one of the S stratified samples of every ray is evaluated
+(the report's method, ``sampler`` + ``compositing.composite``). With one, the rays are
+marched through the grid (``march``): only samples in occupied cells exist, packed ray by
+ray, and they are composited per ray (``compositing.composite_packed``). Both paths
+place the same samples (the grid only removes some), so where the grid is full they
+agree exactly, and elsewhere up to the densities of the culled samples.
+
+Early termination (with a grid): with ``waves`` > 1 the field is evaluated in waves
+along the rays (each ray's first 16 samples, the next 32, 64, ...), and rays whose
+transmittance fell below ``stop_transmittance`` after a wave evaluate no more
+(rendering). With ``waves`` = 1 (training) the densities of all samples are evaluated
+first, without gradients, and the full field only in front of the point where each ray
+becomes opaque (``march.truncate``): two field evaluations per step keep the number of
+distinct array sizes, and so of kernel compilations, small.
 """
 from __future__ import annotations
+
+from dataclasses import replace
 
 import drjit as dr
 import mitsuba as mi
 
-from . import compositing, sampler
+from . import compositing, march, sampler
 
 STOP_TRANSMITTANCE = 1e-4
-
-
-def bucket(n: int) -> int:
-    """The padded size for n field evaluations: 2^k * (1, 1.25, 1.5, 1.75), at least 1024.
-
-    At most 25% (on average ~10%) of the evaluations are padding, and a training run
-    meets only a few dozen distinct sizes, each compiled once (and cached on disk).
-    """
-    if n <= 1024:
-        return 1024
-    step = 1 << (n.bit_length() - 3)
-    return -(-n // step) * step
+FIRST_WAVE = 16
 
 
 def render_rays(field, origin, direction, near: float, far: float, samples: int,
-                background, jitter_seed=None, jitter_offset=0, grid=None, segments: int = 4,
+                background, jitter_seed=None, jitter_offset=0, grid=None, waves: int = 4,
                 stop_transmittance: float = STOP_TRANSMITTANCE) -> compositing.Composited:
     """Render R rays through ``field``.
 
     Args:
         origin ``mi.Point3f`` (R,), direction ``mi.Vector3f`` (R,) unit length.
         near, far: distances along the ray bounding the samples (scene units).
-        samples: S, samples per ray; background ``mi.Color3f`` (width 1 or R).
+        samples: S, stratified samples per ray (bins of (far - near) / S).
+        background ``mi.Color3f`` (width 1 or R).
         jitter_seed: None for bin centres, else an int or opaque ``mi.UInt32`` seed for
             the stratified jitter; jitter_offset: index of the first sample in the
             jitter stream (so that chunks of one image draw different numbers).
-        grid: an ``OccupancyGrid`` to skip empty space with, or None.
+        grid: an ``OccupancyGrid`` to march through, or None (every sample evaluated).
+        waves: evaluation waves with a grid (1: density pre-pass, then one evaluation).
+        stop_transmittance: early termination (0: none).
     Returns:
-        ``compositing.Composited`` with per-ray rgb, depth, opacity, per-sample weights
-        and ``evaluated``, the number of field evaluations.
+        ``compositing.Composited`` with per-ray rgb, depth, opacity and ``evaluated``,
+        the number of field evaluations (and ``generated``, the samples placed).
     """
+    if grid is None:
+        return _render_dense(field, origin, direction, near, far, samples, background, jitter_seed,
+                             jitter_offset)
+    s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset)
+    generated = s.total
+    x, d = _positions(origin, direction, s)
+    if waves > 1:
+        sigma, rgb, evaluated = _evaluate_in_waves(field, x, d, s, waves, stop_transmittance)
+    else:
+        if stop_transmittance > 0:
+            # Densities alone first (no gradients), then the full field in front of the
+            # point where each ray becomes opaque: behind it, samples would get no gradient.
+            with dr.suspend_grad():
+                s = march.truncate(s, field.density(x), stop_transmittance)
+            x, d = _positions(origin, direction, s)
+        sigma, rgb = field(x, d)
+        sigma = dr.select(s.valid, sigma, 0.0)
+        evaluated = s.total
+    out = compositing.composite_packed(sigma, rgb, s, background, stop_transmittance)
+    out.evaluated, out.generated = evaluated, generated
+    return out
+
+
+def _positions(origin, direction, s: march.PackedSamples):
+    """(x ``mi.Point3f``, d ``mi.Vector3f``) of packed samples."""
+    d = dr.gather(mi.Vector3f, direction, s.ray)
+    return mi.Point3f(dr.gather(mi.Point3f, origin, s.ray) + d * s.t), d
+
+
+def _render_dense(field, origin, direction, near, far, samples, background, jitter_seed, jitter_offset):
     n_rays = dr.width(origin)
     jitter = None if jitter_seed is None else sampler.uniform_jitter(n_rays * samples, jitter_seed, jitter_offset)
     s = sampler.stratified(n_rays, samples, near, far, jitter)
     d = dr.gather(mi.Vector3f, direction, s.ray)
     x = mi.Point3f(dr.gather(mi.Point3f, origin, s.ray) + d * s.t)
-    if grid is None:
-        sigma, rgb = field(x, d)
-        out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
-        out.evaluated = n_rays * samples
-        return out
+    sigma, rgb = field(x, d)
+    out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
+    out.evaluated = out.generated = n_rays * samples
+    return out
 
-    # The same samples as without the grid; the grid only decides which to evaluate.
-    candidate = grid.lookup(x)
-    position = dr.arange(mi.UInt32, n_rays * samples) % samples
-    sigma = dr.zeros(mi.Float, n_rays * samples)
-    rgb = dr.zeros(mi.Color3f, n_rays * samples)
-    alive = dr.full(mi.Bool, True, n_rays)
-    evaluated = 0
-    bounds = [samples * k // segments for k in range(segments + 1)]
-    for k in range(segments):
-        mask = candidate & (position >= bounds[k]) & (position < bounds[k + 1])
-        if k > 0:
+
+def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: float):
+    """(sigma, rgb, evaluations) of packed samples, skipping those behind opaque content."""
+    size = dr.width(s.t)
+    sigma, rgb = dr.zeros(mi.Float, size), dr.zeros(mi.Color3f, size)
+    local = dr.arange(mi.UInt32, size) - dr.gather(mi.UInt32, s.offset, s.ray)
+    longest = int(dr.max(s.count)[0]) if dr.width(s.count) else 0
+    alive = dr.full(mi.Bool, True, dr.width(s.count))
+    evaluated, lo = 0, 0
+    for w in range(waves):
+        if lo >= longest:
+            break
+        hi = longest if w == waves - 1 else FIRST_WAVE * (2 ** (w + 1) - 1)
+        mask = s.valid & (local >= lo) & (local < hi)
+        if w > 0:
             mask &= dr.gather(mi.Bool, alive, s.ray)
         idx = dr.compress(mask)
         count = dr.width(idx)
         if count:
-            # Pad to one of a few sizes: Dr.Jit compiles the field's kernels anew for
-            # every new array size it meets, and the number of kept samples changes
-            # with every batch.
-            slot = dr.arange(mi.UInt32, bucket(count))
+            slot = dr.arange(mi.UInt32, march.bucket(count))
             valid = slot < dr.opaque(mi.UInt32, count)  # opaque: a literal would recompile
             src = dr.gather(mi.UInt32, idx, slot, valid)
             sig_k, rgb_k = field(dr.gather(mi.Point3f, x, src), dr.gather(mi.Vector3f, d, src))
@@ -86,11 +118,11 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
             dr.scatter_add(sigma, sig_k, src, valid, mode=dr.ReduceMode.NoConflicts)
             dr.scatter_add(rgb, rgb_k, src, valid, mode=dr.ReduceMode.NoConflicts)
             evaluated += count
-        if k + 1 < segments:
+        lo = hi
+        if lo < longest:
             with dr.suspend_grad():  # which rays go on is a decision, not a differentiable value
-                tau = dr.select(position < bounds[k + 1], dr.detach(sigma) * s.delta, 0.0)
-                alive = dr.exp(-dr.block_sum(tau, samples)) > stop_transmittance
+                prefix = replace(s, count=dr.minimum(s.count, dr.opaque(mi.UInt32, hi)))
+                alive = compositing.composite_packed(dr.detach(sigma), dr.detach(rgb), prefix,
+                                                     mi.Color3f(0.0)).opacity < 1.0 - stop
                 dr.eval(alive, sigma, rgb)
-    out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
-    out.evaluated = evaluated
-    return out
+    return sigma, rgb, evaluated

@@ -34,9 +34,9 @@ for step in (bar := trange(args.steps)):
     if grid is not None and step >= config.grid_warmup and step % config.grid_every == 0:
         grid.update(field.density, seed=step)                # where is there content?
     field.set_params({k: opt[k] for k in field.params})
-    o, d, target, seed = rays.draw(step)
+    o, d, target, seed, background = rays.draw(step)
     out = volume.render_rays(field, o, d, config.near, config.far, config.samples,
-                             mi.Color3f(config.background), jitter_seed=seed, grid=grid, segments=1)
+                             background, jitter_seed=seed, grid=grid, waves=1)
     loss = dr.mean(dr.square(out.rgb - target), axis=None)
     dr.eval(loss)
     dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)

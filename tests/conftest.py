@@ -10,6 +10,9 @@ import mi_nerf  # noqa: E402,F401  (sets the variant, registers the integrator)
 from mi_nerf import groundtruth, scenes  # noqa: E402
 
 SMALL = dict(width=32, depth=3, skip=0, view_width=16, pos_freqs=4, dir_freqs=2)
+# A hash field small enough to compile and train in seconds.
+TINY_HASH = dict(levels=4, features=2, log2_table=12, base_resolution=4, max_resolution=32, hidden=16,
+                 color_hidden=16)
 
 
 @pytest.fixture(scope="session")

@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from conftest import TINY_HASH
 from mi_nerf import bench, demo
 
 
@@ -14,8 +15,7 @@ def test_pareto_front():
 
 def test_bench_writes_table_and_plots(tiny_dataset, tmp_path, monkeypatch):
     small = {"hash": dict(field="hash", samples=16, batch=128, grid_resolution=16,
-                          field_options=dict(levels=4, log2_table=12, max_resolution=32, hidden=16,
-                                             color_hidden=16)),
+                          field_options=TINY_HASH),
              "classic-noenc": dict(field="classic", encoding="none", samples=8, batch=128,
                                    field_options=dict(width=16, depth=2, view_width=8))}
     monkeypatch.setattr(bench, "CONFIGS", small)
@@ -43,7 +43,7 @@ def test_demo_report_and_reuse(tmp_path, monkeypatch):
 
     def small(**kwargs):
         tiny = dict(batch=128, samples=16, grid_resolution=16,
-                    field_options=dict(levels=4, log2_table=12, max_resolution=32, hidden=16, color_hidden=16))
+                    field_options=TINY_HASH)
         return real(**{**tiny, **kwargs})
     monkeypatch.setattr(demo.train, "TrainConfig", small)
     s = demo.run_demo(scene="lego", res=24, minutes=0.05, out=tmp_path / "report", cache=tmp_path / "cache",

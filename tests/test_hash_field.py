@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from conftest import SMALL
+import conftest
 from mi_nerf import field, train, volume
 
-TINY_HASH = dict(levels=4, features=2, log2_table=12, base_resolution=4, max_resolution=32, hidden=16,
-                 geo_features=7, color_hidden=16, sh_degree=2)
+TINY_HASH = dict(conftest.TINY_HASH, geo_features=7, sh_degree=2)
 
 
 def test_density_zero_outside_the_box_and_colours_valid(rng):

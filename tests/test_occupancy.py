@@ -39,7 +39,7 @@ def random_rays(rng, n=400, radius=4.0):
 def test_never_culls_a_cell_above_threshold(rng):
     per_cell = rng.exponential(1.0, G ** 3) * (rng.random(G ** 3) < 0.2)
     f = CellField(per_cell)
-    grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.5)
+    grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.5, decay=0.95)
     grid.update(f.density, seed=1)
     # The threshold never exceeds the mean estimate (so a young field is not culled away).
     threshold = min(0.5, per_cell.astype(np.float32).mean())

@@ -4,11 +4,10 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from conftest import SMALL
+from conftest import SMALL, TINY_HASH
 from mi_nerf import field, groundtruth, occupancy, scenes, train, volume
 from test_compositing import Slab
 
-TINY_HASH = dict(levels=4, log2_table=12, base_resolution=4, max_resolution=32, hidden=16, color_hidden=16)
 
 
 def _finite(*arrays):
@@ -71,13 +70,27 @@ def hard_datasets(tmp_path_factory):
 
 
 @pytest.mark.parametrize("name", ["thin", "glossy", "tiny", "empty", "glass"])
-def test_training_on_hard_scenes_is_finite(hard_datasets, tmp_path, name):
-    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, batch=128, iters=25,
-                            grid_resolution=16, checkpoint_every=25)
+def test_training_on_hard_scenes(hard_datasets, tmp_path, name):
+    """What each hard scene must show after 400 small steps (16x16 images, 6 views)."""
+    from mi_nerf import data, evaluate
+    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, batch=128,
+                            iters=400, grid_resolution=16, checkpoint_every=10 ** 6)
     s = train.train(hard_datasets[name], tmp_path / name, cfg, progress=False)
     assert np.isfinite(s["loss"])
+    m = evaluate.evaluate(tmp_path / name, hard_datasets[name], progress=False)
+    truth = data.load_split(hard_datasets[name], "test")
+    scene = evaluate.nerf_scene(tmp_path / name / "checkpoint.npz", truth.poses[0], truth.width, truth.height,
+                                truth.camera_angle_x, aovs="opacity")
+    opacity, alpha = np.array(mi.render(scene))[..., -1], truth.alpha[0]
     if name == "empty":
-        # Nothing but the white background to learn: the field must learn to be empty.
-        from mi_nerf import evaluate
-        m = evaluate.evaluate(tmp_path / name, hard_datasets[name], progress=False)
-        assert m["psnr"] > 25.0
+        # Nothing to learn but the background: the grid ends empty, rays evaluate nothing.
+        assert s["occupied"] == 0.0 and m["samples_per_ray"] == 0.0 and m["psnr"] > 40.0
+    elif name == "tiny":
+        # A small object in an empty box: most of the grid is culled.
+        assert s["occupied"] < 0.1 and m["psnr"] > 30.0
+    elif name == "thin":
+        # Wires a fraction of a pixel wide: opaque along them, clear beside them.
+        assert opacity[alpha > 0.3].mean() > 0.6 and opacity[alpha < 0.01].mean() < 0.05
+    else:
+        # Mirrors and glass: view-dependent, but learned (a fresh field scores ~11 dB).
+        assert m["psnr"] > 17.0 and opacity[alpha > 0.3].mean() > 0.6

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import SMALL
+from conftest import SMALL, TINY_HASH
 from mi_nerf import checkpoint, evaluate, images, train
 
 FAST = dict(field="classic", field_options=SMALL, samples=24, batch=256, lr=5e-3, checkpoint_every=20)
@@ -57,10 +57,11 @@ def test_resume_equals_uninterrupted(tiny_dataset, tmp_path):
     train.train(tiny_dataset, b, train.TrainConfig(iters=20), resume=True, progress=False)
     fa, _, _ = checkpoint.load(a / "checkpoint.npz")
     fb, _, _ = checkpoint.load(b / "checkpoint.npz")
-    # Not bit-identical: gradients are summed by atomic scatter-adds in varying order. A
-    # lost Adam state would show as differences of the order of the step size (5e-3).
+    # Not bit-identical: gradients are summed by atomic scatter-adds in varying order
+    # (measured: up to 2.6e-4 after 20 steps). A lost Adam state would show as differences
+    # of the order of the step size (5e-3).
     for k in fa.params:
-        np.testing.assert_allclose(fa.params[k].numpy(), fb.params[k].numpy(), atol=2e-4)
+        np.testing.assert_allclose(fa.params[k].numpy(), fb.params[k].numpy(), atol=1e-3)
 
 
 def test_non_finite_loss_stops_and_keeps_the_checkpoint(tiny_dataset, tmp_path, monkeypatch):
@@ -80,8 +81,61 @@ def test_non_finite_loss_stops_and_keeps_the_checkpoint(tiny_dataset, tmp_path, 
 
 
 def test_bad_configuration(tiny_dataset, tmp_path):
-    with pytest.raises(ValueError, match="--batch must be at least 1"):
+    with pytest.raises(ValueError, match="batch must be at least 1"):
         train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(batch=0), progress=False)
-    with pytest.raises(ValueError, match="--near < --far"):
+    with pytest.raises(ValueError, match="near < far"):
         train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(near=3, far=1), progress=False)
     assert not (tmp_path / "r").exists()
+
+
+def test_every_pixel_of_a_large_split_can_be_drawn():
+    import drjit as dr
+    import mitsuba as mi
+    n, h, w = 100, 400, 400  # 16 M pixels, more than 2^23
+    draws = 1 << 21
+    rng = mi.PCG32(size=draws, initstate=mi.UInt64(dr.arange(mi.UInt32, draws)), initseq=mi.UInt64(5))
+    pixel = np.array(train.draw_pixels(rng, n * h * w)).astype(np.int64)
+    assert pixel.min() >= 0 and pixel.max() < n * h * w
+    # Scaling a 23-bit float would give even indices only; the low bits must be uniform.
+    low = np.bincount(pixel % 16, minlength=16)
+    chi2 = ((low - draws / 16) ** 2 / (draws / 16)).sum()
+    assert chi2 < 40  # 15 degrees of freedom: p < 1e-3 above 37.7
+    per_image = np.bincount(pixel // (h * w), minlength=n)
+    chi2 = ((per_image - draws / n) ** 2 / (draws / n)).sum()
+    assert chi2 < 150  # 99 degrees of freedom: p < 1e-3 above 149
+    # Pixels near the end of the range are reached too.
+    assert np.any(pixel >= n * h * w - 64)
+
+
+def test_learning_rate_schedule():
+    c = train.TrainConfig(field="hash", lr=1e-2, lr_end=0.05)
+    assert train.learning_rate(c, 0.0) == pytest.approx(1e-2)
+    assert train.learning_rate(c, 0.5) == pytest.approx(1e-2 * 0.05 ** 0.5)
+    assert train.learning_rate(c, 1.0) == pytest.approx(5e-4)
+    assert train.learning_rate(c, 3.0) == pytest.approx(5e-4)  # past the budget: stays at the end
+    assert train.learning_rate(train.TrainConfig(field="classic"), 0.7) == 5e-4  # the report's constant rate
+
+
+def test_interrupted_run_resumes_its_schedule(tiny_dataset, tmp_path, monkeypatch):
+    """Killed during step 16 (last checkpoint at 10), resumed: the same run as 20 straight steps."""
+    cfg = dict(field="hash", field_options=TINY_HASH, samples=32, batch=256, checkpoint_every=10, iters=20,
+               lr=1e-2, lr_end=0.05)
+    a, b = tmp_path / "a", tmp_path / "b"
+    train.train(tiny_dataset, a, train.TrainConfig(**cfg), progress=False)
+    real, calls = train.learning_rate, []
+
+    def killed(config, progress):
+        calls.append(progress)
+        if len(calls) == 16:
+            raise KeyboardInterrupt
+        return real(config, progress)
+    monkeypatch.setattr(train, "learning_rate", killed)
+    with pytest.raises(KeyboardInterrupt):
+        train.train(tiny_dataset, b, train.TrainConfig(**cfg), progress=False)
+    monkeypatch.setattr(train, "learning_rate", real)
+    assert checkpoint.read(b / "checkpoint.npz")[0]["step"] == 10
+    train.train(tiny_dataset, b, train.TrainConfig(iters=20), resume=True, progress=False)
+    lr = {r: [float(x["lr"]) for x in train.read_log(r)] for r in (a, b)}
+    assert len(lr[b]) == 20
+    np.testing.assert_allclose(lr[b], lr[a], rtol=1e-3)
+    assert lr[a][0] == pytest.approx(1e-2) and lr[a][-1] == pytest.approx(1e-2 * 0.05 ** (19 / 20), rel=1e-3)

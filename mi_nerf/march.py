@@ -1,0 +1,179 @@
+"""Samples along rays that only lie in occupied cells of an occupancy grid (ray marching).
+
+The samples are the stratified samples of ``sampler.stratified`` (S bins of width
+dt = (far - near) / S between near and far, one sample per bin, at the bin centre or
+jittered in it), less those whose position falls outside the grid's box or in an empty
+cell. Instead of S slots per ray they are stored *packed*: the kept samples of ray r
+are the contiguous entries ``offset[r] .. offset[r] + count[r] - 1``, in order along the
+ray, so that memory and work follow the content of the scene, not the ray count.
+
+Each ray is marched in a loop (``dr.while_loop``, one lane per ray) from the first bin
+that meets the box to the last: at a bin, the sample's cell is looked up; an empty cell
+is left at once, jumping to the first bin that may lie beyond it (the exit distance of
+the cell along the ray, the DDA step of Instant-NGP and nerfacc). Rays that miss the box
+cost a box intersection. Two marches run: one counts the kept samples of every ray (their
+exclusive prefix sum, exact in integers, gives the offsets), the second writes them.
+
+Jitter: sample k of ray r is jittered by element ``jitter_offset + r * S + k`` of
+the stream of ``sampler.jitter``, so that with a full grid the marched samples are
+exactly the dense ones (tests compare the two paths on that).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+
+from .sampler import jitter
+
+# A jump to a cell's exit stops this many bins short of it, so that rounding in the exit
+# distance can never skip a sample of the next cell (it only costs a look-up).
+_EXIT_MARGIN = 1e-3
+
+
+def bucket(n: int) -> int:
+    """The padded size for n samples: 2^k * (1, 1.25, 1.5, 1.75), at least 1024.
+
+    At most 25% (on average ~10%) of the entries are padding, and a training run meets
+    only a few dozen distinct sizes: Dr.Jit compiles kernels anew for every new array
+    size, and the number of kept samples changes with every batch.
+    """
+    if n <= 1024:
+        return 1024
+    step = 1 << (n.bit_length() - 3)
+    return -(-n // step) * step
+
+
+@dataclass
+class PackedSamples:
+    """Kept samples of R rays, packed ray by ray (N kept, padded to ``size`` >= N)."""
+    t: "mi.Float"        # (size,) distance along the ray
+    delta: "mi.Float"    # (size,) the sample's interval: the bin width dt (0 in padding)
+    ray: "mi.UInt32"     # (size,) ray of each sample (0 in padding)
+    valid: "mi.Bool"     # (size,) False in padding
+    offset: "mi.UInt32"  # (R,) first sample of each ray
+    count: "mi.UInt32"   # (R,) kept samples of each ray
+    total: int           # N
+
+
+def box_interval(origin, direction, bound: float):
+    """(t_enter, t_exit) of rays with the box [-bound, bound]^3; t_enter > t_exit: a miss.
+
+    Slab method; axis-parallel rays (a zero direction component) give +-inf slabs,
+    which min/max handle (a ray exactly on a slab plane counts as inside).
+    """
+    inv = dr.rcp(mi.Vector3f(direction))
+    a = (-bound - mi.Vector3f(origin)) * inv
+    b = (bound - mi.Vector3f(origin)) * inv
+    lo = dr.select(dr.isnan(a), -dr.inf, dr.minimum(a, b))
+    hi = dr.select(dr.isnan(b), dr.inf, dr.maximum(a, b))
+    return dr.max(lo), dr.min(hi)
+
+
+def march(grid, origin, direction, near: float, far: float, steps: int, jitter_seed=None,
+          jitter_offset=0) -> PackedSamples:
+    """Packed samples of R rays (``mi.Point3f`` / unit ``mi.Vector3f``) through ``grid``.
+
+    Args:
+        grid: an ``occupancy.OccupancyGrid``.
+        near, far: the sampling range (scene units); steps: S, bins over [near, far].
+        jitter_seed: None for bin centres, else an int or opaque ``mi.UInt32`` seed.
+        jitter_offset: index of ray 0's first sample in the jitter stream.
+    """
+    n_rays = dr.width(origin)
+    o, d = mi.Point3f(origin), mi.Vector3f(direction)
+    dt = (far - near) / steps
+    t_in, t_out = box_interval(o, d, grid.bound)
+    lo = dr.clip(dr.floor((t_in - near) / dt), 0.0, float(steps))
+    hi = dr.clip(dr.ceil((t_out - near) / dt), 0.0, float(steps))
+    first = mi.UInt32(lo)
+    last = dr.select(t_in <= t_out, mi.UInt32(dr.maximum(hi, lo)), first)  # exclusive
+    ray_id = dr.arange(mi.UInt32, n_rays)
+    g = grid.resolution
+    cell_size = 2.0 * grid.bound / g
+    inv_d = dr.rcp(d)
+    occupied = grid.occupied
+
+    def position(k):
+        u = 0.5 if jitter_seed is None else jitter(jitter_seed, jitter_offset + ray_id * steps + k)
+        return near + (mi.Float(k) + u) * dt
+
+    def step(k):
+        """(is the sample of bin k kept, its distance t, the next bin to look at)."""
+        t = position(k)
+        x = o + d * t
+        u = (x + grid.bound) * (1.0 / cell_size)
+        inside = dr.all((u >= 0.0) & (u < g))
+        c = dr.clip(mi.Vector3i(dr.floor(u)), 0, g - 1)
+        index = mi.UInt32((c.z * g + c.y) * g + c.x)
+        keep = inside & dr.gather(mi.Bool, occupied, index, inside)
+        # Exit of the cell holding x: the nearest of its three far faces along the ray.
+        face = (mi.Vector3f(c) + dr.select(d > 0.0, 1.0, 0.0)) * cell_size - grid.bound
+        t_face = dr.select(d == 0.0, dr.inf, (face - o) * inv_d)
+        t_exit = dr.min(t_face)
+        jump = mi.UInt32(dr.clip(dr.floor((t_exit - near) / dt - _EXIT_MARGIN), 0.0, float(steps)))
+        nxt = dr.select(keep | ~inside, k + 1, dr.maximum(jump, k + 1))
+        return keep, t, nxt
+
+    def count_body(k, n):
+        keep, _, nxt = step(k)
+        return nxt, dr.select(keep, n + 1, n)
+
+    with dr.suspend_grad():
+        _, count = dr.while_loop((mi.UInt32(first), dr.zeros(mi.UInt32, n_rays)),
+                                 lambda k, n: k < last, count_body, label="march_count")
+        offset = dr.prefix_sum(count)  # exclusive
+        dr.eval(count, offset)
+        total = int(dr.sum(count)[0]) if n_rays else 0
+        size = bucket(total)
+        t = dr.zeros(mi.Float, size)
+        ray = dr.zeros(mi.UInt32, size)
+
+        def write_body(k, j):
+            keep, t_k, nxt = step(k)
+            dr.scatter(t, t_k, offset + j, keep)
+            dr.scatter(ray, ray_id, offset + j, keep)
+            return nxt, dr.select(keep, j + 1, j)
+
+        dr.while_loop((mi.UInt32(first), dr.zeros(mi.UInt32, n_rays)),
+                      lambda k, j: k < last, write_body, label="march_write")
+        valid = dr.arange(mi.UInt32, size) < dr.opaque(mi.UInt32, total)
+        delta = dr.select(valid, mi.Float(dt), 0.0)
+        dr.eval(t, ray, delta, valid)
+    return PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=total)
+
+
+def truncate(s: PackedSamples, sigma, stop: float) -> PackedSamples:
+    """The samples of ``s`` in front of the point where each ray's transmittance falls to
+    ``stop``, repacked: sample i of a ray stays while T_i = exp(-sum_{j<i} sigma_j delta_j)
+    > stop (as ``compositing.composite_packed`` stops).
+
+    ``sigma`` (``mi.Float`` per packed sample, not differentiated) is typically the field's
+    density alone, which costs a fraction of a full evaluation: in training the samples
+    behind opaque content are then never evaluated with gradients (they would get none).
+    """
+    from .compositing import MAX_DENSITY
+    with dr.suspend_grad():
+        sigma = dr.detach(sigma)
+
+        def body(j, tau_sum):
+            idx = s.offset + j
+            tau = dr.minimum(dr.maximum(dr.gather(mi.Float, sigma, idx), 0.0), MAX_DENSITY)
+            return j + 1, tau_sum + tau * dr.gather(mi.Float, s.delta, idx)
+
+        n = dr.width(s.offset)
+        keep, _ = dr.while_loop((dr.zeros(mi.UInt32, n), dr.zeros(mi.Float, n)),
+                                lambda j, tau_sum: (j < s.count) & (dr.exp(-tau_sum) > stop), body,
+                                label="truncate")
+        local = dr.arange(mi.UInt32, dr.width(s.t)) - dr.gather(mi.UInt32, s.offset, s.ray)
+        idx = dr.compress(s.valid & (local < dr.gather(mi.UInt32, keep, s.ray)))
+        total = dr.width(idx)
+        size = bucket(total)
+        valid = dr.arange(mi.UInt32, size) < dr.opaque(mi.UInt32, total)
+        src = dr.gather(mi.UInt32, idx, dr.arange(mi.UInt32, size), valid) if total else dr.zeros(mi.UInt32, size)
+        out = PackedSamples(t=dr.gather(mi.Float, s.t, src, valid), delta=dr.gather(mi.Float, s.delta, src, valid),
+                            ray=dr.gather(mi.UInt32, s.ray, src, valid), valid=valid,
+                            offset=dr.prefix_sum(keep), count=keep, total=total)
+        dr.eval(out.t, out.delta, out.ray, out.valid, out.offset, out.count)
+    return out

@@ -1,0 +1,176 @@
+"""Marching the occupancy grid and compositing packed samples, against the dense path and float64."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from mi_nerf import compositing, march, occupancy, volume
+from test_compositing import numpy_composite
+from test_occupancy import BOUND, G, CellField, random_rays
+
+
+def packed(counts, t, delta):
+    """PackedSamples of rays with ``counts`` samples at (flat) t and delta."""
+    counts = np.asarray(counts, np.uint32)
+    n = int(counts.sum())
+    offset = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.uint32)
+    return march.PackedSamples(t=mi.Float(t), delta=mi.Float(delta), ray=mi.UInt32(np.repeat(np.arange(len(counts)), counts)),
+                               valid=dr.full(mi.Bool, True, n), offset=mi.UInt32(offset),
+                               count=mi.UInt32(counts), total=n)
+
+
+def reference(counts, sigma, rgb, t, delta, bg):
+    """Float64 composite of ragged rays (numpy_composite per ray): rgb (R, 3), depth, opacity."""
+    out, start = [], 0
+    for c in counts:
+        sl = slice(start, start + c)
+        out.append(numpy_composite(sigma[None, sl], rgb[None, sl], t[None, sl], delta[None, sl], bg))
+        start += c
+    return (np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out]),
+            np.concatenate([o[2] for o in out]))
+
+
+@pytest.mark.parametrize("case", ["random", "wall", "long", "extreme", "single"])
+def test_packed_composite_matches_float64(rng, case):
+    counts = {"random": [0, 1, 7, 64, 200, 3], "wall": [64, 64], "long": [4096], "extreme": [40] * 6,
+              "single": [1, 1, 1]}[case]
+    n = sum(counts)
+    sigma = rng.exponential(3.0, n) * (rng.random(n) < 0.4)
+    if case == "wall":
+        sigma[:] = 0.0
+        sigma[20] = sigma[64 + 5] = 1e6
+    if case == "extreme":
+        sigma = np.repeat([0.0, 1e-3, 1.0, 1e3, 1e12, 1e30], 40)
+    if case == "long":
+        sigma *= 0.01  # 4096 samples that stay translucent far along the ray
+    rgb = rng.random((n, 3))
+    delta = rng.uniform(0.001, 0.03, n)
+    t = np.concatenate([2.0 + np.cumsum(delta[s:s + c]) for s, c in zip(np.cumsum([0] + counts[:-1]), counts)])
+    bg = np.array([0.3, 0.6, 0.9])
+    s = packed(counts, t, delta)
+    out = compositing.composite_packed(mi.Float(sigma), mi.Color3f(rgb.T), s, mi.Color3f(bg))
+    # 1e30 is clamped to MAX_DENSITY (1e12): both give exp(-tau) = 0 for these intervals.
+    ref = reference(counts, np.minimum(sigma, compositing.MAX_DENSITY), rgb, t, delta, bg)
+    np.testing.assert_allclose(np.array(out.rgb).T, ref[0], atol=1e-5)
+    np.testing.assert_allclose(np.array(out.opacity), ref[2], atol=1e-5)
+    np.testing.assert_allclose(np.array(out.depth), ref[1], rtol=1e-5, atol=1e-5 * t.max())
+    if case == "wall":
+        np.testing.assert_array_equal(np.array(out.opacity), [1.0, 1.0])  # T exactly 0 behind a wall
+
+
+def test_packed_gradients_match_finite_differences(rng):
+    counts = [5, 0, 12, 1]
+    n = sum(counts)
+    sigma = rng.exponential(4.0, n)
+    rgb = rng.random((n, 3))
+    delta = np.full(n, 0.05)
+    t = np.concatenate([2.0 + 0.05 * np.arange(c) for c in counts])
+    bg = np.array([0.2, 0.4, 0.1])
+    g_rgb, g_d, g_o = rng.normal(size=(len(counts), 3)), rng.normal(size=len(counts)), rng.normal(size=len(counts))
+
+    def loss64(sig, col):
+        c, d, o = reference(counts, sig, col, t, delta, bg)
+        return np.sum(c * g_rgb) + np.sum(d * g_d) + np.sum(o * g_o)
+
+    s_dr, c_dr = mi.Float(sigma), mi.Color3f(rgb.T)
+    dr.enable_grad(s_dr, c_dr)
+    out = compositing.composite_packed(s_dr, c_dr, packed(counts, t, delta), mi.Color3f(bg))
+    loss = dr.sum(dr.dot(out.rgb, mi.Color3f(g_rgb.T)) + out.depth * mi.Float(g_d) + out.opacity * mi.Float(g_o))
+    dr.backward(loss)
+    eps = 1e-6
+    fd_sigma = [(loss64(sigma + eps * np.eye(n)[i], rgb) - loss64(sigma - eps * np.eye(n)[i], rgb)) / (2 * eps)
+                for i in range(n)]
+    np.testing.assert_allclose(np.array(dr.grad(s_dr)), fd_sigma, rtol=1e-3, atol=1e-5)
+    e = np.zeros((n, 3))
+    fd_rgb = np.zeros((n, 3))
+    for i in range(n):
+        for k in range(3):
+            e[:] = 0
+            e[i, k] = eps
+            fd_rgb[i, k] = (loss64(sigma, rgb + e) - loss64(sigma, rgb - e)) / (2 * eps)
+    np.testing.assert_allclose(np.array(dr.grad(c_dr)).T, fd_rgb, rtol=1e-3, atol=1e-5)
+
+
+@pytest.mark.parametrize("jitter", [None, 7])
+def test_full_grid_march_is_the_dense_path(rng, jitter):
+    """Every cell occupied: the marched samples are the dense ones, and so is the image."""
+    per_cell = rng.exponential(1.0, G ** 3)
+    f = CellField(per_cell)
+    grid = occupancy.OccupancyGrid(BOUND, G)  # fresh: every cell occupied
+    o, d = random_rays(rng, 300)
+    bg = mi.Color3f(0.9, 0.8, 1.0)
+    dense = volume.render_rays(f, o, d, 2.0, 6.0, 128, bg, jitter_seed=jitter)
+    marched = volume.render_rays(f, o, d, 2.0, 6.0, 128, bg, jitter_seed=jitter, grid=grid, waves=1,
+                                 stop_transmittance=0.0)
+    np.testing.assert_allclose(np.array(marched.rgb), np.array(dense.rgb), atol=1e-5)
+    np.testing.assert_allclose(np.array(marched.depth), np.array(dense.depth), atol=1e-4)
+    # Only the samples inside the box are placed.
+    assert marched.generated < dense.generated
+    s = march.march(grid, o, d, 2.0, 6.0, 128, jitter)
+    t = np.array(s.t)[:s.total]
+    dense_t = np.array(volume.sampler.stratified(300, 128, 2.0, 6.0,
+                       None if jitter is None else volume.sampler.uniform_jitter(300 * 128, jitter)).t).reshape(300, 128)
+    count, offset = np.array(s.count), np.array(s.offset)
+    for r in range(300):
+        mine = t[offset[r]:offset[r] + count[r]]
+        assert np.all(np.isin(mine, dense_t[r])) and np.all(np.diff(mine) > 0)
+
+
+def test_marching_skips_empty_cells_and_matches_the_dense_image(rng):
+    per_cell = np.zeros((G, G, G))
+    per_cell[5:11, 6:10, 4:12] = 3.0
+    per_cell[7, 7, 7] = 40.0
+    f = CellField(per_cell.ravel())
+    grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.01)
+    grid.update(f.density)
+    o, d = random_rays(rng)
+    bg = mi.Color3f(0.9, 0.8, 1.0)
+    dense = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg)
+    for waves in (1, 4):
+        marched = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg, grid=grid, waves=waves)
+        np.testing.assert_allclose(np.array(marched.rgb), np.array(dense.rgb), atol=2e-4)
+        np.testing.assert_allclose(np.array(marched.opacity), np.array(dense.opacity), atol=2e-4)
+    # Samples exist only in the 192 occupied cells of 4096 (which these rays aim at).
+    assert marched.generated < 0.2 * dense.generated
+    assert marched.evaluated <= marched.generated
+
+
+def test_rays_that_miss_the_box_place_no_sample():
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    o = mi.Point3f(np.array([[0, 0, 5], [5, 5, 0], [-4, 2, 2], [0, 0, 5]], np.float32).T)
+    d = mi.Vector3f(np.array([[1, 0, 0], [0, 0, 1], [0, 0, 1], [0, 0, -1]], np.float32).T)
+    s = march.march(grid, o, d, 0.0, 10.0, 100)
+    # The last ray goes straight down through the box: z from 1.5 to -1.5 is t in [3.5, 6.5].
+    assert np.array(s.count).tolist() == [0, 0, 0, 30]
+    np.testing.assert_allclose(np.array(s.t)[:30], 3.55 + 0.1 * np.arange(30), atol=1e-5)
+
+
+def test_bucket_sizes():
+    assert march.bucket(0) == 1024 and march.bucket(1025) == 1280
+    for n in (2000, 12345, 10 ** 6):
+        assert n <= march.bucket(n) <= 1.25 * n
+
+
+def test_truncate_keeps_what_early_termination_composites(rng):
+    counts = [0, 3, 50, 200, 9]
+    n = sum(counts)
+    sigma = rng.exponential(20.0, n) * (rng.random(n) < 0.5)
+    sigma[5:8] = 1e5  # ray 2 turns opaque at its third sample
+    rgb = rng.random((n, 3))
+    delta = np.full(n, 0.02)
+    t = np.concatenate([2.0 + 0.02 * np.arange(c) for c in counts])
+    s = packed(counts, t, delta)
+    kept = march.truncate(s, mi.Float(sigma), 1e-4)
+    count = np.array(kept.count)
+    assert count[2] == 3 and count[0] == 0 and np.all(count <= counts)
+    # The kept samples are a prefix of each ray, packed in order.
+    src = np.concatenate([np.arange(o, o + c) for o, c in zip(np.array(s.offset), count)])
+    np.testing.assert_array_equal(np.array(kept.t)[:kept.total], t.astype(np.float32)[src])
+    assert kept.total == count.sum() and np.array(kept.offset).tolist() == np.concatenate([[0], np.cumsum(count)[:-1]]).tolist()
+    bg = mi.Color3f(0.5, 0.5, 0.5)
+    full = compositing.composite_packed(mi.Float(sigma), mi.Color3f(rgb.T), s, bg, stop=1e-4)
+    short = compositing.composite_packed(mi.Float(sigma[src]), mi.Color3f(rgb[src].T), packed(count, t[src], delta[src]), bg)
+    np.testing.assert_allclose(np.array(short.rgb), np.array(full.rgb), atol=1e-6)
+    # Behind the cut, a ray's transmittance is below 1e-4: the image moves by less than that.
+    plain = compositing.composite_packed(mi.Float(sigma), mi.Color3f(rgb.T), s, bg)
+    np.testing.assert_allclose(np.array(short.rgb), np.array(plain.rgb), atol=1e-4)
