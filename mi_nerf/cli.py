@@ -90,44 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0, help="seed of the camera poses and the renders")
     d.add_argument("--exr", action="store_true", help="also write linear EXR images")
 
-    t = sub.add_parser("train", formatter_class=fmt, help="train a field on a dataset",
-                       description="Train a radiance field on DATA/transforms_train.json; write "
-                                   "checkpoints, train_log.csv and loss.png into RUN.")
-    t.add_argument("data")
-    t.add_argument("run")
-    t.add_argument("--field", default="hash", choices=["classic", "hash"],
-                   help="hash: hash grid + occupancy grid (fast on a CPU); classic: the report's 8x256 MLP")
-    t.add_argument("--encoding", default="frequency", choices=["frequency", "none"],
-                   help="input encoding of the classic field")
-    t.add_argument("--res", type=_positive_int, default=None,
-                   help="train at this width (a whole divisor of the images'); default: as stored")
-    t.add_argument("--samples", type=_positive_int, default=None,
-                   help="samples per ray (default: 192 for classic, as in the report; 256 candidates for hash)")
-    t.add_argument("--batch", type=_positive_int, default=1024, help="rays per step")
-    t.add_argument("--lr", type=_positive_float, default=None,
-                   help="Adam learning rate (default: 5e-4 for classic, as in the report; 1e-2 for hash)")
-    t.add_argument("--lr-end", type=_positive_float, default=None,
-                   help="learning rate at the end of the budget relative to --lr, decayed exponentially "
-                        "(default: 1, constant, for classic; 0.05 for hash)")
-    t.add_argument("--random-background", action=argparse.BooleanOptionalAction, default=None,
-                   help="train over a random colour per ray where images have alpha (default: on for hash)")
-    t.add_argument("--epochs", type=_positive_float, default=None, help="passes over all training pixels")
-    t.add_argument("--iters", type=_positive_int, default=None, help="training steps")
-    t.add_argument("--minutes", type=_positive_float, default=None,
-                   help="wall-clock budget (with none of the three: 3 epochs, as in the report)")
-    t.add_argument("--near", type=float, default=2.0)
-    t.add_argument("--far", type=float, default=6.0)
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--background", type=_rgb, default=(1.0, 1.0, 1.0), help="RGB behind the object")
-    t.add_argument("--checkpoint-every", type=_positive_int, default=500, help="steps between checkpoints")
-    t.add_argument("--resume", action="store_true", help="continue the run in RUN")
-    t.add_argument("--occupancy", action=argparse.BooleanOptionalAction, default=None,
-                   help="skip empty space with an occupancy grid (default: on for hash, off for classic)")
-    t.add_argument("--grid-resolution", type=_positive_int, default=64, help="occupancy grid cells per axis")
-    t.add_argument("--bound", type=_positive_float, default=1.5, help="half size of the scene box")
-    t.add_argument("--field-option", dest="field_options", type=_define, action="append", default=[],
-                   metavar="KEY=VALUE", help="a field hyper-parameter, e.g. levels=8 or log2_table=17 (hash), "
-                                             "width=128 (classic)")
+    _train_parser(sub)
 
     e = sub.add_parser("eval", formatter_class=fmt, help="render a split through the nerf integrator and score it",
                        description="Render every view of DATA's split through the nerf integrator with RUN's "
@@ -174,6 +137,65 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _train_parser(sub) -> None:
+    """``mi-nerf train``: one option per ``TrainConfig`` setting, whose defaults it shows.
+
+    Every option defaults to None (not given), so that ``cmd_train`` passes on only what
+    was given: ``TrainConfig`` alone defines the defaults, and --resume can tell which
+    settings the user tried to change.
+    """
+    from .train import TrainConfig
+    c = TrainConfig()
+    t = sub.add_parser("train", help="train a field on a dataset",
+                       description="Train a radiance field on DATA/transforms_train.json; write "
+                                   "checkpoints, train_log.csv and loss.png into RUN.")
+    t.add_argument("data")
+    t.add_argument("run")
+    t.add_argument("--field", choices=["classic", "hash"],
+                   help=f"hash: hash grid + occupancy grid (fast on a CPU); classic: the report's 8x256 MLP "
+                        f"(default: {c.field})")
+    t.add_argument("--encoding", choices=["frequency", "none"],
+                   help=f"input encoding of the classic field (default: {c.encoding})")
+    t.add_argument("--res", type=_positive_int, help="train at this width (a whole divisor of the images'); "
+                                                     "default: as stored")
+    t.add_argument("--samples", type=_positive_int,
+                   help="bins per ray over [near, far] (default: 192 for classic, as in the report; for hash the "
+                        "256 steps of the grid march, of which only those in occupied cells are sampled)")
+    t.add_argument("--batch", type=_positive_int,
+                   help=f"rays per step (classic), rays of the first steps (hash) (default: {c.batch})")
+    t.add_argument("--batch-samples", type=_positive_int,
+                   help=f"samples per step; the ray count follows (default: {c.batch_samples} for hash, off for "
+                        "classic)")
+    t.add_argument("--lr", type=_positive_float,
+                   help="Adam learning rate (default: 5e-4 for classic, as in the report; 1e-2 for hash)")
+    t.add_argument("--lr-end", type=_positive_float,
+                   help="learning rate at the end of the budget relative to --lr, decayed exponentially "
+                        f"(default: 1, constant, for classic; {c.lr_end} for hash)")
+    t.add_argument("--random-background", action=argparse.BooleanOptionalAction,
+                   help="train over a random colour per ray where images have alpha (default: on for hash)")
+    t.add_argument("--epochs", type=_positive_float, help="passes over all training pixels")
+    t.add_argument("--iters", type=_positive_int, help="training steps (in all, counting those before --resume)")
+    t.add_argument("--minutes", type=_positive_float,
+                   help="wall-clock budget of this invocation (with none of the three: 3 epochs, as in the report)")
+    t.add_argument("--near", type=float, help=f"(default: {c.near})")
+    t.add_argument("--far", type=float, help=f"(default: {c.far})")
+    t.add_argument("--seed", type=int, help=f"(default: {c.seed})")
+    t.add_argument("--background", type=_rgb, help=f"RGB behind the object (default: {' '.join(map(str, c.background))})")
+    t.add_argument("--checkpoint-every", type=_positive_int, help=f"steps between checkpoints (default: {c.checkpoint_every})")
+    t.add_argument("--resume", action="store_true",
+                   help="continue the run in RUN with its own settings; only --iters, --epochs and --minutes "
+                        "may be given with it")
+    t.add_argument("--occupancy", action=argparse.BooleanOptionalAction,
+                   help="march through an occupancy grid (default: on for hash, off for classic)")
+    t.add_argument("--grid-resolution", type=_positive_int,
+                   help=f"occupancy grid cells per axis (default: {c.grid_resolution})")
+    t.add_argument("--bound", type=_positive_float,
+                   help=f"half size of the scene box of the grid and the hash field (default: {c.bound})")
+    t.add_argument("--field-option", dest="field_options", type=_define, action="append",
+                   metavar="KEY=VALUE", help="a field hyper-parameter, e.g. levels=8 or log2_table=17 (hash), "
+                                             "width=128 (classic)")
+
+
 def cmd_bench(args):
     from .bench import run_bench
     configs = [c.strip() for c in args.configs.split(",")] if args.configs else None
@@ -196,15 +218,19 @@ def cmd_dataset(args):
 
 
 def cmd_train(args):
+    from .errors import InputError
     from .train import TrainConfig, train
-    options = {k: _number(v) for k, v in args.field_options}
-    config = TrainConfig(field=args.field, encoding=args.encoding, res=args.res, samples=args.samples,
-                         batch=args.batch, lr=args.lr, lr_end=args.lr_end,
-                         random_background=args.random_background, epochs=args.epochs, iters=args.iters,
-                         minutes=args.minutes, near=args.near, far=args.far, seed=args.seed,
-                         checkpoint_every=args.checkpoint_every, background=args.background,
-                         occupancy=args.occupancy, grid_resolution=args.grid_resolution,
-                         bound=args.bound, field_options=options)
+    given = {k: v for k, v in vars(args).items()
+             if v is not None and k not in ("data", "run", "resume", "command", "variant")}
+    if "field_options" in given:
+        given["field_options"] = {k: _number(v) for k, v in given["field_options"]}
+    if args.resume:
+        changed = sorted(set(given) - {"iters", "epochs", "minutes"})
+        if changed:
+            flags = ", ".join("--" + ("field-option" if k == "field_options" else k.replace("_", "-")) for k in changed)
+            raise InputError(f"--resume continues {args.run} with its own settings; {flags} cannot change "
+                             "(only --iters, --epochs and --minutes can)")
+    config = TrainConfig(**given)
     s = train(args.data, args.run, config, resume=args.resume)
     print(f"{args.run}: {s['steps']} steps in {s['seconds']:.1f} s, loss {s['loss']:.5f} "
           f"(training PSNR {s['psnr']:.2f} dB), {s['samples_per_ray']:.1f} samples/ray evaluated, "

@@ -27,8 +27,10 @@ class Composited:
     rgb: "mi.Color3f"      # (R,)
     depth: "mi.Float"      # (R,) expected distance along the ray (0 where nothing is hit)
     opacity: "mi.Float"    # (R,) in [0, 1]
-    weights: "mi.Float"    # (R*S,) w_i
+    weights: "mi.Float"    # (R*S,) w_i (None for packed samples)
     evaluated: int = 0     # field evaluations it took (set by volume.render_rays)
+    generated: int = 0     # samples placed along the rays
+    colored: int = 0       # of the evaluations, those that included the colour network
 
 
 def weights(sigma, delta, per_ray: int) -> "mi.Float":
@@ -70,12 +72,32 @@ def composite(sigma, rgb, t, delta, per_ray: int, background) -> Composited:
 # from the forward pass's outputs.
 
 
-def _sample(sigma, rgb, t, delta, idx, tau_sum):
+def _sample(sigma, rgb, t, delta, idx, tau_sum, color: bool = True):
     """One step of the loops: (sigma_i, tau_i, T_{i+1} optical depth, w_i, c_i, t_i)."""
     s = dr.gather(mi.Float, sigma, idx)
     tau = dr.minimum(dr.maximum(s, 0.0), MAX_DENSITY) * dr.gather(mi.Float, delta, idx)
     w = dr.exp(-tau_sum) * (1.0 - dr.exp(-tau))
-    return s, tau, tau_sum + tau, w, dr.gather(mi.Color3f, rgb, idx), dr.gather(mi.Float, t, idx)
+    c = dr.gather(mi.Color3f, rgb, idx) if color else None
+    return s, tau, tau_sum + tau, w, c, dr.gather(mi.Float, t, idx)
+
+
+def packed_weights(sigma, samples, stop: float = 0.0) -> "mi.Float":
+    """w_i = T_i (1 - exp(-sigma_i delta_i)) of every packed sample (0 behind the stop and
+    in padding), with the loop of ``composite_packed``; not differentiated."""
+    with dr.suspend_grad():
+        sigma = dr.detach(sigma)
+        w_out = dr.zeros(mi.Float, dr.width(samples.t))
+        n = dr.width(samples.offset)
+
+        def body(j, tau_sum):
+            idx = samples.offset + j
+            _, _, tau_sum, w, _, _ = _sample(sigma, sigma, samples.t, samples.delta, idx, tau_sum, color=False)
+            dr.scatter(w_out, w, idx)
+            return j + 1, tau_sum
+
+        dr.while_loop((dr.zeros(mi.UInt32, n), dr.zeros(mi.Float, n)),
+                      lambda j, tau_sum: (j < samples.count) & (dr.exp(-tau_sum) > stop), body, label="weights")
+        return w_out
 
 
 class _PackedComposite(dr.CustomOp):

@@ -93,6 +93,19 @@ def _downscale(rgba: np.ndarray, width: int, path: Path) -> np.ndarray:
     return small
 
 
+def _check_pose(c2w: np.ndarray, transforms: Path, k: int, tol: float = 1e-3) -> None:
+    """A camera-to-world pose: finite, bottom row 0 0 0 1, a rotation (R^T R = I, det +1)."""
+    where = f"{transforms}: frame {k} transform_matrix"
+    if not np.all(np.isfinite(c2w)):
+        raise InputError(f"{where} has NaN or Inf entries")
+    if not np.allclose(c2w[3], [0.0, 0.0, 0.0, 1.0], atol=tol):
+        raise InputError(f"{where} has bottom row {c2w[3].tolist()}, expected [0, 0, 0, 1]")
+    r = c2w[:3, :3]
+    if not np.allclose(r.T @ r, np.eye(3), atol=tol) or not abs(np.linalg.det(r) - 1.0) < tol:
+        raise InputError(f"{where}: its 3x3 block is not a rotation (orthonormal with determinant +1; "
+                         f"determinant {np.linalg.det(r):.4g})")
+
+
 def _read_json(path: Path) -> dict:
     if not path.is_file():
         raise MissingFileError(f"{path} does not exist")
@@ -139,8 +152,10 @@ def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: in
             raise InputError(f"{transforms}: frame {k} transform_matrix is not a 4x4 matrix of numbers") from None
         if c2w.shape != (4, 4):
             raise InputError(f"{transforms}: frame {k} transform_matrix has shape {c2w.shape}, expected (4, 4)")
-        if not np.all(np.isfinite(c2w)):
-            raise InputError(f"{transforms}: frame {k} transform_matrix has NaN or Inf entries")
+        _check_pose(c2w, transforms, k)
+        if not isinstance(frame["file_path"], str) or not frame["file_path"]:
+            raise InputError(f"{transforms}: frame {k} file_path must be a non-empty string, "
+                             f"not {frame['file_path']!r}")
         path = _frame_image(folder, transforms, k, frame["file_path"], prefer_exr)
         rgba = images.read_image(path)
         if res:

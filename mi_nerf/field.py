@@ -34,6 +34,11 @@ class Field:
         """sigma (M,) alone, at points ``mi.Point3f`` (what the occupancy grid needs)."""
         return self(x, mi.Vector3f(0.0, 0.0, 1.0))[0]
 
+    # Fields whose colour network reads features of the density network can be evaluated
+    # in two parts: ``geometry(x) -> (sigma (M,), features)`` for every sample, then
+    # ``color(features, d) -> rgb`` only where the sample's weight matters (rendering).
+    two_part = False
+
     def set_params(self, values) -> None:
         """Replace parameters by name (for example from an optimiser), checking shapes."""
         for name, value in values.items():
@@ -61,8 +66,8 @@ class ClassicField(Field):
     ``dir_freqs`` octaves plus d (27 inputs at L=4) -> one ReLU layer of ``view_width`` ->
     rgb through a sigmoid. ``encoding='none'`` feeds raw x and d (the report's ablation).
 
-    A product with a concatenation, W @ [a, b], is computed as W_a @ a + W_b @ b: the
-    same product without copying activations.
+    Products with a concatenation (the skip, the view branch) use ``mlp.dense``'s split
+    weights: the same product without copying activations.
     """
     kind = "classic"
 
@@ -125,15 +130,12 @@ class ClassicField(Field):
         gx, gd = mlp.stack(ex), mlp.stack(ed)
         h = gx
         for i in range(self.depth):
-            z = p[f"layer{i}.weight"] @ h + p[f"layer{i}.bias"]
-            if i == self.skip + 1:
-                z = z + p[f"layer{i}.weight_input"] @ gx
-            h = mlp.relu(z)
-        sf = p["sigma_feature.weight"] @ h + p["sigma_feature.bias"]
+            skip = {"input": gx} if i == self.skip + 1 else {}
+            h = mlp.relu(mlp.dense(p, f"layer{i}", h, **skip))
+        sf = mlp.dense(p, "sigma_feature", h)
         sigma = mlp.relu(mlp.row(sf, 0))
-        feature = sf[1:]
-        v = mlp.relu(p["view.weight"] @ feature + p["view.weight_dir"] @ gd + p["view.bias"])
-        c = mlp.sigmoid(p["rgb.weight"] @ v + p["rgb.bias"])
+        v = mlp.relu(mlp.dense(p, "view", sf[1:], dir=gd))
+        c = mlp.sigmoid(mlp.dense(p, "rgb", v))
         rgb = mi.Color3f(mlp.row(c, 0), mlp.row(c, 1), mlp.row(c, 2))
         return sigma, rgb
 
@@ -182,31 +184,36 @@ class HashField(Field):
     def config(self) -> dict:
         return dict(self.options)
 
-    def _density_head(self, x):
-        """(sigma (M,), density-MLP output tensor (1 + geo_features, M))."""
+    two_part = True
+
+    def geometry(self, x):
+        """(sigma (M,), geometry features: the density MLP's outputs (1 + geo_features, M))."""
         p = self.params
         u = (mi.Vector3f(x) + self.bound) * (0.5 / self.bound)
         inside = dr.all((u >= 0.0) & (u <= 1.0))
         self.grid.data = p["grid"].array
         features = self.grid(dr.clip(u, 0.0, 1.0))
-        h = mlp.relu(p["density0.weight"] @ mlp.stack(list(features)) + p["density0.bias"])
-        out = p["density1.weight"] @ h + p["density1.bias"]
+        h = mlp.relu(mlp.dense(p, "density0", mlp.stack(list(features))))
+        out = mlp.dense(p, "density1", h)
         sigma = dr.select(inside, dr.exp(dr.minimum(mlp.row(out, 0), 15.0)), 0.0)
         return sigma, out
 
     def density(self, x):
-        return self._density_head(x)[0]  # skips the colour network
+        return self.geometry(x)[0]  # skips the colour network
 
     def __call__(self, x, d):
+        sigma, out = self.geometry(x)
+        return sigma, self.color(out, d)
+
+    def color(self, out, d):
+        """rgb (M,) from ``geometry``'s features and unit directions ``mi.Vector3f``."""
         p = self.params
-        sigma, out = self._density_head(x)
         sh = mlp.stack(encoding.spherical_harmonics(d, self.sh_degree))
-        h = mlp.relu(p["color0.weight"] @ out[1:] + p["color0.weight_dir"] @ sh + p["color0.bias"])
+        h = mlp.relu(mlp.dense(p, "color0", out[1:], dir=sh))
         for i in range(1, self.color_layers):
-            h = mlp.relu(p[f"color{i}.weight"] @ h + p[f"color{i}.bias"])
-        last = self.color_layers
-        c = mlp.sigmoid(p[f"color{last}.weight"] @ h + p[f"color{last}.bias"])
-        return sigma, mi.Color3f(mlp.row(c, 0), mlp.row(c, 1), mlp.row(c, 2))
+            h = mlp.relu(mlp.dense(p, f"color{i}", h))
+        c = mlp.sigmoid(mlp.dense(p, f"color{self.color_layers}", h))
+        return mi.Color3f(mlp.row(c, 0), mlp.row(c, 1), mlp.row(c, 2))
 
 
 FIELDS = {"classic": ClassicField, "hash": HashField}

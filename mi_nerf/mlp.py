@@ -46,6 +46,18 @@ def init_dense(rng: np.random.Generator, fan_in: int, fan_out: int, scale: float
     return w, b
 
 
+def dense(params: dict, name: str, x: "mi.TensorXf", **inputs) -> "mi.TensorXf":
+    """Layer ``name`` (no activation): ``W x + b`` with ``params[name + ".weight"]`` and
+    ``".bias"``. A product with a concatenation, W @ [x, y, ...], is computed as
+    W x + W_y y + ...: each extra input ``y=tensor`` has its own block ``".weight_y"``,
+    so no activations are copied to concatenate them.
+    """
+    z = params[f"{name}.weight"] @ x + params[f"{name}.bias"]
+    for suffix, y in inputs.items():
+        z = z + params[f"{name}.weight_{suffix}"] @ y
+    return z
+
+
 def relu(x):
     return dr.maximum(x, 0.0)
 

@@ -25,9 +25,10 @@ from dataclasses import replace
 import drjit as dr
 import mitsuba as mi
 
-from . import compositing, march, sampler
+from . import compositing, march, mlp, sampler
 
 STOP_TRANSMITTANCE = 1e-4
+MIN_WEIGHT = 1e-4
 FIRST_WAVE = 16
 
 
@@ -58,7 +59,7 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
     generated = s.total
     x, d = _positions(origin, direction, s)
     if waves > 1:
-        sigma, rgb, evaluated = _evaluate_in_waves(field, x, d, s, waves, stop_transmittance)
+        sigma, rgb, evaluated, colored = _evaluate_in_waves(field, x, d, s, waves, stop_transmittance)
     else:
         if stop_transmittance > 0:
             # Densities alone first (no gradients), then the full field in front of the
@@ -68,9 +69,9 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
             x, d = _positions(origin, direction, s)
         sigma, rgb = field(x, d)
         sigma = dr.select(s.valid, sigma, 0.0)
-        evaluated = s.total
+        evaluated = colored = s.total
     out = compositing.composite_packed(sigma, rgb, s, background, stop_transmittance)
-    out.evaluated, out.generated = evaluated, generated
+    out.evaluated, out.generated, out.colored = evaluated, generated, colored
     return out
 
 
@@ -88,14 +89,16 @@ def _render_dense(field, origin, direction, near, far, samples, background, jitt
     x = mi.Point3f(dr.gather(mi.Point3f, origin, s.ray) + d * s.t)
     sigma, rgb = field(x, d)
     out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
-    out.evaluated = out.generated = n_rays * samples
+    out.evaluated = out.generated = out.colored = n_rays * samples
     return out
 
 
 def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: float):
-    """(sigma, rgb, evaluations) of packed samples, skipping those behind opaque content."""
+    """(sigma, rgb, evaluations, colour evaluations) of packed samples, skipping those
+    behind opaque content; the colour of a ``two_part`` field only where it shows."""
     size = dr.width(s.t)
     sigma, rgb = dr.zeros(mi.Float, size), dr.zeros(mi.Color3f, size)
+    geo = None
     local = dr.arange(mi.UInt32, size) - dr.gather(mi.UInt32, s.offset, s.ray)
     longest = int(dr.max(s.count)[0]) if dr.width(s.count) else 0
     alive = dr.full(mi.Bool, True, dr.width(s.count))
@@ -107,16 +110,20 @@ def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: fl
         mask = s.valid & (local >= lo) & (local < hi)
         if w > 0:
             mask &= dr.gather(mi.Bool, alive, s.ray)
-        idx = dr.compress(mask)
-        count = dr.width(idx)
+        src, valid, count = _padded(mask)
         if count:
-            slot = dr.arange(mi.UInt32, march.bucket(count))
-            valid = slot < dr.opaque(mi.UInt32, count)  # opaque: a literal would recompile
-            src = dr.gather(mi.UInt32, idx, slot, valid)
-            sig_k, rgb_k = field(dr.gather(mi.Point3f, x, src), dr.gather(mi.Vector3f, d, src))
-            # Kept samples are distinct: no two threads add to one element.
-            dr.scatter_add(sigma, sig_k, src, valid, mode=dr.ReduceMode.NoConflicts)
-            dr.scatter_add(rgb, rgb_k, src, valid, mode=dr.ReduceMode.NoConflicts)
+            xk = dr.gather(mi.Point3f, x, src)
+            # Kept samples are distinct: no two threads write one element.
+            if getattr(field, "two_part", False):
+                sig_k, geo_k = field.geometry(xk)
+                if geo is None:
+                    geo = [dr.zeros(mi.Float, size) for _ in range(geo_k.shape[0])]
+                for row, buf in enumerate(geo):
+                    dr.scatter(buf, mlp.row(geo_k, row), src, valid, mode=dr.ReduceMode.NoConflicts)
+            else:
+                sig_k, rgb_k = field(xk, dr.gather(mi.Vector3f, d, src))
+                dr.scatter(rgb, rgb_k, src, valid, mode=dr.ReduceMode.NoConflicts)
+            dr.scatter(sigma, sig_k, src, valid, mode=dr.ReduceMode.NoConflicts)
             evaluated += count
         lo = hi
         if lo < longest:
@@ -124,5 +131,27 @@ def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: fl
                 prefix = replace(s, count=dr.minimum(s.count, dr.opaque(mi.UInt32, hi)))
                 alive = compositing.composite_packed(dr.detach(sigma), dr.detach(rgb), prefix,
                                                      mi.Color3f(0.0)).opacity < 1.0 - stop
-                dr.eval(alive, sigma, rgb)
-    return sigma, rgb, evaluated
+                dr.eval(alive, sigma, rgb, geo)
+    colored = evaluated
+    if geo is not None:
+        # A sample of weight below MIN_WEIGHT changes its pixel by less than that: its colour
+        # (the larger part of the field) is left at zero.
+        shows = s.valid & (compositing.packed_weights(sigma, s, stop) > MIN_WEIGHT)
+        src, valid, colored = _padded(shows)
+        if colored:
+            features = mlp.stack([dr.gather(mi.Float, buf, src) for buf in geo])
+            rgb_k = field.color(features, dr.gather(mi.Vector3f, d, src))
+            dr.scatter(rgb, rgb_k, src, valid, mode=dr.ReduceMode.NoConflicts)
+    return sigma, rgb, evaluated, colored
+
+
+def _padded(mask):
+    """(indices of the True entries padded to ``march.bucket`` size, valid mask, count)."""
+    idx = dr.compress(mask)
+    count = dr.width(idx)
+    if not count:
+        return idx, None, 0
+    # Pad to one of a few sizes: Dr.Jit compiles kernels anew for every array size.
+    slot = dr.arange(mi.UInt32, march.bucket(count))
+    valid = slot < dr.opaque(mi.UInt32, count)  # opaque: a literal would recompile
+    return dr.gather(mi.UInt32, idx, slot, valid), valid, count

@@ -1,48 +1,40 @@
 """The optimisation loop of `mi-nerf train`, written out: a NeRF trained by Dr.Jit AD.
 
     .venv/bin/python scripts/train.py DATA OUT.npz [--field hash|classic] [--steps N]
+                                      [--field-option KEY=VALUE ...]
 
-Each step draws a batch of random rays across all training images, renders them through
-the field (volume.render_rays: stratified samples, occupancy-grid culling, compositing),
-compares with the pixels, and lets Dr.Jit's AD and Adam update the weights. The result
-loads in any scene with <integrator type="nerf"><string name="checkpoint" value="OUT.npz"/>.
+Each step (``train.Trainer.step``, the same step `mi-nerf train` takes) draws random rays
+across all training images, marches them through the occupancy grid (hash field), renders
+them through the field, compares with the pixels, and lets Dr.Jit's AD and Adam update the
+weights, at a learning rate that decays over the N steps. The result loads in any scene
+with <integrator type="nerf"><string name="checkpoint" value="OUT.npz"/></integrator>,
+which then renders as it was trained (samples, near, far, background).
 """
 import argparse
 
 import drjit as dr
-import mitsuba as mi
 from tqdm import trange
 
 import mi_nerf  # noqa: F401  (selects the variant, registers the integrator)
-from mi_nerf import checkpoint, data, train, volume
+from mi_nerf import data, train
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("data")
 p.add_argument("out")
 p.add_argument("--field", default="hash", choices=["hash", "classic"])
 p.add_argument("--steps", type=int, default=1000)
+p.add_argument("--field-option", action="append", default=[], metavar="KEY=VALUE")
 args = p.parse_args()
 
-config = train.TrainConfig(field=args.field)                 # the library's defaults for this field
-split = data.load_split(args.data, "train")                  # images composited over white
-rays = train.RayBatches(split, config.batch)
-field, grid = config.new_field(), config.new_grid()          # grid is None for the classic field
-opt = mi.ad.Adam(lr=config.lr)
-checkpoint.attach(opt, field)                                # the optimiser owns the parameters
+options = {k: (float(v) if "." in v else int(v)) for k, v in (o.split("=", 1) for o in args.field_option)}
+config = train.TrainConfig(field=args.field, field_options=options, iters=args.steps)  # the library's defaults
+split = data.load_split(args.data, "train", background=config.background)            # images over white
+trainer = train.Trainer(config, split)        # a fresh field, Adam owning its parameters, the grid (hash)
 
 for step in (bar := trange(args.steps)):
-    if grid is not None and step >= config.grid_warmup and step % config.grid_every == 0:
-        grid.update(field.density, seed=step)                # where is there content?
-    field.set_params({k: opt[k] for k in field.params})
-    o, d, target, seed, background = rays.draw(step)
-    out = volume.render_rays(field, o, d, config.near, config.far, config.samples,
-                             background, jitter_seed=seed, grid=grid, waves=1)
-    loss = dr.mean(dr.square(out.rgb - target), axis=None)
-    dr.eval(loss)
-    dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-    opt.step()
-    bar.set_postfix(loss=f"{loss.numpy().item():.4f}", samples_per_ray=f"{out.evaluated / config.batch:.0f}")
+    r = trainer.step(step, progress=step / args.steps)                  # one Adam step on a batch of rays
+    bar.set_postfix(loss=f"{r.loss:.4f}", rays=r.rays, samples_per_ray=f"{r.evaluated / r.rays:.0f}")
 
-field.set_params({k: opt[k] for k in field.params})
-checkpoint.save(args.out, field, step=args.steps, grid=grid)
+trainer.save(args.out, step=args.steps)
+dr.sync_thread()
 print(f"saved {args.out}")

@@ -16,11 +16,30 @@ def run(*args):
 def test_help_lists_commands_and_defaults():
     r = run("--help")
     assert r.returncode == 0
-    for command in ("dataset", "train", "eval", "render"):
+    commands = ("dataset", "train", "eval", "render", "bench", "demo")
+    for command in commands:
         assert command in r.stdout
+        sub = run(command, "--help")
+        assert sub.returncode == 0 and sub.stdout.startswith(f"usage: mi-nerf {command}"), command
     r = run("train", "--help")
+    r.stdout = " ".join(r.stdout.split())  # independent of line wrapping
     assert "--samples" in r.stdout and "192 for classic" in r.stdout and "5e-4 for classic" in r.stdout
-    assert "(default: hash)" in r.stdout
+    assert "(default: hash)" in r.stdout and "(default: 1024)" in r.stdout
+
+
+def test_resume_refuses_settings_it_would_ignore(tiny_dataset, tmp_path, capsys):
+    assert cli.main(["train", str(tiny_dataset), str(tmp_path / "r"), "--resume", "--lr", "0.1", "--minutes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "--lr cannot change" in err and "--minutes" not in err.split("cannot")[0]
+
+
+def test_bugs_are_not_reported_as_user_errors(monkeypatch):
+    """Only user errors become one line with status 2; a bug keeps its traceback."""
+    def broken(args):
+        raise ValueError("a bug")
+    monkeypatch.setitem(cli.COMMANDS, "render", broken)
+    with pytest.raises(ValueError, match="a bug"):
+        cli.main(["render", "a.xml", "b.png"])
 
 
 @pytest.mark.parametrize("args, message", [
@@ -28,6 +47,7 @@ def test_help_lists_commands_and_defaults():
     (["train", "/nonexistent", "/tmp/r"], "transforms_train.json does not exist"),
     (["eval", "/nonexistent-run", "/tmp"], "checkpoint /nonexistent-run/checkpoint.npz does not exist"),
     (["render", "/nonexistent.xml", "out.png"], "scene file /nonexistent.xml does not exist"),
+    (["bench", "/tmp", "/tmp/b", "--configs", "nope"], "unknown configuration(s) nope"),
 ])
 def test_errors_are_one_line_and_exit_2(args, message, capsys):
     assert cli.main(args) == 2
@@ -71,3 +91,10 @@ def test_example_scene_renders_a_checkpoint_over_the_sky(tmp_path):
                      "-D", "res=8"]) == 0
     img = images.read_image(out)
     assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.max() > 0
+
+
+def test_unknown_field_option_is_a_user_error(tiny_dataset, tmp_path, capsys):
+    assert cli.main(["train", str(tiny_dataset), str(tmp_path / "r"), "--field-option", "bogus=3"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mi-nerf: error: field option") and "bogus" in err
+    assert not (tmp_path / "r").exists()

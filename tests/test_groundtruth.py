@@ -129,6 +129,21 @@ def test_non_finite_pose_names_the_frame(copy):
         data.load_split(copy, "train")
 
 
+@pytest.mark.parametrize("bad, message", [
+    (lambda f: f.update(transform_matrix=[[0.0] * 4] * 4), r"frame 1 transform_matrix has bottom row"),
+    (lambda f: f["transform_matrix"].__setitem__(3, [0.0, 0.0, 0.0, 1.0]) or
+     f.update(transform_matrix=[[2 * v for v in row] for row in f["transform_matrix"][:3]] + [[0, 0, 0, 1]]),
+     r"frame 1 transform_matrix: its 3x3 block is not a rotation"),
+    (lambda f: f.update(transform_matrix=[[-v for v in f["transform_matrix"][0]]] + f["transform_matrix"][1:]),
+     r"determinant -1"),
+    (lambda f: f.update(file_path=3), r"frame 1 file_path must be a non-empty string, not 3"),
+])
+def test_malformed_frames_name_the_field(copy, bad, message):
+    _edit(copy / "transforms_train.json", lambda m: bad(m["frames"][1]))
+    with pytest.raises(ValueError, match=message):
+        data.load_split(copy, "train")
+
+
 def test_missing_and_unreadable_images(copy):
     (copy / "train" / "r_3.png").unlink()
     (copy / "train" / "r_3.exr").unlink()

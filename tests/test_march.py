@@ -174,3 +174,27 @@ def test_truncate_keeps_what_early_termination_composites(rng):
     # Behind the cut, a ray's transmittance is below 1e-4: the image moves by less than that.
     plain = compositing.composite_packed(mi.Float(sigma), mi.Color3f(rgb.T), s, bg)
     np.testing.assert_allclose(np.array(short.rgb), np.array(plain.rgb), atol=1e-4)
+
+
+@pytest.mark.parametrize("shift", [-1.0, 2.5])
+def test_two_part_hash_field_renders_as_the_dense_path(rng, shift):
+    """Waves of geometry, then colour only where the weight shows (> 1e-4): within 1e-3."""
+    from conftest import TINY_HASH
+    from mi_nerf import field
+    f = field.HashField(**TINY_HASH)
+    b = f.params["density1.bias"].numpy().copy()
+    b[0] += shift  # a fresh field made translucent (-1) or opaque (+2.5) along these rays
+    f.set_params({"density1.bias": b})
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    o, d = random_rays(rng, 300)
+    bg = mi.Color3f(0.2, 0.3, 0.4)
+    dense = volume.render_rays(f, o, d, 2.0, 6.0, 128, bg)
+    waved = volume.render_rays(f, o, d, 2.0, 6.0, 128, bg, grid=grid, waves=4)
+    np.testing.assert_allclose(np.array(waved.rgb), np.array(dense.rgb), atol=1e-3)
+    np.testing.assert_allclose(np.array(waved.opacity), np.array(dense.opacity), atol=2e-4)
+    if shift < 0:
+        assert 0.5 < np.array(dense.opacity).mean() < 0.99
+        assert waved.colored == waved.evaluated == waved.generated  # every sample shows
+    else:
+        assert np.array(dense.opacity).mean() > 0.999
+        assert waved.colored < waved.evaluated < waved.generated  # terminated, and faint samples skipped

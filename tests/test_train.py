@@ -139,3 +139,22 @@ def test_interrupted_run_resumes_its_schedule(tiny_dataset, tmp_path, monkeypatc
     assert len(lr[b]) == 20
     np.testing.assert_allclose(lr[b], lr[a], rtol=1e-3)
     assert lr[a][0] == pytest.approx(1e-2) and lr[a][-1] == pytest.approx(1e-2 * 0.05 ** (19 / 20), rel=1e-3)
+
+
+def test_script_is_the_library_loop(tiny_dataset, tmp_path):
+    """scripts/train.py (the README's optimisation loop) trains the same field as `train`."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    script = Path(__file__).parents[1] / "scripts" / "train.py"
+    opts = [f"--field-option={k}={v}" for k, v in TINY_HASH.items()]
+    subprocess.run([sys.executable, str(script), str(tiny_dataset), str(tmp_path / "s.npz"), "--steps", "20", *opts],
+                   check=True, capture_output=True)
+    train.train(tiny_dataset, tmp_path / "lib", train.TrainConfig(field="hash", field_options=TINY_HASH, iters=20),
+                progress=False)
+    fs, ms, gs = checkpoint.load(tmp_path / "s.npz")
+    fl, ml, gl = checkpoint.load(tmp_path / "lib" / "checkpoint.npz")
+    assert ms["step"] == ml["step"] == 20 and ms["render"] == ml["render"]
+    for k in fl.params:  # up to the order of atomic gradient sums (see test_resume_equals_uninterrupted)
+        np.testing.assert_allclose(fs.params[k].numpy(), fl.params[k].numpy(), atol=1e-3)
+    np.testing.assert_array_equal(np.array(gs.seen), np.array(gl.seen))
