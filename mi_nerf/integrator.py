@@ -53,7 +53,9 @@ _AOVS = ("depth", "opacity")
 
 
 def srgb_to_linear(c):
-    c = dr.clip(c, 0.0, 1.0)
+    # Not clipped at 1: an HDR environment seen through the field (converted to sRGB and
+    # back) keeps its radiance; the field's own colours are sigmoids, within [0, 1].
+    c = dr.maximum(c, 0.0)
     return dr.select(c <= 0.04045, c * (1.0 / 12.92), dr.power((c + 0.055) * (1.0 / 1.055), 2.4))
 
 

@@ -9,7 +9,6 @@
   <default name="res" value="320"/>
   <integrator type="nerf">
     <string name="checkpoint" value="$checkpoint"/>
-    <integer name="samples" value="256"/>
     <string name="background" value="environment"/>
   </integrator>
   <emitter type="envmap">

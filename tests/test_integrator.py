@@ -78,6 +78,33 @@ def test_fresh_field_and_environment_background():
     assert "no environment emitter" in str(err.value.__cause__ or err.value)
 
 
+def test_hdr_environment_through_an_empty_field_keeps_its_radiance():
+    integ = ('<integrator type="nerf"><integer name="samples" value="8"/>'
+             '<string name="background" value="environment"/></integrator>')
+    scene = mi.load_string(scene_xml(integ, '<emitter type="constant"><rgb name="radiance" value="50, 2, 0.5"/></emitter>'))
+    params = mi.traverse(scene.integrator())
+    b = params["sigma_feature.bias"].numpy().copy()
+    b[0, 0] = -1e4
+    params["sigma_feature.bias"] = mi.TensorXf(b)
+    params.update()
+    img = np.array(mi.render(scene))
+    np.testing.assert_allclose(img[..., :3], np.broadcast_to([50.0, 2.0, 0.5], (H, W, 3)), rtol=1e-4)
+
+
+def test_checkpoint_says_how_to_render_it(tmp_path):
+    """An XML naming only the checkpoint renders with the settings it was trained with."""
+    f = field.ClassicField(**SMALL)
+    path = tmp_path / "c.npz"
+    checkpoint.save(path, f, render=dict(samples=24, near=2.5, far=5.0, background=[0.0, 0.5, 1.0]))
+    scene = mi.load_string(scene_xml(f'<integrator type="nerf"><string name="checkpoint" value="{path}"/></integrator>'))
+    integ = scene.integrator()
+    assert (integ.samples, integ.near, integ.far) == (24, 2.5, 5.0)
+    np.testing.assert_array_equal(np.array(integ.background), [0.0, 0.5, 1.0])
+    scene = mi.load_string(scene_xml(f'<integrator type="nerf"><string name="checkpoint" value="{path}"/>'
+                                     '<integer name="samples" value="7"/></integrator>'))
+    assert scene.integrator().samples == 7  # the XML still decides where it speaks
+
+
 @pytest.mark.parametrize("props, message", [
     ('<float name="nearr" value="1"/>', "unknown parameter.*nearr"),
     ('<float name="near" value="6"/><float name="far" value="2"/>', "near < far"),

@@ -158,3 +158,29 @@ def test_script_is_the_library_loop(tiny_dataset, tmp_path):
     for k in fl.params:  # up to the order of atomic gradient sums (see test_resume_equals_uninterrupted)
         np.testing.assert_allclose(fs.params[k].numpy(), fl.params[k].numpy(), atol=1e-3)
     np.testing.assert_array_equal(np.array(gs.seen), np.array(gl.seen))
+
+
+def test_bound_sizes_the_field_and_its_grid(tmp_path):
+    """Content 2.3 units from the origin is learned with bound 3, and lies outside the box at 1.5."""
+    from mi_nerf import data, evaluate, groundtruth
+    import mitsuba as mi
+    xml = tmp_path / "far.xml"
+    xml.write_text('<scene version="3.0.0"><integrator type="path"/>'
+                   '<emitter type="constant"><rgb name="radiance" value="1"/></emitter>'
+                   '<shape type="sphere"><point name="center" x="2.3" y="0" z="0.3"/><float name="radius" value="0.45"/>'
+                   '<bsdf type="diffuse"><rgb name="reflectance" value="0.8, 0.2, 0.1"/></bsdf></shape></scene>')
+    spec = groundtruth.DatasetSpec(scene=str(xml), res=24, train=12, val=0, test=2, spp=4)
+    groundtruth.render_dataset(str(xml), tmp_path / "data", spec, progress=False)
+    truth = data.load_split(tmp_path / "data", "test")
+    assert train.TrainConfig(bound=3.0).new_field().bound == 3.0
+    opacity = {}
+    for bound in (1.5, 3.0):
+        cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=64, bound=bound, iters=300,
+                                grid_resolution=16, checkpoint_every=10 ** 6)
+        train.train(tmp_path / "data", tmp_path / f"b{bound}", cfg, progress=False)
+        # Test view 1 looks from the far side of the origin, the sphere 5.5-6 units away.
+        scene = evaluate.nerf_scene(tmp_path / f"b{bound}" / "checkpoint.npz", truth.poses[1], 24, 24,
+                                    truth.camera_angle_x, aovs="opacity")
+        opacity[bound] = np.array(mi.render(scene))[..., -1][truth.alpha[1] > 0.9].mean()
+    assert (truth.alpha[1] > 0.9).sum() >= 4  # the sphere is in view
+    assert opacity[3.0] > 0.8 and opacity[1.5] < 0.1
