@@ -97,7 +97,8 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self.chunk < 1:
             raise InputError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
         self.grid = grid if bool(props.get("occupancy", True)) else None
-        self.evaluated = 0  # field evaluations of the last render
+        # Of the last render: samples placed, field evaluations, evaluations with colour.
+        self.generated = self.evaluated = self.colored = 0
 
     @staticmethod
     def _make_field(props):
@@ -209,7 +210,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         per_chunk = max(1, self.chunk // self.samples)
         seed = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF)
         outs = None if adjoint else [dr.zeros(mi.Color3f, n), dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)]
-        self.evaluated = 0
+        self.generated = self.evaluated = self.colored = 0
         for start in range(0, n, per_chunk):
             idx = dr.arange(mi.UInt32, min(per_chunk, n - start)) + dr.opaque(mi.UInt32, start)
             o, d = dr.gather(mi.Point3f, ray.o, idx), dr.gather(mi.Vector3f, ray.d, idx)
@@ -219,6 +220,8 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                                          seed if self.jitter else None,
                                          dr.opaque(mi.UInt32, start * self.samples), grid=self.grid)
                 self.evaluated += out.evaluated
+                self.generated += getattr(out, "generated", out.evaluated)
+                self.colored += getattr(out, "colored", out.evaluated)
                 values = (srgb_to_linear(out.rgb), out.depth, out.opacity)
                 if adjoint is not None:
                     dr.eval(values)  # forward first, not recomputed inside the backward kernels

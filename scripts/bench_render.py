@@ -1,0 +1,80 @@
+"""Render time of a trained run through the nerf integrator, before and after grid marching.
+
+    .venv/bin/python scripts/bench_render.py RUN DATA [--before COMMIT]
+
+Renders, after one warm-up frame each (kernels compiled): the first test view of DATA at
+400x400 and 800x800, and the demo's 36-frame turntable at 200x200; prints a markdown table
+of seconds per frame (the turntable: in all) and samples per ray (generated: placed along the
+rays; evaluated: field evaluations; coloured: of those, with the colour network; the dense
+path before generates S per ray), and the PSNR of the 400x400
+frame against the ground truth.
+
+``--before COMMIT`` renders the same checkpoint with ``mi_nerf/volume.py`` as it was at that
+commit (the dense path: S candidates per ray, the grid deciding which to evaluate), for the
+before/after table of docs/benchmarks.md.
+"""
+import argparse
+import subprocess
+import time
+import types
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+import mi_nerf  # noqa: F401
+from mi_nerf import cameras, data, evaluate, images, metrics, volume
+
+p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+p.add_argument("run")
+p.add_argument("data")
+p.add_argument("--before", default=None, help="a commit whose volume.py renders instead")
+args = p.parse_args()
+
+label = "after (march)"
+if args.before:
+    root = Path(__file__).resolve().parents[1]
+    source = subprocess.run(["git", "-C", str(root), "show", f"{args.before}:mi_nerf/volume.py"],
+                            check=True, capture_output=True, text=True).stdout
+    old = types.ModuleType("old_volume")
+    exec(compile(source.replace("from . import", "from mi_nerf import"), "old_volume.py", "exec"), old.__dict__)
+    volume.render_rays = old.render_rays  # the integrator calls volume.render_rays
+    label = f"before ({args.before})"
+
+truth = data.load_split(args.data, "test", limit=1)
+ckpt = Path(args.run) / "checkpoint.npz"
+
+
+def timed(scene, poses):
+    """(median seconds per frame, samples per ray (generated, evaluated, coloured), last sRGB image)."""
+    seconds, per_ray = [], []
+    integrator = scene.integrator()
+    for i, img, s, _ in evaluate.render_views(scene, poses, progress=False):
+        seconds.append(s)
+        n = img.shape[0] * img.shape[1]
+        generated = integrator.samples if args.before else integrator.generated / n  # dense: S candidates
+        per_ray.append((generated, integrator.evaluated / n, integrator.colored / n))
+    return float(np.median(seconds)), np.mean(per_ray, axis=0), img
+
+
+rows = []
+for res in (400, 800):
+    scene = evaluate.nerf_scene(ckpt, truth.poses[0], res, res, truth.camera_angle_x)
+    timed(scene, truth.poses[:1])  # warm-up: compiles the kernels
+    s, per_ray, img = timed(scene, [truth.poses[0]] * 3)
+    psnr = ""
+    if res == truth.width:
+        psnr = f"{metrics.psnr(np.clip(img[..., :3], 0, 1), truth.images[0]):.2f}"
+    rows.append((f"{res}x{res}, test view 0", s, per_ray, psnr))
+poses = cameras.orbit_poses(36, 4.0, 25.0)
+scene = evaluate.nerf_scene(ckpt, poses[0], 200, 200, truth.camera_angle_x)
+timed(scene, poses[:1])
+t0 = time.perf_counter()
+s, per_ray, _ = timed(scene, poses)
+rows.append(("turntable, 36 frames at 200x200 (total)", time.perf_counter() - t0, per_ray, ""))
+
+print(f"| {label} | seconds | samples per ray: generated / evaluated / coloured | PSNR |")
+print("|---|---|---|---|")
+for name, s, (gen, ev, col), psnr in rows:
+    print(f"| {name} | {s:.2f} | {gen:.1f} / {ev:.1f} / {col:.1f} | {psnr} |")
