@@ -144,6 +144,7 @@ def _train_parser(sub) -> None:
     was given: ``TrainConfig`` alone defines the defaults, and --resume can tell which
     settings the user tried to change.
     """
+    from .field import ENCODINGS, FIELDS
     from .train import TrainConfig
     c = TrainConfig()
     t = sub.add_parser("train", help="train a field on a dataset",
@@ -151,10 +152,10 @@ def _train_parser(sub) -> None:
                                    "checkpoints, train_log.csv and loss.png into RUN.")
     t.add_argument("data")
     t.add_argument("run")
-    t.add_argument("--field", choices=["classic", "hash"],
+    t.add_argument("--field", choices=sorted(FIELDS),
                    help=f"hash: hash grid + occupancy grid (fast on a CPU); classic: the report's 8x256 MLP "
                         f"(default: {c.field})")
-    t.add_argument("--encoding", choices=["frequency", "none"],
+    t.add_argument("--encoding", choices=ENCODINGS,
                    help=f"input encoding of the classic field (default: {c.encoding})")
     t.add_argument("--res", type=_positive_int, help="train at this width (a whole divisor of the images'); "
                                                      "default: as stored")

@@ -18,6 +18,9 @@ from . import encoding, mlp
 from .errors import InputError
 
 
+ENCODINGS = ("frequency", "none")  # of the classic field
+
+
 class Field:
     kind = "?"
 
@@ -74,7 +77,7 @@ class ClassicField(Field):
     def __init__(self, encoding: str = "frequency", width: int = 256, depth: int = 8, skip: int = 4,
                  view_width: int = 128, pos_freqs: int = 10, dir_freqs: int = 4, seed: int = 0):
         super().__init__()
-        if encoding not in ("frequency", "none"):
+        if encoding not in ENCODINGS:
             raise InputError(f"encoding must be 'frequency' or 'none', not {encoding!r}")
         if depth < 1 or width < 1 or view_width < 1:
             raise InputError("depth, width and view_width must be at least 1")

@@ -5,7 +5,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import SMALL
+from conftest import SMALL, TINY_HASH
 from mi_nerf import checkpoint, cli, field, images
 
 
@@ -84,7 +84,7 @@ def test_render_scene_with_nerf_integrator(tmp_path):
 def test_example_scene_renders_a_checkpoint_over_the_sky(tmp_path):
     """scenes/nerf_example.xml: a novel camera, the environment seen through the field."""
     ckpt = tmp_path / "f.npz"
-    f = field.HashField(levels=2, log2_table=10, hidden=8, color_hidden=8)
+    f = field.HashField(**TINY_HASH)
     checkpoint.save(ckpt, f)
     out = tmp_path / "x.exr"
     assert cli.main(["render", "scenes/nerf_example.xml", str(out), "-D", f"checkpoint={ckpt}",

@@ -4,6 +4,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from conftest import TINY_HASH
 from mi_nerf import checkpoint, field, occupancy, volume
 
 G, BOUND = 16, 1.5
@@ -97,9 +98,31 @@ def test_checkpoint_keeps_the_grid(tmp_path, rng):
     grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.7)
     grid.update(CellField(per_cell).density)
     path = tmp_path / "c.npz"
-    checkpoint.save(path, field.HashField(levels=2, log2_table=10, hidden=8, color_hidden=8), grid=grid)
+    checkpoint.save(path, field.HashField(**TINY_HASH), grid=grid)
     _, meta, loaded = checkpoint.load(path)
     assert meta["occupancy"] == grid.config()
     np.testing.assert_array_equal(np.array(loaded.occupied), np.array(grid.occupied))
     with pytest.raises(ValueError, match="resolution"):
         occupancy.OccupancyGrid(BOUND, 0)
+
+
+def test_cells_no_camera_sees_are_empty_for_good():
+    from mi_nerf import cameras
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    # One camera on the +x axis, 4 units out, seeing a square of half-width 0.5 at the origin.
+    pose = cameras.look_at((4.0, 0.0, 0.0))
+    width = 32
+    focal = width / 2 / (0.5 / 4.0)
+    kept = grid.mark_unseen([pose], focal, width, width)
+    seen = np.array(grid.seen).reshape(G, G, G)  # (z, y, x)
+    centre = np.linspace(-BOUND + CELL / 2, BOUND - CELL / 2, G)
+    z, y, x = np.meshgrid(centre, centre, centre, indexing="ij")
+    # Cells well inside the viewing cone are seen, cells well outside are not.
+    cone = np.maximum(np.abs(y), np.abs(z)) / (4.0 - x)  # tangent of the angle off the axis
+    assert np.all(seen[cone < 0.5 / 4.0 - 0.05]) and not np.any(seen[cone > 0.5 / 4.0 + 0.1])
+    assert kept == seen.sum() == grid.occupied_fraction() * G ** 3
+    # Updates never bring them back, whatever the field says there; checkpoints keep them.
+    grid.update(CellField(np.full(G ** 3, 100.0)).density)
+    np.testing.assert_array_equal(np.array(grid.occupied), np.array(grid.seen))
+    loaded = occupancy.OccupancyGrid.from_arrays(grid.config(), grid.arrays())
+    np.testing.assert_array_equal(np.array(loaded.seen), np.array(grid.seen))
