@@ -53,8 +53,10 @@ def timed(scene, poses):
     for i, img, s, _ in evaluate.render_views(scene, poses, progress=False):
         seconds.append(s)
         n = img.shape[0] * img.shape[1]
-        generated = integrator.samples if args.before else integrator.generated / n  # dense: S candidates
-        per_ray.append((generated, integrator.evaluated / n, integrator.colored / n))
+        if args.before:  # the dense path: S candidates, every evaluation with colour
+            per_ray.append((integrator.samples, integrator.evaluated / n, integrator.evaluated / n))
+        else:
+            per_ray.append((integrator.generated / n, integrator.evaluated / n, integrator.colored / n))
     return float(np.median(seconds)), np.mean(per_ray, axis=0), img
 
 
