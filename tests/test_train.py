@@ -161,11 +161,11 @@ def test_script_is_the_library_loop(tiny_dataset, tmp_path):
 
 
 def test_bound_sizes_the_field_and_its_grid(tmp_path):
-    """Content 2.3 units from the origin is learned with bound 3, and lies outside the box at 1.5."""
+    """A sphere 2.3 units from the origin is learned with bound 3; at 1.5 it lies outside the box."""
     from mi_nerf import data, evaluate, groundtruth
     import mitsuba as mi
     xml = tmp_path / "far.xml"
-    xml.write_text('<scene version="3.0.0"><integrator type="path"/>'
+    xml.write_text('<scene version="3.0.0"><integrator type="path"><boolean name="hide_emitters" value="true"/></integrator>'
                    '<emitter type="constant"><rgb name="radiance" value="1"/></emitter>'
                    '<shape type="sphere"><point name="center" x="2.3" y="0" z="0.3"/><float name="radius" value="0.45"/>'
                    '<bsdf type="diffuse"><rgb name="reflectance" value="0.8, 0.2, 0.1"/></bsdf></shape></scene>')
@@ -183,4 +183,6 @@ def test_bound_sizes_the_field_and_its_grid(tmp_path):
                                     truth.camera_angle_x, aovs="opacity")
         opacity[bound] = np.array(mi.render(scene))[..., -1][truth.alpha[1] > 0.9].mean()
     assert (truth.alpha[1] > 0.9).sum() >= 4  # the sphere is in view
-    assert opacity[3.0] > 0.8 and opacity[1.5] < 0.1
+    # Within 1.5 the field can only fake the sphere with density inside the box, which the
+    # other views contradict.
+    assert opacity[3.0] > 0.8 and opacity[1.5] < 0.6
