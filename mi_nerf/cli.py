@@ -178,6 +178,9 @@ def _train_parser(sub) -> None:
     t.add_argument("--iters", type=_positive_int, help="training steps (in all, counting those before --resume)")
     t.add_argument("--minutes", type=_positive_float,
                    help="wall-clock budget of this invocation (with none of the three: 3 epochs, as in the report)")
+    t.add_argument("--schedule-minutes", type=_positive_float,
+                   help="minutes of training the learning rate decays over (default: the run's time so far "
+                        "plus --minutes, or --iters steps)")
     t.add_argument("--near", type=float, help=f"(default: {c.near})")
     t.add_argument("--far", type=float, help=f"(default: {c.far})")
     t.add_argument("--seed", type=int, help=f"(default: {c.seed})")

@@ -4,7 +4,8 @@
     checkpoint.npz     the field, its occupancy grid, Adam's state and how to render it
                        (``checkpoint``), written atomically
     train_log.csv      one row per step: step, seconds, loss, psnr, rays/s, samples/s (field
-                       evaluations), samples per ray, occupied fraction of the grid, lr
+                       evaluations with gradients), samples per ray (the same), samples placed
+                       per ray, occupied fraction of the grid, lr
     loss.png           loss and training PSNR against iterations
     metrics.json       the last evaluation (``evaluate``), eval_<split>/ its images
 """
@@ -20,7 +21,7 @@ from .errors import InputError, MissingFileError
 from .images import atomic_write_text
 
 LOG_COLUMNS = ("step", "seconds", "loss", "psnr", "rays_per_s", "samples_per_s", "samples_per_ray",
-               "occupied", "lr")
+               "generated_per_ray", "occupied", "lr")
 
 
 def config_path(run) -> Path:

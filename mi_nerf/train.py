@@ -73,6 +73,8 @@ class TrainConfig:
     epochs: float | None = None      # passes over all training pixels
     iters: int | None = None
     minutes: float | None = None     # wall-clock budget of this invocation
+    schedule_minutes: float | None = None  # minutes of training the lr decays over; None: the
+                                     # run's time so far + --minutes (or --iters steps)
     near: float = 2.0
     far: float = 6.0
     seed: int = 0
@@ -127,7 +129,7 @@ class TrainConfig:
             raise InputError(f"need 0 <= near < far (got near={self.near}, far={self.far})")
         if not self.bound > 0:
             raise InputError(f"bound must be positive (got {self.bound})")
-        for name in ("epochs", "iters", "minutes"):
+        for name in ("epochs", "iters", "minutes", "schedule_minutes"):
             v = getattr(self, name)
             if v is not None and not v > 0:
                 raise InputError(f"{name} must be positive (got {v})")
@@ -341,8 +343,8 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
         field, meta, grid = checkpoint.load(ckpt_path, kind=config.field, optimizer=opt)
         start_step = meta["step"]
         rows = read_log(run, start_step)
-        last_spr = float(rows[-1]["samples_per_ray"]) if rows else math.nan
-        trainer = Trainer(config, split, field, opt, grid if grid is not None else config.new_grid(), last_spr)
+        last_spr = float(rows[-1].get("generated_per_ray") or math.nan) if rows else math.nan
+        trainer = Trainer(config, split, field, opt, grid, last_spr)  # (no grid saved: a new one)
     else:
         trainer, start_step = Trainer(config, split), 0
         run.mkdir(parents=True, exist_ok=True)
@@ -362,6 +364,8 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     # The schedule runs over the whole budget: a run resumed with the minutes it has left
     # (or with the same --iters) continues it where it stopped.
     horizon_s = elapsed + 60.0 * config.minutes if config.minutes else math.inf
+    if config.schedule_minutes:  # a budget spread over several invocations (mi-nerf bench)
+        horizon_s = 60.0 * config.schedule_minutes
     step, loss_value = start_step, math.nan
     grid = trainer.grid
     bar = progress_bar(total=None if math.isinf(last_step) else last_step, initial=start_step,
@@ -384,6 +388,7 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
         rows.append(dict(step=step, seconds=f"{elapsed:.3f}", loss=f"{loss_value:.6g}",
                          psnr=f"{mse_to_psnr(loss_value):.3f}", rays_per_s=f"{r.rays / dt:.0f}",
                          samples_per_s=f"{r.evaluated / dt:.0f}", samples_per_ray=f"{per_ray:.1f}",
+                         generated_per_ray=repr(r.generated / r.rays),  # exact: sizes the next step
                          occupied=f"{occupied:.4f}", lr=f"{r.lr:.4g}"))
         bar.update(1)
         bar.set_postfix(loss=f"{loss_value:.4g}", psnr=f"{mse_to_psnr(loss_value):.2f}",

@@ -59,36 +59,31 @@ def test_xml_scene_renders_the_field(small_checkpoint):
     assert 0.05 < img[..., 4].mean() < 0.999
 
 
-def test_fresh_field_and_environment_background():
-    integ = ('<integrator type="nerf"><integer name="samples" value="8"/><integer name="seed" value="2"/>'
-             '<string name="background" value="environment"/></integrator>')
-    scene = mi.load_string(scene_xml(integ, '<emitter type="constant"><rgb name="radiance" value="0.25, 0.5, 0.75"/></emitter>'))
+ENV_INTEGRATOR = ('<integrator type="nerf"><integer name="samples" value="8"/><integer name="seed" value="2"/>'
+                  '<string name="background" value="environment"/></integrator>')
+
+
+@pytest.mark.parametrize("radiance", [(0.25, 0.5, 0.75), (50.0, 2.0, 0.5)])
+def test_fresh_field_and_environment_background(radiance):
+    scene = mi.load_string(scene_xml(ENV_INTEGRATOR, '<emitter type="constant"><rgb name="radiance" '
+                                                     f'value="{", ".join(map(str, radiance))}"/></emitter>'))
     f = scene.integrator().field
     assert f.kind == "classic" and f.config()["seed"] == 2
-    # An empty field shows the background alone: the environment's radiance, exactly.
+    # An empty field shows the background alone: the environment's radiance, exactly,
+    # and an HDR one (50) too, although the field composites in sRGB.
     params = mi.traverse(scene.integrator())
     b = params["sigma_feature.bias"].numpy().copy()
     b[0, 0] = -1e4
     params["sigma_feature.bias"] = mi.TensorXf(b)
     params.update()
     img = np.array(mi.render(scene))
-    np.testing.assert_allclose(img[..., :3], np.broadcast_to([0.25, 0.5, 0.75], (H, W, 3)), rtol=1e-4)
+    np.testing.assert_allclose(img[..., :3], np.broadcast_to(radiance, (H, W, 3)), rtol=1e-4)
+
+
+def test_environment_background_needs_an_environment():
     with pytest.raises(Exception) as err:
-        mi.render(mi.load_string(scene_xml(integ)))
+        mi.render(mi.load_string(scene_xml(ENV_INTEGRATOR)))
     assert "no environment emitter" in str(err.value.__cause__ or err.value)
-
-
-def test_hdr_environment_through_an_empty_field_keeps_its_radiance():
-    integ = ('<integrator type="nerf"><integer name="samples" value="8"/>'
-             '<string name="background" value="environment"/></integrator>')
-    scene = mi.load_string(scene_xml(integ, '<emitter type="constant"><rgb name="radiance" value="50, 2, 0.5"/></emitter>'))
-    params = mi.traverse(scene.integrator())
-    b = params["sigma_feature.bias"].numpy().copy()
-    b[0, 0] = -1e4
-    params["sigma_feature.bias"] = mi.TensorXf(b)
-    params.update()
-    img = np.array(mi.render(scene))
-    np.testing.assert_allclose(img[..., :3], np.broadcast_to([50.0, 2.0, 0.5], (H, W, 3)), rtol=1e-4)
 
 
 def test_checkpoint_says_how_to_render_it(tmp_path):

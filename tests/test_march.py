@@ -116,25 +116,6 @@ def test_full_grid_march_is_the_dense_path(rng, jitter):
         assert np.all(np.isin(mine, dense_t[r])) and np.all(np.diff(mine) > 0)
 
 
-def test_marching_skips_empty_cells_and_matches_the_dense_image(rng):
-    per_cell = np.zeros((G, G, G))
-    per_cell[5:11, 6:10, 4:12] = 3.0
-    per_cell[7, 7, 7] = 40.0
-    f = CellField(per_cell.ravel())
-    grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.01)
-    grid.update(f.density)
-    o, d = random_rays(rng)
-    bg = mi.Color3f(0.9, 0.8, 1.0)
-    dense = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg)
-    for waves in (1, 4):
-        marched = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg, grid=grid, waves=waves)
-        np.testing.assert_allclose(np.array(marched.rgb), np.array(dense.rgb), atol=2e-4)
-        np.testing.assert_allclose(np.array(marched.opacity), np.array(dense.opacity), atol=2e-4)
-    # Samples exist only in the 192 occupied cells of 4096 (which these rays aim at).
-    assert marched.generated < 0.2 * dense.generated
-    assert marched.evaluated <= marched.generated
-
-
 def test_rays_that_miss_the_box_place_no_sample():
     grid = occupancy.OccupancyGrid(BOUND, G)
     o = mi.Point3f(np.array([[0, 0, 5], [5, 5, 0], [-4, 2, 2], [0, 0, 5]], np.float32).T)
@@ -198,3 +179,29 @@ def test_two_part_hash_field_renders_as_the_dense_path(rng, shift):
     else:
         assert np.array(dense.opacity).mean() > 0.999
         assert waved.colored < waved.evaluated < waved.generated  # terminated, and faint samples skipped
+
+
+def test_gradients_through_the_waves_match_the_dense_path(rng):
+    """The integrator's rendering path (waves, two-part colour) differentiates like the dense one."""
+    from conftest import TINY_HASH
+    from mi_nerf import field
+    f = field.HashField(**TINY_HASH)
+    b = f.params["density1.bias"].numpy().copy()
+    b[0] -= 1.0  # translucent: every sample shows, nothing is terminated or skipped
+    f.set_params({"density1.bias": b})
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    o, d = random_rays(rng, 200)
+    target = mi.Color3f(0.3, 0.6, 0.2)
+    grads = []
+    for g in (None, grid):
+        for k in f.params:
+            dr.enable_grad(f.params[k])
+        out = volume.render_rays(f, o, d, 2.0, 6.0, 64, mi.Color3f(1.0), grid=g, waves=4)
+        dr.backward(dr.mean(dr.square(out.rgb - target), axis=None) + dr.mean(out.depth))
+        grads.append({k: f.params[k].grad.numpy().copy() for k in f.params})
+        for k in f.params:
+            f.params[k] = dr.detach(f.params[k])
+    for k in grads[0]:
+        scale = np.abs(grads[0][k]).max() + 1e-12
+        np.testing.assert_allclose(grads[1][k], grads[0][k], atol=2e-3 * scale, err_msg=k)
+    assert np.abs(grads[0]["grid"]).max() > 0

@@ -65,12 +65,14 @@ def test_grid_sampling_matches_dense_sampling(rng):
     o, d = random_rays(rng)
     bg = mi.Color3f(0.9, 0.8, 1.0)
     dense = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg)
-    culled = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg, grid=grid)
-    # Culled samples had zero density; terminated tails carry transmittance below 1e-4.
-    np.testing.assert_allclose(np.array(culled.rgb), np.array(dense.rgb), atol=2e-4)
-    np.testing.assert_allclose(np.array(culled.opacity), np.array(dense.opacity), atol=2e-4)
     assert 0.1 < np.array(dense.opacity).mean() < 0.9
-    assert culled.evaluated < 0.2 * dense.evaluated
+    for waves in (1, 4):  # training's single evaluation, rendering's waves
+        culled = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg, grid=grid, waves=waves)
+        # Culled samples had zero density; terminated tails carry transmittance below 1e-4.
+        np.testing.assert_allclose(np.array(culled.rgb), np.array(dense.rgb), atol=2e-4)
+        np.testing.assert_allclose(np.array(culled.opacity), np.array(dense.opacity), atol=2e-4)
+        # Samples exist only in the 192 occupied cells of 4096 (which these rays aim at).
+        assert culled.evaluated <= culled.generated < 0.2 * dense.generated
 
 
 def test_empty_field_is_background_and_evaluates_nothing(rng):

@@ -139,6 +139,13 @@ def test_interrupted_run_resumes_its_schedule(tiny_dataset, tmp_path, monkeypatc
     assert len(lr[b]) == 20
     np.testing.assert_allclose(lr[b], lr[a], rtol=1e-3)
     assert lr[a][0] == pytest.approx(1e-2) and lr[a][-1] == pytest.approx(1e-2 * 0.05 ** (19 / 20), rel=1e-3)
+    # The steps drew the same rays (their count follows the samples per ray of the step before).
+    placed = {r: [float(x["generated_per_ray"]) for x in train.read_log(r)] for r in (a, b)}
+    np.testing.assert_allclose(placed[b], placed[a], rtol=0.02)
+    fa, _, _ = checkpoint.load(a / "checkpoint.npz")
+    fb, _, _ = checkpoint.load(b / "checkpoint.npz")
+    for k in fa.params:  # up to the order of atomic gradient sums
+        np.testing.assert_allclose(fa.params[k].numpy(), fb.params[k].numpy(), atol=2e-3, err_msg=k)
 
 
 def test_script_is_the_library_loop(tiny_dataset, tmp_path):
