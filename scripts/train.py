@@ -26,7 +26,14 @@ p.add_argument("--steps", type=int, default=1000)
 p.add_argument("--field-option", action="append", default=[], metavar="KEY=VALUE")
 args = p.parse_args()
 
-options = {k: (float(v) if "." in v else int(v)) for k, v in (o.split("=", 1) for o in args.field_option)}
+def number(text):
+    try:
+        return int(text)
+    except ValueError:
+        return float(text)
+
+
+options = {k: number(v) for k, v in (o.split("=", 1) for o in args.field_option)}
 config = train.TrainConfig(field=args.field, field_options=options, iters=args.steps)  # the library's defaults
 split = data.load_split(args.data, "train", background=config.background)            # images over white
 trainer = train.Trainer(config, split)        # a fresh field, Adam owning its parameters, the grid (hash)
