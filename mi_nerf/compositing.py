@@ -100,6 +100,24 @@ def packed_weights(sigma, samples, stop: float = 0.0) -> "mi.Float":
         return w_out
 
 
+def stop_counts(sigma, samples, stop: float) -> "mi.UInt32":
+    """Per ray, how many of its packed samples the compositing loop visits before the
+    transmittance falls to ``stop``: sample i counts while T_i > stop. Not differentiated."""
+    with dr.suspend_grad():
+        sigma = dr.detach(sigma)
+
+        def body(j, tau_sum):
+            _, _, tau_sum, _, _, _ = _sample(sigma, sigma, samples.t, samples.delta, samples.offset + j, tau_sum,
+                                             color=False)
+            return j + 1, tau_sum
+
+        n = dr.width(samples.offset)
+        count, _ = dr.while_loop((dr.zeros(mi.UInt32, n), dr.zeros(mi.Float, n)),
+                                 lambda j, tau_sum: (j < samples.count) & (dr.exp(-tau_sum) > stop), body,
+                                 label="stop_counts")
+        return count
+
+
 class _PackedComposite(dr.CustomOp):
     def eval(self, sigma, rgb, t, delta, offset, count, stop):
         self.inputs = sigma, rgb, t, delta, offset, count, stop

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
+from .compositing import stop_counts
 from .sampler import jitter
 
 # A jump to a cell's exit stops this many bins short of it, so that rounding in the exit
@@ -43,6 +44,18 @@ def bucket(n: int) -> int:
         return 1024
     step = 1 << (n.bit_length() - 3)
     return -(-n // step) * step
+
+
+def padded_indices(mask):
+    """(indices of the True entries of ``mask``, padded to ``bucket`` size with index 0;
+    the valid mask of the padded array; the count)."""
+    idx = dr.compress(mask)
+    count = dr.width(idx)
+    size = bucket(count)
+    valid = dr.arange(mi.UInt32, size) < dr.opaque(mi.UInt32, count)  # opaque: a literal would recompile
+    if not count:
+        return dr.zeros(mi.UInt32, size), valid, 0
+    return dr.gather(mi.UInt32, idx, dr.arange(mi.UInt32, size), valid), valid, count
 
 
 @dataclass
@@ -153,25 +166,10 @@ def truncate(s: PackedSamples, sigma, stop: float) -> PackedSamples:
     density alone, which costs a fraction of a full evaluation: in training the samples
     behind opaque content are then never evaluated with gradients (they would get none).
     """
-    from .compositing import MAX_DENSITY
     with dr.suspend_grad():
-        sigma = dr.detach(sigma)
-
-        def body(j, tau_sum):
-            idx = s.offset + j
-            tau = dr.minimum(dr.maximum(dr.gather(mi.Float, sigma, idx), 0.0), MAX_DENSITY)
-            return j + 1, tau_sum + tau * dr.gather(mi.Float, s.delta, idx)
-
-        n = dr.width(s.offset)
-        keep, _ = dr.while_loop((dr.zeros(mi.UInt32, n), dr.zeros(mi.Float, n)),
-                                lambda j, tau_sum: (j < s.count) & (dr.exp(-tau_sum) > stop), body,
-                                label="truncate")
+        keep = stop_counts(sigma, s, stop)
         local = dr.arange(mi.UInt32, dr.width(s.t)) - dr.gather(mi.UInt32, s.offset, s.ray)
-        idx = dr.compress(s.valid & (local < dr.gather(mi.UInt32, keep, s.ray)))
-        total = dr.width(idx)
-        size = bucket(total)
-        valid = dr.arange(mi.UInt32, size) < dr.opaque(mi.UInt32, total)
-        src = dr.gather(mi.UInt32, idx, dr.arange(mi.UInt32, size), valid) if total else dr.zeros(mi.UInt32, size)
+        src, valid, total = padded_indices(s.valid & (local < dr.gather(mi.UInt32, keep, s.ray)))
         out = PackedSamples(t=dr.gather(mi.Float, s.t, src, valid), delta=dr.gather(mi.Float, s.delta, src, valid),
                             ray=dr.gather(mi.UInt32, s.ray, src, valid), valid=valid,
                             offset=dr.prefix_sum(keep), count=keep, total=total)

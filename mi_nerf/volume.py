@@ -110,7 +110,7 @@ def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: fl
         mask = s.valid & (local >= lo) & (local < hi)
         if w > 0:
             mask &= dr.gather(mi.Bool, alive, s.ray)
-        src, valid, count = _padded(mask)
+        src, valid, count = march.padded_indices(mask)
         if count:
             xk = dr.gather(mi.Point3f, x, src)
             # Kept samples are distinct: no two threads write one element.
@@ -137,21 +137,9 @@ def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: fl
         # A sample of weight below MIN_WEIGHT changes its pixel by less than that: its colour
         # (the larger part of the field) is left at zero.
         shows = s.valid & (compositing.packed_weights(sigma, s, stop) > MIN_WEIGHT)
-        src, valid, colored = _padded(shows)
+        src, valid, colored = march.padded_indices(shows)
         if colored:
             features = mlp.stack([dr.gather(mi.Float, buf, src) for buf in geo])
             rgb_k = field.color(features, dr.gather(mi.Vector3f, d, src))
             dr.scatter(rgb, rgb_k, src, valid, mode=dr.ReduceMode.NoConflicts)
     return sigma, rgb, evaluated, colored
-
-
-def _padded(mask):
-    """(indices of the True entries padded to ``march.bucket`` size, valid mask, count)."""
-    idx = dr.compress(mask)
-    count = dr.width(idx)
-    if not count:
-        return idx, None, 0
-    # Pad to one of a few sizes: Dr.Jit compiles kernels anew for every array size.
-    slot = dr.arange(mi.UInt32, march.bucket(count))
-    valid = slot < dr.opaque(mi.UInt32, count)  # opaque: a literal would recompile
-    return dr.gather(mi.UInt32, idx, slot, valid), valid, count
