@@ -30,7 +30,7 @@ from .errors import ExistsError, InputError
 CONFIGS = {
     "classic": dict(field="classic", encoding="frequency"),        # the report's
     "classic-noenc": dict(field="classic", encoding="none"),       # the report's ablation
-    "hash": dict(field="hash"),                                     # 256 candidates, occupancy grid
+    "hash": dict(field="hash"),                                     # 256 bins marched through the grid
     "hash-nogrid": dict(field="hash", occupancy=False, samples=192),
     "hash-s64": dict(field="hash", samples=64),
     "hash-s128": dict(field="hash", samples=128),

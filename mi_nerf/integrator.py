@@ -23,8 +23,8 @@ Plugin parameters (XML or ``mi.load_dict``):
     jitter       boolean  jitter pixel positions and samples with the render seed, as in
                           training (false: pixel centres and bin centres, deterministic)
     seed         integer  initialisation seed of a fresh field (0)
-    chunk        integer  samples per pass, to bound memory (2^18 for classic, 2^22 for
-                          hash: the hash field evaluates only the samples it keeps)
+    chunk        integer  bins per pass (rays x samples), to bound memory (2^18 for classic,
+                          2^22 for hash: its march keeps only the samples in occupied cells)
     aovs         string   comma-separated extra channels: ``depth``, ``opacity``
     occupancy    boolean  march through the checkpoint's occupancy grid, where it has
                           one (true): no sample in empty cells, early termination
