@@ -23,7 +23,7 @@ from pathlib import Path
 
 import drjit as dr
 
-from . import data, evaluate, train
+from . import data, evaluate, rundir, train
 from .images import atomic_write_text, save_figure
 from .errors import ExistsError, InputError
 
@@ -94,7 +94,7 @@ def run_bench(data_dir, out, configs=None, points=DEFAULT_POINTS, budget_s: floa
             with PeakMemory() as mem:
                 summary = train.train(data_dir, run, config, resume=done > 0, progress=progress, split=split)
             done = summary["seconds"]
-            recent = train.read_log(run)[-20:]
+            recent = rundir.read_log(run)[-20:]
             m = evaluate.evaluate(run, data_dir, views=views, res=eval_res, progress=progress)
             rows.append({
                 "config": name, "train_seconds": round(done, 1), "iterations": summary["steps"],

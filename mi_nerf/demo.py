@@ -45,7 +45,7 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
     print(f"[1/4] dataset {data_dir} ({spec.train} training views at {res}x{res})")
     groundtruth.render_dataset(str(path), data_dir, spec, progress=progress)
 
-    log = train.read_log(run)
+    log = rundir.read_log(run)
     done = float(log[-1]["seconds"]) if log else 0.0
     remaining = 60.0 * minutes - done
     print(f"[2/4] training the hash field in {run} "
@@ -70,7 +70,7 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
     split = data.load_split(data_dir, "test", limit=1)
     maps(run, split, out)
     render_seconds = turntable(run, split, out / "turntable.gif", progress)
-    last = train.read_log(run)[-1]
+    last = rundir.read_log(run)[-1]
     summary = {"scene": path.stem, "res": res, "psnr": m["psnr"], "ssim": m["ssim"],
                "train_seconds": float(last["seconds"]), "iterations": int(last["step"]),
                "render_seconds_per_frame": render_seconds, "samples_per_ray": m["samples_per_ray"],

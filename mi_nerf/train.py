@@ -287,11 +287,6 @@ class Trainer:
                         render=self.config.render_settings())
 
 
-def read_log(run, upto: float = math.inf) -> list:
-    """Rows (dicts of strings) of a run's training log up to step ``upto`` (``rundir``)."""
-    return rundir.read_log(run, upto)
-
-
 def plot_loss(run: Path, rows: list) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -342,7 +337,7 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
         opt = new_optimizer(config)
         field, meta, grid = checkpoint.load(ckpt_path, kind=config.field, optimizer=opt)
         start_step = meta["step"]
-        rows = read_log(run, start_step)
+        rows = rundir.read_log(run, start_step)
         last_spr = float(rows[-1].get("generated_per_ray") or math.nan) if rows else math.nan
         trainer = Trainer(config, split, field, opt, grid, last_spr)  # (no grid saved: a new one)
     else:

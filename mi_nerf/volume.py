@@ -75,8 +75,8 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
     return out
 
 
-def _positions(origin, direction, s: march.PackedSamples):
-    """(x ``mi.Point3f``, d ``mi.Vector3f``) of packed samples."""
+def _positions(origin, direction, s):
+    """(x ``mi.Point3f``, d ``mi.Vector3f``) of samples (``sampler.Samples`` or packed)."""
     d = dr.gather(mi.Vector3f, direction, s.ray)
     return mi.Point3f(dr.gather(mi.Point3f, origin, s.ray) + d * s.t), d
 
@@ -85,8 +85,7 @@ def _render_dense(field, origin, direction, near, far, samples, background, jitt
     n_rays = dr.width(origin)
     jitter = None if jitter_seed is None else sampler.uniform_jitter(n_rays * samples, jitter_seed, jitter_offset)
     s = sampler.stratified(n_rays, samples, near, far, jitter)
-    d = dr.gather(mi.Vector3f, direction, s.ray)
-    x = mi.Point3f(dr.gather(mi.Point3f, origin, s.ray) + d * s.t)
+    x, d = _positions(origin, direction, s)
     sigma, rgb = field(x, d)
     out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
     out.evaluated = out.generated = out.colored = n_rays * samples

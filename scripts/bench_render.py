@@ -19,12 +19,10 @@ import time
 import types
 from pathlib import Path
 
-import drjit as dr
-import mitsuba as mi
 import numpy as np
 
 import mi_nerf  # noqa: F401
-from mi_nerf import cameras, data, evaluate, images, metrics, volume
+from mi_nerf import cameras, data, evaluate, metrics, volume
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("run")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import SMALL, TINY_HASH
-from mi_nerf import checkpoint, evaluate, images, train
+from mi_nerf import checkpoint, evaluate, images, rundir, train
 
 FAST = dict(field="classic", field_options=SMALL, samples=24, batch=256, lr=5e-3, checkpoint_every=20)
 
@@ -135,12 +135,12 @@ def test_interrupted_run_resumes_its_schedule(tiny_dataset, tmp_path, monkeypatc
     monkeypatch.setattr(train, "learning_rate", real)
     assert checkpoint.read(b / "checkpoint.npz")[0]["step"] == 10
     train.train(tiny_dataset, b, train.TrainConfig(iters=20), resume=True, progress=False)
-    lr = {r: [float(x["lr"]) for x in train.read_log(r)] for r in (a, b)}
+    lr = {r: [float(x["lr"]) for x in rundir.read_log(r)] for r in (a, b)}
     assert len(lr[b]) == 20
     np.testing.assert_allclose(lr[b], lr[a], rtol=1e-3)
     assert lr[a][0] == pytest.approx(1e-2) and lr[a][-1] == pytest.approx(1e-2 * 0.05 ** (19 / 20), rel=1e-3)
     # The steps drew the same rays (their count follows the samples per ray of the step before).
-    placed = {r: [float(x["generated_per_ray"]) for x in train.read_log(r)] for r in (a, b)}
+    placed = {r: [float(x["generated_per_ray"]) for x in rundir.read_log(r)] for r in (a, b)}
     np.testing.assert_allclose(placed[b], placed[a], rtol=0.02)
     fa, _, _ = checkpoint.load(a / "checkpoint.npz")
     fb, _, _ = checkpoint.load(b / "checkpoint.npz")
