@@ -1,4 +1,4 @@
-"""The ``mi-nerf`` command line: dataset, train, eval, render, bench and demo.
+"""The ``mi-nerf`` command line: dataset, train, eval, render, export, bench and demo.
 
 Every command takes ``--variant`` (default: ``MI_NERF_VARIANT``, else ``llvm_ad_rgb``;
 ``cuda_ad_rgb`` runs the same code on an NVIDIA GPU). Errors in the input (a bad file,
@@ -109,6 +109,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-D", dest="defines", type=_define, action="append", default=[],
                    metavar="KEY=VALUE", help="override a <default> of the scene file")
     r.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel (default: the scene's)")
+
+    x = sub.add_parser("export", formatter_class=fmt, help="the trained field as a mesh (.ply) or a volume (.vol)",
+                       description="Export RUN's field: OUT.ply, the surface where the density crosses "
+                                   "--threshold (marching cubes, vertex colours from the field), or OUT.vol, "
+                                   "the density as a Mitsuba gridvolume (plus OUT_albedo.vol); either way also "
+                                   "OUT.ply.xml or OUT.vol.xml, a scene that renders it (mi-nerf render OUT.ply.xml out.png).")
+    x.add_argument("run", help="a training run folder (holding checkpoint.npz) or a checkpoint file")
+    x.add_argument("out", help="OUT.ply or OUT.vol")
+    x.add_argument("--res", type=_positive_int, default=None,
+                   help="lattice points along the longest side of the occupied box (default: 256 for .ply, "
+                        "128 for .vol)")
+    x.add_argument("--threshold", type=_positive_float, default=None,
+                   help="density of the mesh's surface, per scene unit (default: 25)")
 
     b = sub.add_parser("bench", formatter_class=fmt, help="speed against error of several configurations",
                        description="Train each configuration under the same wall-clock budget, evaluate the "
@@ -274,8 +287,18 @@ def cmd_render(args):
     print(f"{out}: {img.shape[1]}x{img.shape[0]}")
 
 
+def cmd_export(args):
+    from . import export, rundir
+    run = Path(args.run)
+    ckpt = run if run.suffix == ".npz" else rundir.checkpoint_path(run)
+    info = export.export(ckpt, args.out, res=args.res, threshold=args.threshold)
+    detail = (f"{info['vertices']} vertices, {info['faces']} triangles" if "faces" in info
+              else f"{'x'.join(map(str, info['shape']))} voxels of {info['voxel']:.4f}")
+    print(f"{args.out}: {detail}; wrote {', '.join(info['files'])}")
+
+
 COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "render": cmd_render,
-            "bench": cmd_bench, "demo": cmd_demo}
+            "export": cmd_export, "bench": cmd_bench, "demo": cmd_demo}
 
 
 def main(argv=None) -> int:

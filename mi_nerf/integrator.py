@@ -28,6 +28,22 @@ Plugin parameters (XML or ``mi.load_dict``):
     aovs         string   comma-separated extra channels: ``depth``, ``opacity``
     occupancy    boolean  march through the checkpoint's occupancy grid, where it has
                           one (true): no sample in empty cells, early termination
+    to_world     transform  places the field's box in the scene (``placement``; default
+                          identity). With it, each ray samples the field wherever it
+                          crosses the box, at the trained step (far - near) / samples in
+                          the field's units; near and far no longer bound the range.
+    surfaces     integrator a nested sampling integrator (e.g. ``path``) that renders the
+                          scene's shapes and emitters. Each ray then integrates the field
+                          only up to the first shape it hits, and the nested integrator's
+                          radiance for that ray (the shape, or the environment) takes the
+                          place of ``background``: exact depth order per ray. Without it
+                          the scene's shapes are ignored, as the field alone.
+
+Composition with the scene happens in the field's own space, sRGB, as in training: the
+nested radiance L enters as the background linear_to_srgb(L), so a transparent field
+passes it unchanged (HDR included) and the field alone over white renders as before.
+The nested radiance is a constant for gradients; the film's alpha is 1 with ``surfaces``
+(as Mitsuba's own integrators), else the field's opacity.
 
 ``samples``, ``near``, ``far`` and ``background`` default to the values the checkpoint was
 trained with (its ``render`` record), else to 192, 2, 6 and white: an XML naming only the
@@ -43,12 +59,15 @@ import drjit as dr
 import mitsuba as mi
 
 from . import checkpoint as ckpt
-from . import volume
+from . import march, volume
+from .placement import Placement, box_steps
 from .field import FIELDS, make_field
 from .errors import InputError
 
 _KNOWN = {"checkpoint", "field", "encoding", "samples", "near", "far", "background", "jitter",
-          "seed", "chunk", "aovs", "occupancy"}
+          "seed", "chunk", "aovs", "occupancy", "to_world", "surfaces"}
+# The box of a field that does not say (the classic field): the training scenes' box.
+DEFAULT_BOUND = 1.5
 _AOVS = ("depth", "opacity")
 
 
@@ -97,6 +116,11 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self.chunk < 1:
             raise InputError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
         self.grid = grid if bool(props.get("occupancy", True)) else None
+        self.placement = Placement(props.get("to_world", None)) if "to_world" in props else None
+        self.surfaces = props.get("surfaces", None)
+        if self.surfaces is not None and not isinstance(self.surfaces, mi.SamplingIntegrator):
+            raise InputError("nerf integrator: 'surfaces' must be a sampling integrator (e.g. path), "
+                             f"not {type(self.surfaces).__name__}")
         # Of the last render: samples placed, field evaluations, evaluations with colour.
         self.generated = self.evaluated = self.colored = 0
 
@@ -141,15 +165,17 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         with dr.suspend_grad():
             sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
-            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
-            radiance, depth, opacity = self.trace(scene, ray, seed)
-            return self._develop(sensor.film(), pos, ray, weight, radiance, depth, opacity)
+            ray, weight, pos, clip = self.sample_rays(scene, sensor, sampler)
+            behind = self.trace_surfaces(scene, sampler, ray, clip)
+            radiance, depth, opacity = self.trace(scene, ray, seed, behind=behind)
+            return self._develop(sensor.film(), pos, ray, weight, radiance, depth, opacity, behind is not None)
 
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
         with dr.suspend_grad():
             sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
-            ray, weight, pos = self.sample_rays(scene, sensor, sampler)
+            ray, weight, pos, clip = self.sample_rays(scene, sensor, sampler)
+            behind = self.trace_surfaces(scene, sampler, ray, clip)  # the same as in the forward pass
             n = dr.width(ray.o)
             # Adjoint of each ray's outputs: differentiate the (linear) film step alone,
             # then recompute the field chunk by chunk against it (bounded memory).
@@ -157,13 +183,13 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                 # Opaque, not literal zeros: Dr.Jit folds min/max of literals, dropping AD.
                 proxies = [dr.opaque(mi.Color3f, 0, n), dr.opaque(mi.Float, 0, n), dr.opaque(mi.Float, 0, n)]
                 dr.enable_grad(proxies)
-                image = self._develop(sensor.film(), pos, ray, weight, *proxies)
+                image = self._develop(sensor.film(), pos, ray, weight, *proxies, behind is not None)
                 dr.set_grad(image, grad_in)
                 dr.enqueue(dr.ADMode.Backward, image)
                 dr.traverse(dr.ADMode.Backward)
                 adjoint = [dr.grad(p) for p in proxies]  # (dr.grad reads 0 while suspended)
             dr.eval(adjoint)
-            self.trace(scene, ray, seed, adjoint=adjoint)
+            self.trace(scene, ray, seed, adjoint=adjoint, behind=behind)
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         raise NotImplementedError("nerf integrator: forward-mode derivatives are not supported; "
@@ -171,7 +197,11 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     # ------------------------------------------------------------------ the work
     def sample_rays(self, scene, sensor, sampler):
-        """One ray per pixel sample: jittered in the pixel (``jitter``) or at its centre."""
+        """One ray per pixel sample: jittered in the pixel (``jitter``) or at its centre.
+
+        Returns (rays from the camera centre, weights, film positions, clip: the distance
+        from the centre to where Mitsuba's ray starts, on the near-clip plane).
+        """
         film = sensor.film()
         size = film.crop_size()
         spp = sampler.sample_count()
@@ -182,13 +212,29 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         scale = dr.rcp(mi.ScalarVector2f(size))
         ray, weight = sensor.sample_ray(time=0.0, sample1=0.0, sample2=pos_f * scale,
                                         sample3=mi.Vector2f(0.5))
+        clip = mi.Float(0.0)
         if hasattr(sensor, "near_clip"):
             # Mitsuba starts camera rays on the near-clip plane; NeRF's t counts from the
             # camera centre, so step back to it (near_clip / cos of the angle to the axis).
             forward = dr.normalize(sensor.world_transform() @ mi.Vector3f(0, 0, 1))
-            ray.o -= ray.d * (sensor.near_clip() / dr.dot(ray.d, forward))
+            clip = sensor.near_clip() / dr.dot(ray.d, forward)
+            ray.o -= ray.d * clip
         pos_splat = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset())
-        return ray, weight, pos_splat if film.rfilter().is_box_filter() else pos_splat + offset
+        return ray, weight, pos_splat if film.rfilter().is_box_filter() else pos_splat + offset, clip
+
+    def trace_surfaces(self, scene, sampler, ray, clip):
+        """What lies behind the field along each ray, from the nested ``surfaces``
+        integrator: (distance of the first shape from the camera centre, inf where none;
+        its radiance as an sRGB background), or None without one."""
+        if self.surfaces is None:
+            return None
+        start = mi.Ray3f(ray.o + ray.d * clip, ray.d, ray.time, ray.wavelengths)
+        hit = scene.ray_intersect(start)
+        t_hit = dr.select(hit.is_valid(), hit.t + clip, dr.inf)
+        radiance = self.surfaces.sample(scene, sampler, mi.RayDifferential3f(start), None, True)[0]
+        background = linear_to_srgb(mi.Color3f(radiance))
+        dr.eval(t_hit, background)
+        return t_hit, background
 
     def _background(self, scene, direction):
         if isinstance(self.background, str):
@@ -200,29 +246,41 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             return linear_to_srgb(mi.Color3f(env.eval(si)))
         return mi.Color3f(self.background)
 
-    def trace(self, scene, ray, seed=0, adjoint=None):
+    def trace(self, scene, ray, seed=0, adjoint=None, behind=None):
         """Render all rays in chunks of ``chunk`` samples: (linear radiance, depth, opacity).
 
-        With ``adjoint`` (gradients of those three per ray), backpropagates
-        each chunk into the field parameters instead and returns None.
+        ``behind``: what ``trace_surfaces`` found (the field ends at the first shape, whose
+        radiance is the background), or None. With ``adjoint`` (gradients of the three
+        outputs per ray), backpropagates each chunk into the field parameters instead and
+        returns None.
         """
         n = dr.width(ray.o)
-        per_chunk = max(1, self.chunk // self.samples)
+        rays = self._field_rays(ray, behind)
+        steps = rays["steps"]
+        per_chunk = max(1, self.chunk // steps)
         seed = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF)
         outs = None if adjoint else [dr.zeros(mi.Color3f, n), dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)]
         self.generated = self.evaluated = self.colored = 0
         for start in range(0, n, per_chunk):
             idx = dr.arange(mi.UInt32, min(per_chunk, n - start)) + dr.opaque(mi.UInt32, start)
-            o, d = dr.gather(mi.Point3f, ray.o, idx), dr.gather(mi.Vector3f, ray.d, idx)
+            take = {k: (v if isinstance(v, (int, float)) else dr.gather(type(v), v, idx))
+                    for k, v in rays.items() if k != "steps"}
+            if behind is None:
+                background = self._background(scene, dr.gather(mi.Vector3f, ray.d, idx))
+            else:
+                background = take["background"]
             with dr.resume_grad(when=adjoint is not None):
-                out = volume.render_rays(self.field, o, d, self.near, self.far, self.samples,
-                                         self._background(scene, d),
-                                         seed if self.jitter else None,
-                                         dr.opaque(mi.UInt32, start * self.samples), grid=self.grid)
+                out = volume.render_rays(self.field, take["o"], take["d"], rays["near"], rays["far"], steps,
+                                         background, seed if self.jitter else None,
+                                         dr.opaque(mi.UInt32, start * steps), grid=self.grid,
+                                         t_max=take.get("t_max"))
                 self.evaluated += out.evaluated
                 self.generated += getattr(out, "generated", out.evaluated)
                 self.colored += getattr(out, "colored", out.evaluated)
-                values = (srgb_to_linear(out.rgb), out.depth, out.opacity)
+                depth = out.depth
+                if self.placement is not None:  # back to scene units, from the camera centre
+                    depth = (take["start"] * out.opacity + depth) / take["scale"]
+                values = (srgb_to_linear(out.rgb), depth, out.opacity)
                 if adjoint is not None:
                     dr.eval(values)  # forward first, not recomputed inside the backward kernels
                     da = [dr.gather(type(a), a, idx) for a in adjoint]
@@ -234,11 +292,36 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             dr.eval(outs)
         return outs
 
-    def _develop(self, film, pos, ray, weight, radiance, depth, opacity):
+    def _field_rays(self, ray, behind) -> dict:
+        """Camera rays in the field's frame: o, d (field units), near, far, steps, and per
+        ray, t_max (where the field ends), start (field distance of o from the camera
+        centre), scale (field units per scene unit), background (from ``behind``)."""
+        rays = dict(o=ray.o, d=ray.d, near=self.near, far=self.far, steps=self.samples)
+        scale = 1.0
+        if self.placement is not None:
+            o, d, scale = self.placement.rays(ray.o, ray.d)
+            # Sample the box's chord at the trained step: start each ray where it enters.
+            bound = self.grid.bound if self.grid is not None else getattr(self.field, "bound", DEFAULT_BOUND)
+            dt = (self.far - self.near) / self.samples
+            t_in, t_out = march.box_interval(o, d, bound)
+            hits = t_in <= t_out
+            start = dr.select(hits, dr.maximum(t_in, 0.0), 0.0)
+            steps = box_steps(bound, dt)
+            rays.update(o=mi.Point3f(o + d * start), d=d, near=0.0, far=steps * dt, steps=steps, start=start,
+                        scale=mi.Float(scale) + dr.zeros(mi.Float, dr.width(ray.o)),
+                        t_max=dr.select(hits, t_out - start, -1.0))
+        if behind is not None:
+            t_hit = behind[0] * scale - rays.get("start", 0.0)
+            rays["t_max"] = dr.minimum(rays["t_max"], t_hit) if "t_max" in rays else t_hit
+            rays["background"] = behind[1]
+        dr.eval({k: v for k, v in rays.items() if not isinstance(v, (int, float))})
+        return rays
+
+    def _develop(self, film, pos, ray, weight, radiance, depth, opacity, opaque=False):
         block = film.create_block()
         aovs = {"depth": depth, "opacity": opacity}
         mi.ad.integrators.common.ADIntegrator._splat_to_block(
-            block, film, pos, value=radiance * weight, weight=1.0, alpha=opacity,
+            block, film, pos, value=radiance * weight, weight=1.0, alpha=1.0 if opaque else opacity,
             aovs=[aovs[a] for a in self.aovs], wavelengths=ray.wavelengths)
         film.put_block(block)
         return film.develop()

@@ -85,7 +85,7 @@ def box_interval(origin, direction, bound: float):
 
 
 def march(grid, origin, direction, near: float, far: float, steps: int, jitter_seed=None,
-          jitter_offset=0) -> PackedSamples:
+          jitter_offset=0, t_max=None) -> PackedSamples:
     """Packed samples of R rays (``mi.Point3f`` / unit ``mi.Vector3f``) through ``grid``.
 
     Args:
@@ -93,11 +93,15 @@ def march(grid, origin, direction, near: float, far: float, steps: int, jitter_s
         near, far: the sampling range (scene units); steps: S, bins over [near, far].
         jitter_seed: None for bin centres, else an int or opaque ``mi.UInt32`` seed.
         jitter_offset: index of ray 0's first sample in the jitter stream.
+        t_max: None, or ``mi.Float`` (R,): each ray keeps only samples at t < t_max (the
+            first surface of a scene in front of the field's content).
     """
     n_rays = dr.width(origin)
     o, d = mi.Point3f(origin), mi.Vector3f(direction)
     dt = (far - near) / steps
     t_in, t_out = box_interval(o, d, grid.bound)
+    if t_max is not None:
+        t_out = dr.minimum(t_out, t_max)
     lo = dr.clip(dr.floor((t_in - near) / dt), 0.0, float(steps))
     hi = dr.clip(dr.ceil((t_out - near) / dt), 0.0, float(steps))
     first = mi.UInt32(lo)
@@ -121,6 +125,8 @@ def march(grid, origin, direction, near: float, far: float, steps: int, jitter_s
         c = dr.clip(mi.Vector3i(dr.floor(u)), 0, g - 1)
         index = mi.UInt32((c.z * g + c.y) * g + c.x)
         keep = inside & dr.gather(mi.Bool, occupied, index, inside)
+        if t_max is not None:
+            keep &= t < t_max
         # Exit of the cell holding x: the nearest of its three far faces along the ray.
         face = (mi.Vector3f(c) + dr.select(d > 0.0, 1.0, 0.0)) * cell_size - grid.bound
         t_face = dr.select(d == 0.0, dr.inf, (face - o) * inv_d)

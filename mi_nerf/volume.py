@@ -34,7 +34,7 @@ FIRST_WAVE = 16
 
 def render_rays(field, origin, direction, near: float, far: float, samples: int,
                 background, jitter_seed=None, jitter_offset=0, grid=None, waves: int = 4,
-                stop_transmittance: float = STOP_TRANSMITTANCE) -> compositing.Composited:
+                stop_transmittance: float = STOP_TRANSMITTANCE, t_max=None) -> compositing.Composited:
     """Render R rays through ``field``.
 
     Args:
@@ -48,14 +48,16 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
         grid: an ``OccupancyGrid`` to march through, or None (every sample evaluated).
         waves: evaluation waves with a grid (1: density pre-pass, then one evaluation).
         stop_transmittance: early termination (0: none).
+        t_max: None, or ``mi.Float`` (R,): the field ends at that distance along each ray
+            (a surface of the scene); samples at t >= t_max count as empty.
     Returns:
         ``compositing.Composited`` with per-ray rgb, depth, opacity and ``evaluated``,
         the number of field evaluations (and ``generated``, the samples placed).
     """
     if grid is None:
         return _render_dense(field, origin, direction, near, far, samples, background, jitter_seed,
-                             jitter_offset)
-    s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset)
+                             jitter_offset, t_max)
+    s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
     generated = s.total
     x, d = _positions(origin, direction, s)
     if waves > 1:
@@ -81,12 +83,15 @@ def _positions(origin, direction, s):
     return mi.Point3f(dr.gather(mi.Point3f, origin, s.ray) + d * s.t), d
 
 
-def _render_dense(field, origin, direction, near, far, samples, background, jitter_seed, jitter_offset):
+def _render_dense(field, origin, direction, near, far, samples, background, jitter_seed, jitter_offset,
+                  t_max=None):
     n_rays = dr.width(origin)
     jitter = None if jitter_seed is None else sampler.uniform_jitter(n_rays * samples, jitter_seed, jitter_offset)
     s = sampler.stratified(n_rays, samples, near, far, jitter)
     x, d = _positions(origin, direction, s)
     sigma, rgb = field(x, d)
+    if t_max is not None:
+        sigma = dr.select(s.t < dr.gather(mi.Float, t_max, s.ray), sigma, 0.0)
     out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
     out.evaluated = out.generated = out.colored = n_rays * samples
     return out

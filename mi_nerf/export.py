@@ -1,0 +1,251 @@
+"""A trained field as geometry any Mitsuba integrator can light: a mesh or a volume.
+
+Both start from the density sampled on a lattice of isotropic spacing h over the occupied
+part of the field's box (the bounding box of the occupancy grid's occupied cells, one cell
+of margin; the whole box for a field without a grid), zero in cells the grid marks empty,
+as rendering treats them.
+
+- ``.ply``: the level set sigma = threshold by marching cubes (scikit-image), triangles
+  wound counter-clockwise seen from outside (normals point out of the content), and a
+  ``vertex_color`` per vertex: the field's colour at the vertex seen head-on (view
+  direction -n), converted from the field's sRGB to linear, in [0, 1]. Mitsuba loads it as
+  ``<shape type="ply">``; ``<texture type="mesh_attribute" name="reflectance">`` with
+  ``vertex_color`` uses the colours as albedo.
+- ``.vol``: the density (scene units^-1, clamped so that one voxel absorbs at most
+  1 - e^-MAX_VOXEL_DEPTH: delta tracking's cost follows the largest density) as a Mitsuba
+  ``gridvolume``, with ``*_albedo.vol`` (the field's linear colour, averaged over four view
+  directions, as single-scattering albedo) for a ``heterogeneous`` medium.
+
+Each export also writes ``OUT.ply.xml`` or ``OUT.vol.xml``: a scene that renders the asset on a floor under a sky
+and a sun (``path`` for the mesh, ``volpath`` for the volume), ready for ``mi-nerf render``.
+The field's frame is the scene's (the training cameras' world): no transform is applied.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from . import images
+from .errors import InputError
+
+FORMATS = (".ply", ".vol")
+DEFAULT_RES = {".ply": 256, ".vol": 128}   # lattice points along the longest side
+DEFAULT_THRESHOLD = 25.0                   # density of the mesh's surface (scene units^-1)
+MAX_VOXEL_DEPTH = 5.0                      # optical depth of one voxel at the clamped density
+_CHUNK = 1 << 18
+# Four view directions (a tetrahedron's vertices) to average the colour of a volume over.
+_TETRAHEDRON = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], np.float32) / math.sqrt(3.0)
+
+
+class Lattice:
+    """Points lo + h * (i, j, k), i < shape[0], ...: ``points()`` in x-fastest order."""
+
+    def __init__(self, lo, hi, res: int):
+        lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+        self.h = float(np.max(hi - lo)) / (res - 1)
+        self.shape = tuple(int(n) for n in np.ceil((hi - lo) / self.h - 1e-9).astype(int) + 1)
+        self.lo = lo
+
+    def points(self) -> np.ndarray:
+        """(N, 3) float32, index ((k * ny) + j) * nx + i for point (i, j, k)."""
+        axes = [self.lo[a] + self.h * np.arange(self.shape[a]) for a in range(3)]
+        z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+        return np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1).astype(np.float32)
+
+
+def occupied_box(grid, bound: float):
+    """(lo, hi) of the occupied cells plus one cell of margin, within [-bound, bound]^3."""
+    if grid is None:
+        return np.full(3, -bound), np.full(3, bound)
+    g = grid.resolution
+    occ = np.array(grid.occupied, dtype=bool).reshape(g, g, g)  # [z, y, x]
+    if not occ.any():
+        raise InputError("export: the field's occupancy grid is empty: there is nothing to export")
+    cell = 2.0 * grid.bound / g
+    idx = np.argwhere(occ)[:, ::-1]  # (x, y, z) cell indices
+    lo = np.maximum((idx.min(0) - 1) * cell - grid.bound, -grid.bound)
+    hi = np.minimum((idx.max(0) + 2) * cell - grid.bound, grid.bound)
+    return lo, hi
+
+
+def sample_density(field, grid, lattice: Lattice) -> np.ndarray:
+    """Density at the lattice points, (nz, ny, nx) float32; zero in empty cells."""
+    pts = lattice.points()
+    out = np.empty(len(pts), np.float32)
+    with dr.suspend_grad():
+        for s in range(0, len(pts), _CHUNK):
+            p = pts[s:s + _CHUNK]
+            x = mi.Point3f(mi.Float(p[:, 0]), mi.Float(p[:, 1]), mi.Float(p[:, 2]))
+            sigma = field.density(x)
+            if grid is not None:
+                sigma = dr.select(grid.lookup(x), sigma, 0.0)
+            out[s:s + len(p)] = np.array(sigma)
+    return out.reshape(lattice.shape[::-1])
+
+
+def field_colour(field, x: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """The field's colour (N, 3) (sRGB in [0, 1]) at points x (N, 3) seen along unit d (N, 3)."""
+    out = np.empty((len(x), 3), np.float32)
+    with dr.suspend_grad():
+        for s in range(0, len(x), _CHUNK):
+            p, v = x[s:s + _CHUNK].astype(np.float32), d[s:s + _CHUNK].astype(np.float32)
+            _, rgb = field(mi.Point3f(*(mi.Float(p[:, k]) for k in range(3))),
+                           mi.Vector3f(*(mi.Float(v[:, k]) for k in range(3))))
+            out[s:s + len(p)] = np.array(rgb).T
+    return out
+
+
+def mesh(field, grid, res: int, threshold: float, bound: float):
+    """(vertices (V, 3), faces (F, 3), linear vertex colours (V, 3)) of sigma = threshold."""
+    from skimage import measure
+    lattice = Lattice(*occupied_box(grid, bound), res)
+    sigma = sample_density(field, grid, lattice)
+    if not sigma.max() > threshold:
+        raise InputError(f"export: threshold {threshold:g} leaves nothing: the field's density reaches at most "
+                         f"{float(sigma.max()):.3g} on the lattice; choose a lower threshold")
+    # The array is indexed [z, y, x]: transpose so that vertex coordinates come out as (x, y, z).
+    # 'ascent': the content has the larger values, so faces wind counter-clockwise seen from outside.
+    verts, faces, normals, _ = measure.marching_cubes(np.ascontiguousarray(sigma.transpose(2, 1, 0)), level=threshold,
+                                                      spacing=(lattice.h,) * 3, gradient_direction="ascent")
+    verts = verts + lattice.lo
+    n = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    colour = images.srgb_to_linear(np.clip(field_colour(field, verts, -n), 0.0, 1.0))
+    return verts.astype(np.float32), faces.astype(np.int32), colour.astype(np.float32)
+
+
+def write_ply(path, verts: np.ndarray, faces: np.ndarray, colour: np.ndarray) -> None:
+    """Binary little-endian PLY: float x y z, float red green blue (Mitsuba's vertex_color)."""
+    vd = np.empty(len(verts), dtype=[("p", "<f4", (3,)), ("c", "<f4", (3,))])
+    vd["p"], vd["c"] = verts, colour
+    fd = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    fd["n"], fd["i"] = 3, faces
+    header = ("ply\nformat binary_little_endian 1.0\ncomment mi-nerf export\n"
+              f"element vertex {len(verts)}\nproperty float x\nproperty float y\nproperty float z\n"
+              "property float red\nproperty float green\nproperty float blue\n"
+              f"element face {len(faces)}\nproperty list uchar int vertex_indices\nend_header\n")
+    with images.atomic_path(path) as tmp:
+        tmp.write_bytes(header.encode("ascii") + vd.tobytes() + fd.tobytes())
+
+
+def volume(field, grid, res: int, bound: float):
+    """(density (nz, ny, nx), linear albedo (nz, ny, nx, 3), lattice) of the field."""
+    lattice = Lattice(*occupied_box(grid, bound), res)
+    sigma = sample_density(field, grid, lattice)
+    sigma = np.minimum(sigma, MAX_VOXEL_DEPTH / lattice.h)
+    albedo = np.zeros(sigma.shape + (3,), np.float32)
+    where = np.flatnonzero(sigma.ravel() > 1e-3 / lattice.h)  # colour only where there is matter
+    if len(where):
+        x = lattice.points()[where]
+        rgb = sum(field_colour(field, x, np.broadcast_to(d, x.shape)) for d in _TETRAHEDRON) / len(_TETRAHEDRON)
+        albedo.reshape(-1, 3)[where] = images.srgb_to_linear(np.clip(rgb, 0.0, 1.0))
+    return sigma, np.clip(albedo, 0.0, 0.99), lattice
+
+
+def write_vol(path, data: np.ndarray) -> None:
+    """A Mitsuba ``gridvolume`` file from (nz, ny, nx[, channels]) float32 data."""
+    data = np.ascontiguousarray(data if data.ndim == 4 else data[..., None], np.float32)
+    with images.atomic_path(path) as tmp:
+        mi.VolumeGrid(data).write(str(tmp))
+
+
+def export(checkpoint_path, out, res: int | None = None, threshold: float | None = None,
+           default_bound: float = 1.5) -> dict:
+    """Write ``out`` (.ply or .vol; and for a volume ``*_albedo.vol``) and ``out``.xml, a scene
+    that renders it. Returns a summary (files, lattice, counts)."""
+    from . import checkpoint
+    out = Path(out)
+    if out.suffix not in FORMATS:
+        raise InputError(f"export: {out} is neither .ply (mesh) nor .vol (volume)")
+    res = DEFAULT_RES[out.suffix] if res is None else int(res)
+    if res < 2:
+        raise InputError(f"export: res must be at least 2 (got {res})")
+    threshold = DEFAULT_THRESHOLD if threshold is None else float(threshold)
+    if not threshold > 0:
+        raise InputError(f"export: threshold must be positive (got {threshold})")
+    field, _, grid = checkpoint.load(checkpoint_path)
+    bound = getattr(field, "bound", default_bound)
+    scene = out.with_name(out.name + ".xml")  # lego.ply.xml beside lego.vol.xml
+    if out.suffix == ".ply":
+        verts, faces, colour = mesh(field, grid, res, threshold, bound)
+        write_ply(out, verts, faces, colour)
+        images.atomic_write_text(scene, mesh_scene_xml(out.name, verts.min(0), verts.max(0)))
+        return dict(files=[str(out), str(scene)], vertices=len(verts), faces=len(faces))
+    sigma, albedo, lattice = volume(field, grid, res, bound)
+    albedo_path = out.with_name(out.stem + "_albedo.vol")
+    write_vol(out, sigma)
+    write_vol(albedo_path, albedo)
+    lo = lattice.lo - 0.5 * lattice.h  # gridvolume values sit at cell centres of [0, 1]^3
+    size = np.array(lattice.shape, np.float64) * lattice.h
+    images.atomic_write_text(scene, volume_scene_xml(out.name, albedo_path.name, lo, lo + size))
+    return dict(files=[str(out), str(albedo_path), str(scene)], shape=list(lattice.shape[::-1]),
+                voxel=lattice.h)
+
+
+def _vec(v) -> str:
+    return ", ".join(f"{float(a):.6g}" for a in v)
+
+
+def _stage(lo, hi, res: int = 400) -> str:
+    """Floor just under the box [lo, hi] (not on a face of the volume's cube), sky and sun,
+    a camera looking at the box."""
+    centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
+    floor = lo[2] - 1e-3 * radius
+    eye = centre + radius * np.array([2.2, -1.6, 1.2])
+    return f"""  <emitter type="constant"><rgb name="radiance" value="0.55, 0.62, 0.75"/></emitter>
+  <emitter type="directional"><vector name="direction" value="-0.4, 0.6, -1"/><rgb name="irradiance" value="2.2, 2.0, 1.8"/></emitter>
+  <shape type="rectangle">
+    <transform name="to_world"><scale value="{8 * radius:.6g}"/><translate value="{_vec((centre[0], centre[1], floor))}"/></transform>
+    <bsdf type="diffuse"><rgb name="reflectance" value="0.4, 0.4, 0.42"/></bsdf>
+  </shape>
+  <sensor type="perspective">
+    <float name="fov" value="40"/>
+    <transform name="to_world"><lookat origin="{_vec(eye)}" target="{_vec(centre)}" up="0, 0, 1"/></transform>
+    <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
+    <film type="hdrfilm"><integer name="width" value="{res}"/><integer name="height" value="{res}"/>
+      <string name="pixel_format" value="rgb"/></film>
+  </sensor>"""
+
+
+def mesh_scene_xml(ply_name: str, lo, hi) -> str:
+    return f"""<?xml version="1.0" encoding="utf-8"?>
+<!-- Written by mi-nerf export: the exported mesh on a floor under a sky and a sun, path traced.
+     mi-nerf render THIS.xml out.png -->
+<scene version="3.0.0">
+  <default name="spp" value="64"/>
+  <integrator type="path"><integer name="max_depth" value="6"/></integrator>
+  <shape type="ply">
+    <string name="filename" value="{ply_name}"/>
+    <bsdf type="diffuse"><texture type="mesh_attribute" name="reflectance"><string name="name" value="vertex_color"/></texture></bsdf>
+  </shape>
+{_stage(np.asarray(lo), np.asarray(hi))}
+</scene>
+"""
+
+
+def volume_scene_xml(vol_name: str, albedo_name: str, lo, hi) -> str:
+    size, centre = hi - lo, 0.5 * (lo + hi)
+    to_grid = f'<translate value="{_vec(lo)}"/>'
+    return f"""<?xml version="1.0" encoding="utf-8"?>
+<!-- Written by mi-nerf export: the exported density as a heterogeneous medium in a cube, on a
+     floor under a sky and a sun, rendered by volpath. mi-nerf render THIS.xml out.png -->
+<scene version="3.0.0">
+  <default name="spp" value="64"/>
+  <integrator type="volpath"><integer name="max_depth" value="32"/></integrator>
+  <medium type="heterogeneous" id="nerf">
+    <volume type="gridvolume" name="sigma_t"><string name="filename" value="{vol_name}"/>
+      <transform name="to_world"><scale value="{_vec(size)}"/>{to_grid}</transform></volume>
+    <volume type="gridvolume" name="albedo"><string name="filename" value="{albedo_name}"/>
+      <transform name="to_world"><scale value="{_vec(size)}"/>{to_grid}</transform></volume>
+  </medium>
+  <shape type="cube">
+    <transform name="to_world"><scale value="{_vec(0.5 * size)}"/><translate value="{_vec(centre)}"/></transform>
+    <bsdf type="null"/>
+    <ref name="interior" id="nerf"/>
+  </shape>
+{_stage(lo, hi)}
+</scene>
+"""

@@ -1,0 +1,190 @@
+"""The field inside a Mitsuba scene: placement (to_world), depth order with the scene's
+shapes (a nested ``surfaces`` integrator), HDR radiance through the field, gradients."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from conftest import SMALL
+from mi_nerf import cameras, checkpoint, field, images
+
+W = H = 48
+FOV = 0.6  # radians, horizontal
+
+
+class Ball(field.Field):
+    """A homogeneous ball: density ``sigma`` inside, zero outside, one sRGB colour."""
+    kind = "ball"
+
+    def __init__(self, centre=(0.0, 0.0, 0.0), radius=0.6, sigma=50.0, rgb=(0.9, 0.3, 0.1)):
+        super().__init__()
+        self.centre, self.radius, self.sigma, self.rgb = centre, radius, sigma, rgb
+
+    def density(self, x):
+        inside = dr.squared_norm(mi.Vector3f(x) - mi.Vector3f(self.centre)) < self.radius ** 2
+        return dr.select(inside, self.sigma, 0.0)
+
+    def __call__(self, x, d):
+        return self.density(x), mi.Color3f(self.rgb) + dr.zeros(mi.Color3f, dr.width(x))
+
+
+def sensor(eye=(0.0, -4.0, 0.0)):
+    return cameras.perspective_sensor_dict(cameras.look_at(eye), W, H, FOV)
+
+
+def emitter_sphere(centre, radius, radiance):
+    """A sphere that only emits: a path tracer sees exactly ``radiance`` on it."""
+    return {"type": "sphere", "center": list(centre), "radius": radius,
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(radiance)}}}
+
+
+def wall(y, radiance):
+    """An emitting wall at y, facing -y (the cameras), 10 units wide."""
+    t = mi.ScalarTransform4f().translate([0.0, y, 0.0]) @ mi.ScalarTransform4f().rotate([1, 0, 0], 90) \
+        @ mi.ScalarTransform4f().scale(5.0)
+    return {"type": "rectangle", "to_world": t,
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}},
+            "emitter": {"type": "area", "radiance": {"type": "rgb", "value": radiance}}}
+
+
+def render(ball, shapes=None, surfaces=True, env=1.0, eye=(0.0, -4.0, 0.0), **integrator):
+    """(linear rgb (H, W, 3), field opacity (H, W)) of ``ball`` in a scene."""
+    nerf = {"type": "nerf", "aovs": "opacity", **integrator}
+    if surfaces:
+        nerf["surfaces"] = {"type": "path"}
+    scene = {"type": "scene", "integrator": nerf, "sensor": sensor(eye),
+             "env": {"type": "constant", "radiance": {"type": "rgb", "value": env}}}
+    scene.update(shapes or {})
+    scene = mi.load_dict(scene)
+    if ball is not None:
+        scene.integrator().field, scene.integrator().grid = ball, None
+    img = np.array(mi.render(scene, spp=1))
+    return img[..., :3], img[..., -1]
+
+
+def plain_path(shapes, env=1.0, spp=16):
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "path"}, "sensor": sensor(),
+                          "env": {"type": "constant", "radiance": {"type": "rgb", "value": env}}, **shapes})
+    return np.array(mi.render(scene, spp=spp))[..., :3]
+
+
+def test_shape_in_front_hides_the_field():
+    """Where a shape lies in front of the field, the pixel is the shape's own rendering."""
+    radiance = (0.2, 0.5, 0.9)
+    front = {"front": emitter_sphere((0.25, -2.0, 0.1), 0.3, radiance)}
+    rgb, opacity = render(Ball(), front)
+    alone, alone_opacity = render(Ball(), surfaces=False)
+    own = plain_path(front)
+    covered = np.all(own == np.float32(radiance), axis=-1)  # pixels the shape covers entirely
+    assert (alone_opacity[covered] > 0.99).sum() > 100  # where it hides the opaque ball
+    np.testing.assert_allclose(rgb[covered], own[covered], rtol=1e-5)
+    assert np.all(opacity[covered] == 0.0)  # the field ends at the shape: nothing of it in front
+    # Beside the shape the field shows as it does alone.
+    elsewhere = (alone_opacity > 0.999) & np.all(own == 1.0, axis=-1)
+    assert elsewhere.sum() > 20
+    np.testing.assert_allclose(rgb[elsewhere], alone[elsewhere], atol=1e-5)
+
+
+def test_wall_behind_shows_through_where_the_field_is_thin():
+    """Behind the field, the nested radiance L enters as the sRGB background:
+    pixel = srgb_to_linear(F + T linear_to_srgb(L)), F the field's own premultiplied colour."""
+    ball = Ball(sigma=3.0)  # optical depth 3.6 through the centre, less towards the rim
+    rgb, opacity = render(ball, {"wall": wall(1.5, 0.7)}, env=0.0)
+    over_black, opacity_alone = render(ball, surfaces=False, background=mi.ScalarColor3f(0.0))
+    np.testing.assert_allclose(opacity, opacity_alone, atol=1e-6)
+    f = images.linear_to_srgb(over_black.astype(np.float64))
+    expected = images.srgb_to_linear(f + (1.0 - opacity_alone[..., None]) * images.linear_to_srgb(np.float64(0.7)))
+    np.testing.assert_allclose(rgb, expected, atol=2e-5)
+    clear, solid = opacity < 0.01, opacity > 0.97
+    assert clear.sum() > 100 and solid.sum() > 4
+    np.testing.assert_allclose(rgb[clear], 0.7, atol=2e-3)
+    assert np.all(np.abs(rgb[solid] - 0.7).max(-1) > 0.1)
+
+
+def test_bright_environment_through_an_empty_field_keeps_its_radiance():
+    rgb, opacity = render(Ball(sigma=0.0), env=50.0)
+    assert np.all(opacity == 0.0)
+    np.testing.assert_allclose(rgb, 50.0, rtol=1e-5)
+
+
+def project(point, eye=(0.0, -4.0, 0.0)):
+    """Pixel coordinates (x right, y down) of a world point in ``sensor(eye)``."""
+    q = np.linalg.inv(cameras.look_at(eye)) @ np.append(point, 1.0)
+    f = W / (2.0 * np.tan(FOV / 2.0))
+    return np.array([W / 2 + f * q[0] / -q[2], H / 2 - f * q[1] / -q[2]])
+
+
+def test_to_world_moves_the_content_to_its_projection():
+    where = np.array([0.45, -0.3, 0.25])
+    to_world = mi.ScalarTransform4f().translate(where.tolist()) @ mi.ScalarTransform4f().scale(0.5)
+    _, opacity = render(Ball(radius=0.3, sigma=20.0), surfaces=False, to_world=to_world)
+    ys, xs = np.mgrid[0:H, 0:W] + 0.5
+    centroid = np.array([(xs * opacity).sum(), (ys * opacity).sum()]) / opacity.sum()
+    assert np.linalg.norm(centroid - project(where)) < 1.0
+    assert opacity.max() > 0.95
+
+
+def test_a_shrunk_field_looks_the_same_only_smaller():
+    """Densities scale with to_world: a field at half size seen from half the distance is
+    the same image (optical depths are those of the field's own units)."""
+    ball = Ball(radius=0.8, sigma=1.5)  # semi-transparent: opacity follows the optical depth
+    rgb, opacity = render(ball, surfaces=False, to_world=mi.ScalarTransform4f())
+    rgb_half, opacity_half = render(ball, surfaces=False, eye=(0.0, -2.0, 0.0),
+                                    to_world=mi.ScalarTransform4f().scale(0.5))
+    assert 0.3 < opacity.max() < 0.95
+    np.testing.assert_allclose(opacity_half, opacity, atol=1e-4)
+    np.testing.assert_allclose(rgb_half, rgb, atol=1e-4)
+
+
+def test_identity_to_world_and_no_surfaces_render_as_before():
+    ball = Ball(radius=0.8, sigma=1.5)
+    rgb, opacity = render(ball, surfaces=False)
+    rgb_id, opacity_id = render(ball, surfaces=False, to_world=mi.ScalarTransform4f())
+    # The bins start at the box instead of at near: at the ball's hard rim a ray may keep
+    # one sample more or less (sigma dt = 0.03 of optical depth).
+    np.testing.assert_allclose(opacity_id, opacity, atol=0.03)
+    np.testing.assert_allclose(rgb_id, rgb, atol=0.03)
+    assert np.abs(opacity_id - opacity).mean() < 2e-3
+
+
+def test_gradients_flow_through_a_scene(tmp_path):
+    """d(image . weights)/d(parameter) with a wall behind the field: AD through
+    render_backward against central differences."""
+    f = field.ClassicField(**SMALL, seed=3)
+    b = f.params["sigma_feature.bias"].numpy().copy()
+    b[0, 0] = 0.5
+    f.set_params({"sigma_feature.bias": mi.TensorXf(b)})
+    path = tmp_path / "f.npz"
+    checkpoint.save(path, f)
+    scene = mi.load_dict({"type": "scene", "sensor": sensor(),
+                          "integrator": {"type": "nerf", "checkpoint": str(path), "samples": 32,
+                                         "surfaces": {"type": "path"}},
+                          "wall": wall(1.0, 0.6)})
+    weights = mi.TensorXf(np.random.default_rng(0).uniform(0, 1, (H, W, 4)).astype(np.float32))
+    params = mi.traverse(scene.integrator())
+    key = "sigma_feature.bias"
+    dr.enable_grad(params[key])
+    loss = dr.sum(mi.render(scene, params, spp=1) * weights, axis=None)
+    dr.backward(loss)
+    grad = params[key].grad.numpy()[0, 0]
+    base = params[key].numpy().copy()
+    values = []
+    for step in (1e-2, -1e-2):
+        v = base.copy()
+        v[0, 0] += step
+        params[key] = mi.TensorXf(v)
+        params.update()
+        values.append(float(np.sum(np.array(mi.render(scene, spp=1), np.float64) * weights.numpy())))
+    fd = (values[0] - values[1]) / 2e-2
+    assert abs(grad) > 1e-2
+    assert grad == pytest.approx(fd, rel=0.03)
+
+
+@pytest.mark.parametrize("props, message", [
+    ({"surfaces": {"type": "diffuse"}}, "'surfaces' must be a sampling integrator"),
+    ({"to_world": mi.ScalarTransform4f().scale([1.0, 0.0, 1.0])}, "to_world is singular"),
+])
+def test_bad_scene_parameters_are_named(props, message):
+    with pytest.raises(Exception, match=message):  # Mitsuba re-raises a plugin's error as RuntimeError
+        mi.load_dict({"type": "nerf", **props})
