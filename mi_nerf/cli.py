@@ -121,7 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lattice points along the longest side of the occupied box (default: 256 for .ply, "
                         "128 for .vol)")
     x.add_argument("--threshold", type=_positive_float, default=None,
-                   help="density of the mesh's surface, per scene unit (default: 25)")
+                   help="density of the mesh's surface, per scene unit (default: ln(2) / (2 dt), dt the trained "
+                        "step (far - near) / samples: 22 for the hash field's defaults)")
 
     b = sub.add_parser("bench", formatter_class=fmt, help="speed against error of several configurations",
                        description="Train each configuration under the same wall-clock budget, evaluate the "
@@ -292,7 +293,8 @@ def cmd_export(args):
     run = Path(args.run)
     ckpt = run if run.suffix == ".npz" else rundir.checkpoint_path(run)
     info = export.export(ckpt, args.out, res=args.res, threshold=args.threshold)
-    detail = (f"{info['vertices']} vertices, {info['faces']} triangles" if "faces" in info
+    detail = (f"{info['vertices']} vertices, {info['faces']} triangles at density {info['threshold']:.3g}"
+              if "faces" in info
               else f"{'x'.join(map(str, info['shape']))} voxels of {info['voxel']:.4f}")
     print(f"{args.out}: {detail}; wrote {', '.join(info['files'])}")
 

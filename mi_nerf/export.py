@@ -34,7 +34,11 @@ from .errors import InputError
 
 FORMATS = (".ply", ".vol")
 DEFAULT_RES = {".ply": 256, ".vol": 128}   # lattice points along the longest side
-DEFAULT_THRESHOLD = 25.0                   # density of the mesh's surface (scene units^-1)
+# The mesh's surface, when not given: the density at which two samples of the trained
+# step dt make a ray half opaque, sigma dt = ln(2) / 2. A fixed density does not fit every
+# field (a field trained with coarse steps is blurrier); measured IoU against the field's
+# opacity > 0.5 in docs/benchmarks.md. Without a render record: dt = 4 / 192.
+HALF_OPAQUE_SAMPLES = 2.0
 MAX_VOXEL_DEPTH = 5.0                      # optical depth of one voxel at the clamped density
 _CHUNK = 1 << 18
 # Four view directions (a tetrahedron's vertices) to average the colour of a volume over.
@@ -163,17 +167,17 @@ def export(checkpoint_path, out, res: int | None = None, threshold: float | None
     res = DEFAULT_RES[out.suffix] if res is None else int(res)
     if res < 2:
         raise InputError(f"export: res must be at least 2 (got {res})")
-    threshold = DEFAULT_THRESHOLD if threshold is None else float(threshold)
+    field, meta, grid = checkpoint.load(checkpoint_path)
+    threshold = default_threshold(meta.get("render") or {}) if threshold is None else float(threshold)
     if not threshold > 0:
         raise InputError(f"export: threshold must be positive (got {threshold})")
-    field, _, grid = checkpoint.load(checkpoint_path)
     bound = getattr(field, "bound", default_bound)
     scene = out.with_name(out.name + ".xml")  # lego.ply.xml beside lego.vol.xml
     if out.suffix == ".ply":
         verts, faces, colour = mesh(field, grid, res, threshold, bound)
         write_ply(out, verts, faces, colour)
         images.atomic_write_text(scene, mesh_scene_xml(out.name, verts.min(0), verts.max(0)))
-        return dict(files=[str(out), str(scene)], vertices=len(verts), faces=len(faces))
+        return dict(files=[str(out), str(scene)], vertices=len(verts), faces=len(faces), threshold=threshold)
     sigma, albedo, lattice = volume(field, grid, res, bound)
     albedo_path = out.with_name(out.stem + "_albedo.vol")
     write_vol(out, sigma)
@@ -183,6 +187,12 @@ def export(checkpoint_path, out, res: int | None = None, threshold: float | None
     images.atomic_write_text(scene, volume_scene_xml(out.name, albedo_path.name, lo, lo + size))
     return dict(files=[str(out), str(albedo_path), str(scene)], shape=list(lattice.shape[::-1]),
                 voxel=lattice.h)
+
+
+def default_threshold(render: dict) -> float:
+    """ln(2) / (HALF_OPAQUE_SAMPLES dt) for the step dt = (far - near) / samples of training."""
+    dt = (render.get("far", 6.0) - render.get("near", 2.0)) / render.get("samples", 192)
+    return math.log(2.0) / (HALF_OPAQUE_SAMPLES * dt)
 
 
 def _vec(v) -> str:

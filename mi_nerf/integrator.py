@@ -167,7 +167,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
             ray, weight, pos, clip = self.sample_rays(scene, sensor, sampler)
             behind = self.trace_surfaces(scene, sampler, ray, clip)
-            radiance, depth, opacity = self.trace(scene, ray, seed, behind=behind)
+            radiance, depth, opacity = self.trace(scene, ray, seed, behind=behind, copies=self._copies(spp))
             return self._develop(sensor.film(), pos, ray, weight, radiance, depth, opacity, behind is not None)
 
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
@@ -189,13 +189,17 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                 dr.traverse(dr.ADMode.Backward)
                 adjoint = [dr.grad(p) for p in proxies]  # (dr.grad reads 0 while suspended)
             dr.eval(adjoint)
-            self.trace(scene, ray, seed, adjoint=adjoint, behind=behind)
+            self.trace(scene, ray, seed, adjoint=adjoint, behind=behind, copies=self._copies(spp))
 
     def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
         raise NotImplementedError("nerf integrator: forward-mode derivatives are not supported; "
                                   "use dr.backward")
 
     # ------------------------------------------------------------------ the work
+    def _copies(self, spp: int) -> int:
+        """Identical consecutive rays: a pixel's samples all go through its centre without jitter."""
+        return 1 if self.jitter else int(spp)
+
     def sample_rays(self, scene, sensor, sampler):
         """One ray per pixel sample: jittered in the pixel (``jitter``) or at its centre.
 
@@ -246,32 +250,35 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             return linear_to_srgb(mi.Color3f(env.eval(si)))
         return mi.Color3f(self.background)
 
-    def trace(self, scene, ray, seed=0, adjoint=None, behind=None):
+    def trace(self, scene, ray, seed=0, adjoint=None, behind=None, copies: int = 1):
         """Render all rays in chunks of ``chunk`` samples: (linear radiance, depth, opacity).
 
         ``behind``: what ``trace_surfaces`` found (the field ends at the first shape, whose
-        radiance is the background), or None. With ``adjoint`` (gradients of the three
-        outputs per ray), backpropagates each chunk into the field parameters instead and
-        returns None.
+        radiance is the background), or None. ``copies``: the rays come in runs of that many
+        identical ones (the samples of a pixel without jitter): the field is traced once per
+        run, and only the background (a nested path tracer's noisy radiance) differs within
+        one. With ``adjoint`` (gradients of the three outputs per ray), backpropagates each
+        chunk into the field parameters instead and returns None.
         """
         n = dr.width(ray.o)
-        rays = self._field_rays(ray, behind)
-        steps = rays["steps"]
+        first = dr.arange(mi.UInt32, n // copies) * copies
+        o, d = dr.gather(mi.Point3f, ray.o, first), dr.gather(mi.Vector3f, ray.d, first)
+        rays = self._field_rays(o, d, None if behind is None else dr.gather(mi.Float, behind[0], first))
+        steps = rays.pop("steps")
         per_chunk = max(1, self.chunk // steps)
         seed = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF)
         outs = None if adjoint else [dr.zeros(mi.Color3f, n), dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)]
         self.generated = self.evaluated = self.colored = 0
-        for start in range(0, n, per_chunk):
-            idx = dr.arange(mi.UInt32, min(per_chunk, n - start)) + dr.opaque(mi.UInt32, start)
-            take = {k: (v if isinstance(v, (int, float)) else dr.gather(type(v), v, idx))
-                    for k, v in rays.items() if k != "steps"}
-            if behind is None:
-                background = self._background(scene, dr.gather(mi.Vector3f, ray.d, idx))
-            else:
-                background = take["background"]
+        for start in range(0, n // copies, per_chunk):
+            m = min(per_chunk, n // copies - start)
+            idx = dr.arange(mi.UInt32, m) + dr.opaque(mi.UInt32, start)
+            take = {k: (v if isinstance(v, (int, float)) else dr.gather(type(v), v, idx)) for k, v in rays.items()}
+            # Behind a scene, the background differs per copy: composite over black here
+            # and add T * background per copy below (the same sum as compositing does).
+            background = self._background(scene, dr.gather(mi.Vector3f, d, idx)) if behind is None else 0.0
             with dr.resume_grad(when=adjoint is not None):
-                out = volume.render_rays(self.field, take["o"], take["d"], rays["near"], rays["far"], steps,
-                                         background, seed if self.jitter else None,
+                out = volume.render_rays(self.field, take["o"], take["d"], take["near"], take["far"], steps,
+                                         mi.Color3f(background), seed if self.jitter else None,
                                          dr.opaque(mi.UInt32, start * steps), grid=self.grid,
                                          t_max=take.get("t_max"))
                 self.evaluated += out.evaluated
@@ -280,26 +287,34 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                 depth = out.depth
                 if self.placement is not None:  # back to scene units, from the camera centre
                     depth = (take["start"] * out.opacity + depth) / take["scale"]
-                values = (srgb_to_linear(out.rgb), depth, out.opacity)
+                each = dr.arange(mi.UInt32, m * copies) + dr.opaque(mi.UInt32, start * copies)
+                rgb, depth, opacity = out.rgb, depth, out.opacity
+                if copies > 1:
+                    run = dr.arange(mi.UInt32, m * copies) // copies
+                    rgb, depth, opacity = (dr.gather(type(v), v, run) for v in (rgb, depth, opacity))
+                if behind is not None:
+                    rgb = rgb + (1.0 - opacity) * dr.gather(mi.Color3f, behind[1], each)
+                values = (srgb_to_linear(rgb), depth, opacity)
                 if adjoint is not None:
                     dr.eval(values)  # forward first, not recomputed inside the backward kernels
-                    da = [dr.gather(type(a), a, idx) for a in adjoint]
+                    da = [dr.gather(type(a), a, each) for a in adjoint]
                     dr.backward_from(dr.sum(dr.dot(values[0], da[0]) + values[1] * da[1]
                                             + values[2] * da[2]))
                     continue
             for buf, value in zip(outs, values):
-                dr.scatter(buf, value, idx)
+                dr.scatter(buf, value, each)
             dr.eval(outs)
         return outs
 
-    def _field_rays(self, ray, behind) -> dict:
-        """Camera rays in the field's frame: o, d (field units), near, far, steps, and per
-        ray, t_max (where the field ends), start (field distance of o from the camera
-        centre), scale (field units per scene unit), background (from ``behind``)."""
-        rays = dict(o=ray.o, d=ray.d, near=self.near, far=self.far, steps=self.samples)
+    def _field_rays(self, o, d, t_hit=None) -> dict:
+        """Camera rays (from the camera centre) in the field's frame: o, d (field units),
+        near, far, steps, and per ray t_max (where the field ends: the box's exit, the first
+        shape at scene distance ``t_hit``), start (field distance of o from the camera
+        centre) and scale (field units per scene unit)."""
+        rays = dict(o=o, d=d, near=self.near, far=self.far, steps=self.samples)
         scale = 1.0
         if self.placement is not None:
-            o, d, scale = self.placement.rays(ray.o, ray.d)
+            o, d, scale = self.placement.rays(o, d)
             # Sample the box's chord at the trained step: start each ray where it enters.
             bound = self.grid.bound if self.grid is not None else getattr(self.field, "bound", DEFAULT_BOUND)
             dt = (self.far - self.near) / self.samples
@@ -308,12 +323,11 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             start = dr.select(hits, dr.maximum(t_in, 0.0), 0.0)
             steps = box_steps(bound, dt)
             rays.update(o=mi.Point3f(o + d * start), d=d, near=0.0, far=steps * dt, steps=steps, start=start,
-                        scale=mi.Float(scale) + dr.zeros(mi.Float, dr.width(ray.o)),
+                        scale=mi.Float(scale) + dr.zeros(mi.Float, dr.width(o)),
                         t_max=dr.select(hits, t_out - start, -1.0))
-        if behind is not None:
-            t_hit = behind[0] * scale - rays.get("start", 0.0)
+        if t_hit is not None:
+            t_hit = t_hit * scale - rays.get("start", 0.0)
             rays["t_max"] = dr.minimum(rays["t_max"], t_hit) if "t_max" in rays else t_hit
-            rays["background"] = behind[1]
         dr.eval({k: v for k, v in rays.items() if not isinstance(v, (int, float))})
         return rays
 

@@ -98,3 +98,14 @@ def test_unknown_field_option_is_a_user_error(tiny_dataset, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("mi-nerf: error: field option") and "bogus" in err
     assert not (tmp_path / "r").exists()
+
+
+def test_scene_with_the_field_placed_on_a_floor_renders(tmp_path):
+    """scenes/nerf_in_scene.xml: the field moved by to_world, shapes and sky by a nested path tracer."""
+    ckpt = tmp_path / "f.npz"
+    checkpoint.save(ckpt, field.HashField(**TINY_HASH))
+    out = tmp_path / "s.exr"
+    assert cli.main(["render", "scenes/nerf_in_scene.xml", str(out), "-D", f"checkpoint={ckpt}",
+                     "-D", "res=8", "-D", "spp=2"]) == 0
+    img = images.read_image(out)
+    assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.min() > 0

@@ -48,7 +48,7 @@ def wall(y, radiance):
             "emitter": {"type": "area", "radiance": {"type": "rgb", "value": radiance}}}
 
 
-def render(ball, shapes=None, surfaces=True, env=1.0, eye=(0.0, -4.0, 0.0), **integrator):
+def render(ball, shapes=None, surfaces=True, env=1.0, eye=(0.0, -4.0, 0.0), spp=1, **integrator):
     """(linear rgb (H, W, 3), field opacity (H, W)) of ``ball`` in a scene."""
     nerf = {"type": "nerf", "aovs": "opacity", **integrator}
     if surfaces:
@@ -59,7 +59,7 @@ def render(ball, shapes=None, surfaces=True, env=1.0, eye=(0.0, -4.0, 0.0), **in
     scene = mi.load_dict(scene)
     if ball is not None:
         scene.integrator().field, scene.integrator().grid = ball, None
-    img = np.array(mi.render(scene, spp=1))
+    img = np.array(mi.render(scene, spp=spp))
     return img[..., :3], img[..., -1]
 
 
@@ -86,11 +86,13 @@ def test_shape_in_front_hides_the_field():
     np.testing.assert_allclose(rgb[elsewhere], alone[elsewhere], atol=1e-5)
 
 
-def test_wall_behind_shows_through_where_the_field_is_thin():
+@pytest.mark.parametrize("spp", [1, 4])
+def test_wall_behind_shows_through_where_the_field_is_thin(spp):
     """Behind the field, the nested radiance L enters as the sRGB background:
-    pixel = srgb_to_linear(F + T linear_to_srgb(L)), F the field's own premultiplied colour."""
+    pixel = srgb_to_linear(F + T linear_to_srgb(L)), F the field's own premultiplied colour.
+    (With 4 samples per pixel the field is traced once per pixel, the wall once per sample.)"""
     ball = Ball(sigma=3.0)  # optical depth 3.6 through the centre, less towards the rim
-    rgb, opacity = render(ball, {"wall": wall(1.5, 0.7)}, env=0.0)
+    rgb, opacity = render(ball, {"wall": wall(1.5, 0.7)}, env=0.0, spp=spp)
     over_black, opacity_alone = render(ball, surfaces=False, background=mi.ScalarColor3f(0.0))
     np.testing.assert_allclose(opacity, opacity_alone, atol=1e-6)
     f = images.linear_to_srgb(over_black.astype(np.float64))
@@ -148,7 +150,8 @@ def test_identity_to_world_and_no_surfaces_render_as_before():
     assert np.abs(opacity_id - opacity).mean() < 2e-3
 
 
-def test_gradients_flow_through_a_scene(tmp_path):
+@pytest.mark.parametrize("spp", [1, 2])
+def test_gradients_flow_through_a_scene(tmp_path, spp):
     """d(image . weights)/d(parameter) with a wall behind the field: AD through
     render_backward against central differences."""
     f = field.ClassicField(**SMALL, seed=3)
@@ -165,7 +168,7 @@ def test_gradients_flow_through_a_scene(tmp_path):
     params = mi.traverse(scene.integrator())
     key = "sigma_feature.bias"
     dr.enable_grad(params[key])
-    loss = dr.sum(mi.render(scene, params, spp=1) * weights, axis=None)
+    loss = dr.sum(mi.render(scene, params, spp=spp) * weights, axis=None)
     dr.backward(loss)
     grad = params[key].grad.numpy()[0, 0]
     base = params[key].numpy().copy()
@@ -175,7 +178,7 @@ def test_gradients_flow_through_a_scene(tmp_path):
         v[0, 0] += step
         params[key] = mi.TensorXf(v)
         params.update()
-        values.append(float(np.sum(np.array(mi.render(scene, spp=1), np.float64) * weights.numpy())))
+        values.append(float(np.sum(np.array(mi.render(scene, spp=spp), np.float64) * weights.numpy())))
     fd = (values[0] - values[1]) / 2e-2
     assert abs(grad) > 1e-2
     assert grad == pytest.approx(fd, rel=0.03)
