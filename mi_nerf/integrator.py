@@ -36,8 +36,9 @@ Plugin parameters (XML or ``mi.load_dict``):
                           scene's shapes and emitters. Each ray then integrates the field
                           only up to the first shape it hits, and the nested integrator's
                           radiance for that ray (the shape, or the environment) takes the
-                          place of ``background``: exact depth order per ray. Without it
-                          the scene's shapes are ignored, as the field alone.
+                          place of ``background``: exact depth order per ray. A scene with
+                          shapes and no ``surfaces`` gets Mitsuba's default ``path``; a
+                          scene without shapes renders the field alone, as before.
 
 Composition with the scene happens in the field's own space, sRGB, as in training: the
 nested radiance L enters as the background linear_to_srgb(L), so a transparent field
@@ -231,7 +232,9 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         integrator: (distance of the first shape from the camera centre, inf where none;
         its radiance as an sRGB background), or None without one."""
         if self.surfaces is None:
-            return None
+            if not scene.shapes():
+                return None
+            self.surfaces = mi.load_dict({"type": "path"})  # shapes need something to render them
         start = mi.Ray3f(ray.o + ray.d * clip, ray.d, ray.time, ray.wavelengths)
         hit = scene.ray_intersect(start)
         t_hit = dr.select(hit.is_valid(), hit.t + clip, dr.inf)

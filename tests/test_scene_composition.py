@@ -104,6 +104,14 @@ def test_wall_behind_shows_through_where_the_field_is_thin(spp):
     assert np.all(np.abs(rgb[solid] - 0.7).max(-1) > 0.1)
 
 
+def test_shapes_without_a_nested_integrator_get_a_path_tracer():
+    shapes = {"wall": wall(1.5, 0.7)}
+    rgb, opacity = render(Ball(sigma=3.0), shapes, env=0.0)
+    rgb_default, opacity_default = render(Ball(sigma=3.0), shapes, surfaces=False, env=0.0)
+    np.testing.assert_array_equal(rgb_default, rgb)
+    np.testing.assert_array_equal(opacity_default, opacity)
+
+
 def test_bright_environment_through_an_empty_field_keeps_its_radiance():
     rgb, opacity = render(Ball(sigma=0.0), env=50.0)
     assert np.all(opacity == 0.0)
