@@ -54,11 +54,13 @@ class Lattice:
         self.shape = tuple(int(n) for n in np.ceil((hi - lo) / self.h - 1e-9).astype(int) + 1)
         self.lo = lo
 
-    def points(self) -> np.ndarray:
-        """(N, 3) float32, index ((k * ny) + j) * nx + i for point (i, j, k)."""
-        axes = [self.lo[a] + self.h * np.arange(self.shape[a]) for a in range(3)]
-        z, y, x = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
-        return np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1).astype(np.float32)
+    def points(self, index=None) -> np.ndarray:
+        """(N, 3) float32 positions of the points with flat index ((k * ny) + j) * nx + i
+        for point (i, j, k): all of them in that order, or those of ``index``."""
+        nx, ny, nz = self.shape
+        index = np.arange(nx * ny * nz) if index is None else np.asarray(index)
+        ijk = np.stack([index % nx, (index // nx) % ny, index // (nx * ny)], axis=1)
+        return (self.lo + self.h * ijk).astype(np.float32)
 
 
 def occupied_box(grid, bound: float):
@@ -83,7 +85,7 @@ def sample_density(field, grid, lattice: Lattice) -> np.ndarray:
     with dr.suspend_grad():
         for s in range(0, len(pts), _CHUNK):
             p = pts[s:s + _CHUNK]
-            x = mi.Point3f(mi.Float(p[:, 0]), mi.Float(p[:, 1]), mi.Float(p[:, 2]))
+            x = _to_drjit(mi.Point3f, p)
             sigma = field.density(x)
             if grid is not None:
                 sigma = dr.select(grid.lookup(x), sigma, 0.0)
@@ -91,22 +93,27 @@ def sample_density(field, grid, lattice: Lattice) -> np.ndarray:
     return out.reshape(lattice.shape[::-1])
 
 
+def _to_drjit(kind, a: np.ndarray):
+    """(N, 3) NumPy rows as a Dr.Jit 3-vector type ``kind`` of width N."""
+    a = np.asarray(a, np.float32)
+    return kind(*(mi.Float(np.ascontiguousarray(a[:, k])) for k in range(3)))
+
+
 def field_colour(field, x: np.ndarray, d: np.ndarray) -> np.ndarray:
     """The field's colour (N, 3) (sRGB in [0, 1]) at points x (N, 3) seen along unit d (N, 3)."""
     out = np.empty((len(x), 3), np.float32)
     with dr.suspend_grad():
         for s in range(0, len(x), _CHUNK):
-            p, v = x[s:s + _CHUNK].astype(np.float32), d[s:s + _CHUNK].astype(np.float32)
-            _, rgb = field(mi.Point3f(*(mi.Float(p[:, k]) for k in range(3))),
-                           mi.Vector3f(*(mi.Float(v[:, k]) for k in range(3))))
+            p = x[s:s + _CHUNK]
+            _, rgb = field(_to_drjit(mi.Point3f, p), _to_drjit(mi.Vector3f, d[s:s + _CHUNK]))
             out[s:s + len(p)] = np.array(rgb).T
     return out
 
 
-def mesh(field, grid, res: int, threshold: float, bound: float):
+def mesh(field, grid, res: int, threshold: float):
     """(vertices (V, 3), faces (F, 3), linear vertex colours (V, 3)) of sigma = threshold."""
     from skimage import measure
-    lattice = Lattice(*occupied_box(grid, bound), res)
+    lattice = Lattice(*occupied_box(grid, field.bound), res)
     sigma = sample_density(field, grid, lattice)
     if not sigma.max() > threshold:
         raise InputError(f"export: threshold {threshold:g} leaves nothing: the field's density reaches at most "
@@ -135,15 +142,15 @@ def write_ply(path, verts: np.ndarray, faces: np.ndarray, colour: np.ndarray) ->
         tmp.write_bytes(header.encode("ascii") + vd.tobytes() + fd.tobytes())
 
 
-def volume(field, grid, res: int, bound: float):
+def volume(field, grid, res: int):
     """(density (nz, ny, nx), linear albedo (nz, ny, nx, 3), lattice) of the field."""
-    lattice = Lattice(*occupied_box(grid, bound), res)
+    lattice = Lattice(*occupied_box(grid, field.bound), res)
     sigma = sample_density(field, grid, lattice)
     sigma = np.minimum(sigma, MAX_VOXEL_DEPTH / lattice.h)
     albedo = np.zeros(sigma.shape + (3,), np.float32)
     where = np.flatnonzero(sigma.ravel() > 1e-3 / lattice.h)  # colour only where there is matter
     if len(where):
-        x = lattice.points()[where]
+        x = lattice.points(where)
         rgb = sum(field_colour(field, x, np.broadcast_to(d, x.shape)) for d in _TETRAHEDRON) / len(_TETRAHEDRON)
         albedo.reshape(-1, 3)[where] = images.srgb_to_linear(np.clip(rgb, 0.0, 1.0))
     return sigma, np.clip(albedo, 0.0, 0.99), lattice
@@ -156,8 +163,7 @@ def write_vol(path, data: np.ndarray) -> None:
         mi.VolumeGrid(data).write(str(tmp))
 
 
-def export(checkpoint_path, out, res: int | None = None, threshold: float | None = None,
-           default_bound: float = 1.5) -> dict:
+def export(checkpoint_path, out, res: int | None = None, threshold: float | None = None) -> dict:
     """Write ``out`` (.ply or .vol; and for a volume ``*_albedo.vol``) and ``out``.xml, a scene
     that renders it. Returns a summary (files, lattice, counts)."""
     from . import checkpoint
@@ -171,14 +177,13 @@ def export(checkpoint_path, out, res: int | None = None, threshold: float | None
     threshold = default_threshold(meta.get("render") or {}) if threshold is None else float(threshold)
     if not threshold > 0:
         raise InputError(f"export: threshold must be positive (got {threshold})")
-    bound = getattr(field, "bound", default_bound)
     scene = out.with_name(out.name + ".xml")  # lego.ply.xml beside lego.vol.xml
     if out.suffix == ".ply":
-        verts, faces, colour = mesh(field, grid, res, threshold, bound)
+        verts, faces, colour = mesh(field, grid, res, threshold)
         write_ply(out, verts, faces, colour)
         images.atomic_write_text(scene, mesh_scene_xml(out.name, verts.min(0), verts.max(0)))
         return dict(files=[str(out), str(scene)], vertices=len(verts), faces=len(faces), threshold=threshold)
-    sigma, albedo, lattice = volume(field, grid, res, bound)
+    sigma, albedo, lattice = volume(field, grid, res)
     albedo_path = out.with_name(out.stem + "_albedo.vol")
     write_vol(out, sigma)
     write_vol(albedo_path, albedo)

@@ -37,6 +37,10 @@ class Field:
         """sigma (M,) alone, at points ``mi.Point3f`` (what the occupancy grid needs)."""
         return self(x, mi.Vector3f(0.0, 0.0, 1.0))[0]
 
+    # The box [-bound, bound]^3 the field is defined in (the training scenes' box; the hash
+    # field sets its own). Placement in a scene and export sample within it.
+    bound = 1.5
+
     # Fields whose colour network reads features of the density network can be evaluated
     # in two parts: ``geometry(x) -> (sigma (M,), features)`` for every sample, then
     # ``color(features, d) -> rgb`` only where the sample's weight matters (rendering).

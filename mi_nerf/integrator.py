@@ -67,8 +67,6 @@ from .errors import InputError
 
 _KNOWN = {"checkpoint", "field", "encoding", "samples", "near", "far", "background", "jitter",
           "seed", "chunk", "aovs", "occupancy", "to_world", "surfaces"}
-# The box of a field that does not say (the classic field): the training scenes' box.
-DEFAULT_BOUND = 1.5
 _AOVS = ("depth", "opacity")
 
 
@@ -122,6 +120,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self.surfaces is not None and not isinstance(self.surfaces, mi.SamplingIntegrator):
             raise InputError("nerf integrator: 'surfaces' must be a sampling integrator (e.g. path), "
                              f"not {type(self.surfaces).__name__}")
+        self._default_surfaces = None  # Mitsuba's path tracer, for scenes with shapes but no 'surfaces'
         # Of the last render: samples placed, field evaluations, evaluations with colour.
         self.generated = self.evaluated = self.colored = 0
 
@@ -231,14 +230,17 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         """What lies behind the field along each ray, from the nested ``surfaces``
         integrator: (distance of the first shape from the camera centre, inf where none;
         its radiance as an sRGB background), or None without one."""
-        if self.surfaces is None:
+        surfaces = self.surfaces
+        if surfaces is None:
             if not scene.shapes():
                 return None
-            self.surfaces = mi.load_dict({"type": "path"})  # shapes need something to render them
+            if self._default_surfaces is None:  # shapes need something to render them
+                self._default_surfaces = mi.load_dict({"type": "path"})
+            surfaces = self._default_surfaces
         start = mi.Ray3f(ray.o + ray.d * clip, ray.d, ray.time, ray.wavelengths)
         hit = scene.ray_intersect(start)
         t_hit = dr.select(hit.is_valid(), hit.t + clip, dr.inf)
-        radiance = self.surfaces.sample(scene, sampler, mi.RayDifferential3f(start), None, True)[0]
+        radiance = surfaces.sample(scene, sampler, mi.RayDifferential3f(start), None, True)[0]
         background = linear_to_srgb(mi.Color3f(radiance))
         dr.eval(t_hit, background)
         return t_hit, background
@@ -285,13 +287,12 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                                          dr.opaque(mi.UInt32, start * steps), grid=self.grid,
                                          t_max=take.get("t_max"))
                 self.evaluated += out.evaluated
-                self.generated += getattr(out, "generated", out.evaluated)
-                self.colored += getattr(out, "colored", out.evaluated)
-                depth = out.depth
+                self.generated += out.generated
+                self.colored += out.colored
+                rgb, depth, opacity = out.rgb, out.depth, out.opacity
                 if self.placement is not None:  # back to scene units, from the camera centre
-                    depth = (take["start"] * out.opacity + depth) / take["scale"]
+                    depth = (take["start"] * opacity + depth) / take["scale"]
                 each = dr.arange(mi.UInt32, m * copies) + dr.opaque(mi.UInt32, start * copies)
-                rgb, depth, opacity = out.rgb, depth, out.opacity
                 if copies > 1:
                     run = dr.arange(mi.UInt32, m * copies) // copies
                     rgb, depth, opacity = (dr.gather(type(v), v, run) for v in (rgb, depth, opacity))
@@ -319,7 +320,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self.placement is not None:
             o, d, scale = self.placement.rays(o, d)
             # Sample the box's chord at the trained step: start each ray where it enters.
-            bound = self.grid.bound if self.grid is not None else getattr(self.field, "bound", DEFAULT_BOUND)
+            bound = self.grid.bound if self.grid is not None else self.field.bound
             dt = (self.far - self.near) / self.samples
             t_in, t_out = march.box_interval(o, d, bound)
             hits = t_in <= t_out

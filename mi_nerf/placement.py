@@ -39,7 +39,6 @@ class Placement:
         if abs(np.linalg.det(m[:3, :3])) < 1e-12:
             raise InputError("nerf integrator: to_world is singular (a zero scale?)")
         self.identity = bool(np.allclose(m, np.eye(4)))
-        self.matrix = m
         self.inverse = np.linalg.inv(m)
 
     def rays(self, origin, direction):
@@ -55,7 +54,6 @@ class Placement:
         v = inv @ mi.Vector3f(direction)
         scale = dr.norm(v)
         return o, v / scale, scale
-
 
 
 def box_steps(bound: float, dt: float) -> int:

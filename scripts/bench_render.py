@@ -37,7 +37,12 @@ if args.before:
                             check=True, capture_output=True, text=True).stdout
     old = types.ModuleType("old_volume")
     exec(compile(source.replace("from . import", "from mi_nerf import"), "old_volume.py", "exec"), old.__dict__)
-    volume.render_rays = old.render_rays  # the integrator calls volume.render_rays
+    def old_render_rays(*args, t_max=None, **kwargs):
+        # The integrator calls volume.render_rays; the old one has no t_max (the field ends
+        # at a scene's shapes), which these scenes without shapes never set.
+        assert t_max is None
+        return old.render_rays(*args, **kwargs)
+    volume.render_rays = old_render_rays
     label = f"before ({args.before})"
 
 truth = data.load_split(args.data, "test", limit=1)

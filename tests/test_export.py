@@ -23,7 +23,7 @@ def test_ball_mesh_lies_on_the_level_set():
     class Cone(Ball):
         def density(self, x):
             return 100.0 * dr.maximum(1.0 - dr.norm(mi.Vector3f(x)), 0.0)
-    verts, faces, colour = export.mesh(Cone(rgb=(0.8, 0.4, 0.2)), None, 48, 25.0, 1.5)
+    verts, faces, colour = export.mesh(Cone(rgb=(0.8, 0.4, 0.2)), None, 48, 25.0)
     r = np.linalg.norm(verts, axis=1)
     np.testing.assert_allclose(r, 0.75, atol=3.0 / 47 * 0.05)  # linear data: exact up to rounding
     a, b, c = (verts[faces[:, k]] for k in range(3))
@@ -34,7 +34,7 @@ def test_ball_mesh_lies_on_the_level_set():
 
 
 def test_ply_loads_in_mitsuba_with_its_vertex_colours(tmp_path):
-    verts, faces, colour = export.mesh(Ball(radius=0.5, rgb=(0.1, 0.6, 0.9)), None, 24, 25.0, 1.5)
+    verts, faces, colour = export.mesh(Ball(radius=0.5, rgb=(0.1, 0.6, 0.9)), None, 24, 25.0)
     colour = colour * np.linspace(0.5, 1.0, len(colour))[:, None]  # distinct per vertex
     export.write_ply(tmp_path / "b.ply", verts, faces, colour)
     mesh = mi.load_dict({"type": "ply", "filename": str(tmp_path / "b.ply")})
@@ -49,7 +49,7 @@ def test_volume_is_the_density_where_the_scene_puts_it(tmp_path):
     """The exported grid, read by Mitsuba's gridvolume through the XML's to_world, gives the
     field's density at scene points (a ball of density 10, radius 0.5, off centre)."""
     ball = Ball(centre=(0.3, -0.2, 0.1), radius=0.5, sigma=10.0)
-    sigma, albedo, lattice = export.volume(ball, None, 40, 1.5)
+    sigma, albedo, lattice = export.volume(ball, None, 40)
     assert sigma.shape == lattice.shape[::-1] and albedo.shape == sigma.shape + (3,)
     export.write_vol(tmp_path / "b.vol", sigma)
     lo = lattice.lo - 0.5 * lattice.h

@@ -112,6 +112,21 @@ def test_shapes_without_a_nested_integrator_get_a_path_tracer():
     np.testing.assert_array_equal(opacity_default, opacity)
 
 
+def test_the_default_path_tracer_serves_only_scenes_with_shapes():
+    """An integrator that rendered a scene with shapes renders a scene without any as the
+    field alone (its alpha the field's opacity), as before."""
+    with_shapes = mi.load_dict({"type": "scene", "integrator": {"type": "nerf", "aovs": "opacity"},
+                                "sensor": sensor(), "wall": wall(1.5, 0.7)})
+    integrator = with_shapes.integrator()
+    integrator.field, integrator.grid = Ball(sigma=3.0), None
+    mi.render(with_shapes, spp=1)
+    alone = mi.load_dict({"type": "scene", "sensor": sensor()})
+    img = np.array(mi.render(alone, integrator=integrator, spp=1))
+    rgb, opacity = render(Ball(sigma=3.0), surfaces=False)
+    np.testing.assert_array_equal(img[..., :3], rgb)
+    np.testing.assert_array_equal(img[..., 3], opacity)  # alpha: the field's opacity, not 1
+
+
 def test_bright_environment_through_an_empty_field_keeps_its_radiance():
     rgb, opacity = render(Ball(sigma=0.0), env=50.0)
     assert np.all(opacity == 0.0)
