@@ -21,6 +21,17 @@ from .errors import InputError
 ENCODINGS = ("frequency", "none")  # of the classic field
 
 
+def frozen(fn):
+    """``fn(params, *arrays)`` as a Dr.Jit frozen function (``dr.freeze``), recorded once for
+    each set of array widths and replayed after: a replay launches the recorded kernels
+    without tracing the Python code again, which for the hash field is ~5 ms a call whatever
+    its size (docs/benchmarks.md). The widths are part of the key because replaying one
+    recording at another width (Dr.Jit's kernel size inference) gave wrong densities, then
+    a crash, on these networks. Callers pad their arrays to a few sizes (``march.bucket``)."""
+    return dr.freeze(fn, state_fn=lambda params, *arrays: tuple(dr.width(a) for a in arrays),
+                     limit=256, warn_after=10_000)
+
+
 class Field:
     kind = "?"
 
@@ -171,6 +182,7 @@ class HashField(Field):
                             geo_features=geo_features, color_hidden=color_hidden, color_layers=color_layers,
                             sh_degree=sh_degree, bound=bound, seed=seed)
         self.bound, self.sh_degree, self.color_layers = bound, sh_degree, color_layers
+        self._frozen_density = None
         self.grid = encoding.hash_grid(levels, features, log2_table, base_resolution, max_resolution, seed)
         self.params["grid"] = mi.TensorXf(self.grid.data)
         rng = np.random.default_rng(seed)
@@ -193,20 +205,36 @@ class HashField(Field):
 
     two_part = True
 
-    def geometry(self, x):
+    def geometry(self, x, params=None):
         """(sigma (M,), geometry features: the density MLP's outputs (1 + geo_features, M))."""
-        p = self.params
+        p = self.params if params is None else params
         u = (mi.Vector3f(x) + self.bound) * (0.5 / self.bound)
         inside = dr.all((u >= 0.0) & (u <= 1.0))
-        self.grid.data = p["grid"].array
+        # The encoding reads its table from ``grid.data``: lend it this call's parameter, and
+        # put back what was there (inside a frozen function, dropping the last reference to
+        # an outside array would free it, which cannot be recorded).
+        table, self.grid.data = self.grid.data, p["grid"].array
         features = self.grid(dr.clip(u, 0.0, 1.0))
+        self.grid.data = table
         h = mlp.relu(mlp.dense(p, "density0", mlp.stack(list(features))))
         out = mlp.dense(p, "density1", h)
         sigma = dr.select(inside, dr.exp(dr.minimum(mlp.row(out, 0), 15.0)), 0.0)
         return sigma, out
 
     def density(self, x):
-        return self.geometry(x)[0]  # skips the colour network
+        """sigma (M,) without gradients (the occupancy grid, training's pre-pass, export),
+        skipping the colour network; a frozen function (``frozen``)."""
+        if self._frozen_density is None:
+            self._frozen_density = frozen(self._density)
+        # Detached: parameters that take part in AD would be recorded with their AD graph.
+        params = {k: dr.detach(v) for k, v in self.params.items()}
+        x = dr.detach(mi.Point3f(x))
+        dr.eval(x)  # (an unevaluated input would be evaluated while recording)
+        return self._frozen_density(params, x)
+
+    def _density(self, params, x):
+        with dr.suspend_grad():
+            return self.geometry(x, params)[0]
 
     def __call__(self, x, d):
         sigma, out = self.geometry(x)

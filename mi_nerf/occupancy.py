@@ -8,6 +8,13 @@ one random point per cell and sets
     occupied = estimate > clip(mean estimate, 0.01 threshold, threshold)
 
 Rays then evaluate the field only at samples in occupied cells (``volume.render_rays``).
+
+An update evaluates the field only in the cells that are occupied and in a random
+``empty_check`` fraction of the others (Instant-NGP, too, samples occupied cells and some
+random ones): the rest contribute sigma = 0, i.e. their estimate only decays. An empty
+cell is checked again every ~1 / empty_check updates, which is how a cell that gained
+content comes back; the update's cost follows the content (on lego ~13% occupied, a
+quarter of the cells), not the grid.
 A cell whose density at the sampled point exceeds the threshold is never culled (the
 maximum keeps it, whatever the decay). ``threshold`` is a density (per scene unit): at
 1.0 a step of 0.01 units through an unoccupied cell would have had opacity below 1%.
@@ -19,6 +26,7 @@ import mitsuba as mi
 import numpy as np
 
 from .errors import InputError
+from .march import padded_indices
 
 
 MIN_THRESHOLD_FRACTION = 0.01
@@ -26,21 +34,26 @@ MIN_THRESHOLD_FRACTION = 0.01
 # 0.01 in 20 updates (~330 steps). Instant-NGP's 0.95 takes 90 updates, most of a
 # 2-minute run here, during which the emptied cells are still sampled.
 DEFAULT_DECAY = 0.8
+# Fraction of the empty cells an update evaluates (each is checked every ~8 updates).
+DEFAULT_EMPTY_CHECK = 0.125
 
 
 class OccupancyGrid:
     def __init__(self, bound: float = 1.5, resolution: int = 64, threshold: float = 1.0,
-                 decay: float = DEFAULT_DECAY):
-        if resolution < 1 or not bound > 0 or threshold < 0 or not 0 < decay <= 1:
-            raise InputError("occupancy grid: need resolution >= 1, bound > 0, threshold >= 0, 0 < decay <= 1")
+                 decay: float = DEFAULT_DECAY, empty_check: float = DEFAULT_EMPTY_CHECK):
+        if resolution < 1 or not bound > 0 or threshold < 0 or not 0 < decay <= 1 or not 0 < empty_check <= 1:
+            raise InputError("occupancy grid: need resolution >= 1, bound > 0, threshold >= 0, 0 < decay <= 1, "
+                             "0 < empty_check <= 1")
         self.bound, self.resolution, self.threshold, self.decay = float(bound), int(resolution), float(threshold), float(decay)
+        self.empty_check = float(empty_check)
         self.estimate = dr.full(mi.Float, np.inf, resolution ** 3)  # unknown: occupied
         self.occupied = dr.full(mi.Bool, True, resolution ** 3)
         self.seen = dr.full(mi.Bool, True, resolution ** 3)   # by some training camera
         self.updates = 0
 
     def config(self) -> dict:
-        return dict(bound=self.bound, resolution=self.resolution, threshold=self.threshold, decay=self.decay)
+        return dict(bound=self.bound, resolution=self.resolution, threshold=self.threshold, decay=self.decay,
+                    empty_check=self.empty_check)
 
     def cell(self, x):
         """(flat cell index ``mi.UInt32``, inside-the-box ``mi.Bool``) of points ``mi.Point3f``."""
@@ -97,15 +110,28 @@ class OccupancyGrid:
         u = c + mi.Vector3f(rng.next_float32(), rng.next_float32(), rng.next_float32())
         return mi.Point3f(u * (2.0 * self.bound / g) - self.bound)
 
+    def cells_to_check(self, seed: int):
+        """``mi.Bool`` per cell: evaluated by the next update (the occupied cells, and each
+        empty seen cell with probability ``empty_check``)."""
+        n = self.resolution ** 3
+        rng = mi.PCG32(size=n, initstate=mi.UInt64(dr.arange(mi.UInt32, n)),
+                       initseq=mi.UInt64(dr.opaque(mi.UInt32, (seed * 0x9E3779B1 + 1) & 0xFFFFFFFF)))
+        return self.seen & (self.occupied | (rng.next_float32() < self.empty_check))
+
     def update(self, density_fn, seed: int = 0, chunk: int = 1 << 18) -> None:
-        """Refresh every cell from ``density_fn(points) -> mi.Float`` (no gradients)."""
+        """Refresh the cells of ``cells_to_check`` from ``density_fn(points) -> mi.Float``
+        (no gradients); the others' estimates decay."""
         with dr.suspend_grad():
             points = self.cell_points(seed)
-            n = dr.width(points)
-            sigma = dr.zeros(mi.Float, n)
-            for start in range(0, n, chunk):
-                idx = dr.arange(mi.UInt32, min(chunk, n - start)) + dr.opaque(mi.UInt32, start)
-                dr.scatter(sigma, density_fn(dr.gather(mi.Point3f, points, idx)), idx)
+            sigma = dr.zeros(mi.Float, dr.width(points))
+            # Padded to a few sizes: the number of cells to check changes every update.
+            cells, valid, _ = padded_indices(self.cells_to_check(seed))
+            size = dr.width(cells)
+            for start in range(0, size, chunk):
+                k = dr.arange(mi.UInt32, min(chunk, size - start)) + dr.opaque(mi.UInt32, start)
+                idx = dr.gather(mi.UInt32, cells, k)
+                ok = dr.gather(mi.Bool, valid, k)
+                dr.scatter(sigma, density_fn(dr.gather(mi.Point3f, points, idx)), idx, ok)
                 dr.eval(sigma)
             previous = dr.select(dr.isinf(self.estimate), 0.0, self.estimate)
             self.estimate = dr.select(self.seen, dr.maximum(previous * self.decay, sigma), 0.0)

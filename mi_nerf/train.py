@@ -31,12 +31,12 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, checkpoint, data, rundir, volume
+from . import cameras, checkpoint, compositing, data, march, rundir, volume
 from .errors import ExistsError, InputError, MissingFileError
-from .field import FIELDS, make_field
+from .field import FIELDS, frozen, make_field
 from .images import save_figure
 from .metrics import mse_to_psnr
-from .occupancy import DEFAULT_DECAY, OccupancyGrid
+from .occupancy import DEFAULT_DECAY, DEFAULT_EMPTY_CHECK, OccupancyGrid
 from .progress import bar as progress_bar
 
 DEFAULT_LR = {"classic": 5e-4, "hash": 1e-2}
@@ -86,6 +86,7 @@ class TrainConfig:
     grid_threshold: float = 1.0      # density below which a cell is empty (per unit)
     grid_every: int = 16             # steps between grid updates
     grid_decay: float = DEFAULT_DECAY  # of the grid's density estimates, per update
+    grid_empty_check: float = DEFAULT_EMPTY_CHECK  # fraction of empty cells an update re-checks
     grid_warmup: int = 4             # steps before the first update (all cells occupied)
 
     def __post_init__(self):
@@ -141,7 +142,8 @@ class TrainConfig:
     def new_grid(self):
         if not self.occupancy:
             return None
-        return OccupancyGrid(self.bound, self.grid_resolution, self.grid_threshold, self.grid_decay)
+        return OccupancyGrid(self.bound, self.grid_resolution, self.grid_threshold, self.grid_decay,
+                             self.grid_empty_check)
 
     def new_field(self):
         options = dict(self.field_options)
@@ -253,6 +255,7 @@ class Trainer:
                 grid.mark_unseen(split.poses, split.focal, split.width, split.height)
         self.grid = grid
         self.samples_per_ray = samples_per_ray  # of the last step: sizes the next one
+        self._packed_loss = frozen(self._packed_loss_fn)
 
     def step(self, step: int, progress: float) -> StepResult:
         """Step number ``step`` at ``progress`` (in [0, 1]) of the budget."""
@@ -264,27 +267,60 @@ class Trainer:
             grid.update(field.density, seed=step)
         rays = rays_for(config, self.samples_per_ray)
         o, d, target, seed, background = self.batches.draw(step, rays)
-        out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
-                                 jitter_seed=seed, grid=grid, waves=1)
-        loss = dr.mean(dr.square(out.rgb - target), axis=None)
-        # Evaluate the forward pass first: traced together with the backward pass, its
-        # values are recomputed inside each backward kernel (measured 4x slower).
-        dr.eval(loss)
-        # (A batch can miss every occupied cell; then there is no gradient this step.)
-        dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+        if grid is None:
+            out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
+                                     jitter_seed=seed)
+            loss = _mse_backward(out.rgb, target)
+            evaluated = generated = out.generated
+        else:
+            s, generated = volume.marched_to_stop(field, grid, o, d, config.near, config.far, config.samples,
+                                                  jitter_seed=seed)
+            x, xd = volume.sample_points(o, d, s)
+            dr.eval(x, xd)
+            loss = self._packed_loss(field.params, x, xd, s.t, s.delta, s.valid, s.offset, s.count, target,
+                                     background)
+            evaluated = s.total
         loss_value = float(loss.numpy().reshape(-1)[0])
         if not math.isfinite(loss_value):
             raise TrainingDiverged(f"loss became {loss_value} at step {step}")
         opt.step()
         dr.eval(*[opt[k] for k in field.params])
-        self.samples_per_ray = out.generated / rays
-        return StepResult(loss_value, rays, out.evaluated, out.generated, lr)
+        self.samples_per_ray = generated / rays
+        return StepResult(loss_value, rays, evaluated, generated, lr)
+
+    def _packed_loss_fn(self, params, x, d, t, delta, valid, offset, count, target, background):
+        """The loss of the rays of packed samples (positions x, directions d), and its
+        gradient accumulated into ``params``; frozen (``field.frozen``) in ``__init__``:
+        replayed, it launches the recorded kernels of the field, compositing and the
+        backward pass without tracing them again."""
+        field = self.field
+        held, field.params = field.params, params
+        try:
+            sigma, rgb = field(x, d)
+        finally:
+            field.params = held
+        s = march.PackedSamples(t=t, delta=delta, ray=None, valid=valid, offset=offset, count=count, total=0)
+        out = compositing.composite_packed(dr.select(valid, sigma, 0.0), rgb, s, background,
+                                           volume.STOP_TRANSMITTANCE)
+        return _mse_backward(out.rgb, target)
 
     def save(self, path, step: int) -> None:
         """Write the checkpoint (field, Adam's state, grid, render settings), atomically."""
         self.field.set_params({k: self.opt[k] for k in self.field.params})
         checkpoint.save(path, self.field, step=step, optimizer=self.opt, grid=self.grid,
                         render=self.config.render_settings())
+
+
+def _mse_backward(rgb, target):
+    """The mean squared error (``mi.Float`` of width 1), evaluated, and its backward pass."""
+    # (A sum over a known count: dr.mean's element count cannot be recorded when frozen.)
+    loss = dr.sum(dr.square(rgb - target), axis=None) * (1.0 / (3 * dr.width(rgb)))
+    # Evaluate the forward pass first: traced together with the backward pass, its
+    # values are recomputed inside each backward kernel (measured 4x slower).
+    dr.eval(loss)
+    # (A batch can miss every occupied cell; then there is no gradient this step.)
+    dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
+    return loss
 
 
 def plot_loss(run: Path, rows: list) -> None:

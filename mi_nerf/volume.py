@@ -57,18 +57,15 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
     if grid is None:
         return _render_dense(field, origin, direction, near, far, samples, background, jitter_seed,
                              jitter_offset, t_max)
-    s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
-    generated = s.total
-    x, d = _positions(origin, direction, s)
     if waves > 1:
+        s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
+        generated = s.total
+        x, d = sample_points(origin, direction, s)
         sigma, rgb, evaluated, colored = _evaluate_in_waves(field, x, d, s, waves, stop_transmittance)
     else:
-        if stop_transmittance > 0:
-            # Densities alone first (no gradients), then the full field in front of the
-            # point where each ray becomes opaque: behind it, samples would get no gradient.
-            with dr.suspend_grad():
-                s = march.truncate(s, field.density(x), stop_transmittance)
-            x, d = _positions(origin, direction, s)
+        s, generated = marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_seed,
+                                       jitter_offset, stop_transmittance, t_max)
+        x, d = sample_points(origin, direction, s)
         sigma, rgb = field(x, d)
         sigma = dr.select(s.valid, sigma, 0.0)
         evaluated = colored = s.total
@@ -77,7 +74,22 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
     return out
 
 
-def _positions(origin, direction, s):
+def marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_seed=None, jitter_offset=0,
+                    stop_transmittance=STOP_TRANSMITTANCE, t_max=None):
+    """(packed samples, samples placed): the samples of the grid march (``march.march``)
+    in front of the point where each ray's transmittance falls to ``stop_transmittance``
+    (0: all of them), found from the field's densities alone, without gradients (training's
+    pre-pass: behind that point samples would get no gradient)."""
+    s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
+    generated = s.total
+    if stop_transmittance > 0:
+        x, _ = sample_points(origin, direction, s)
+        with dr.suspend_grad():
+            s = march.truncate(s, _densities_to_stop(field, x, s, stop_transmittance), stop_transmittance)
+    return s, generated
+
+
+def sample_points(origin, direction, s):
     """(x ``mi.Point3f``, d ``mi.Vector3f``) of samples (``sampler.Samples`` or packed)."""
     d = dr.gather(mi.Vector3f, direction, s.ray)
     return mi.Point3f(dr.gather(mi.Point3f, origin, s.ray) + d * s.t), d
@@ -88,13 +100,38 @@ def _render_dense(field, origin, direction, near, far, samples, background, jitt
     n_rays = dr.width(origin)
     jitter = None if jitter_seed is None else sampler.uniform_jitter(n_rays * samples, jitter_seed, jitter_offset)
     s = sampler.stratified(n_rays, samples, near, far, jitter)
-    x, d = _positions(origin, direction, s)
+    x, d = sample_points(origin, direction, s)
     sigma, rgb = field(x, d)
     if t_max is not None:
         sigma = dr.select(s.t < dr.gather(mi.Float, t_max, s.ray), sigma, 0.0)
     out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
     out.evaluated = out.generated = out.colored = n_rays * samples
     return out
+
+
+def _densities_to_stop(field, x, s: march.PackedSamples, stop: float, first: int = FIRST_WAVE):
+    """Densities (``mi.Float`` per packed sample, no gradients) of the samples that decide
+    where each ray's transmittance falls to ``stop``: every ray's first ``first`` samples,
+    and the rest only for rays still above ``stop`` after them. The others stay 0: they lie
+    behind the stopping point, which ``march.truncate`` finds the same as with every density
+    (on lego, ~85% of the rays are opaque within 16 samples: half the pre-pass's work)."""
+    size = dr.width(s.t)
+    sigma = dr.zeros(mi.Float, size)
+    local = dr.arange(mi.UInt32, size) - dr.gather(mi.UInt32, s.offset, s.ray)
+
+    def evaluate(mask):
+        src, valid, count = march.padded_indices(mask)
+        if count:
+            dr.scatter(sigma, field.density(dr.gather(mi.Point3f, x, src)), src, valid,
+                       mode=dr.ReduceMode.NoConflicts)
+            dr.eval(sigma)
+
+    evaluate(s.valid & (local < first))
+    prefix = replace(s, count=dr.minimum(s.count, dr.opaque(mi.UInt32, first)))
+    # A ray goes on when all of its first samples were visited, and it has more.
+    more = (compositing.stop_counts(sigma, prefix, stop) == prefix.count) & (s.count > prefix.count)
+    evaluate(s.valid & (local >= first) & dr.gather(mi.Bool, more, s.ray))
+    return sigma
 
 
 def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: float):

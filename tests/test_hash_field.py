@@ -79,3 +79,38 @@ def test_hash_training_with_occupancy(tiny_dataset, tmp_path):
     with open(tmp_path / "run" / "train_log.csv") as f:
         rows = list(csv.DictReader(f))
     assert float(rows[-1]["loss"]) < float(rows[0]["loss"])
+
+
+def test_frozen_density_equals_the_traced_one(rng):
+    """``density`` replays one recording per width: the same values as tracing, at widths met
+    before and new ones, and after the parameters change."""
+    f = field.HashField(**TINY_HASH, seed=5)
+    for m in (1024, 1280, 1024, 3000, 1280):
+        x = mi.Point3f(rng.uniform(-1.6, 1.6, (3, m)).astype(np.float32))
+        np.testing.assert_array_equal(np.array(f.density(x)), np.array(f._density(f.params, x)))
+    f.set_params({"grid": f.params["grid"] * 3.0 + 0.01})
+    x = mi.Point3f(rng.uniform(-1.0, 1.0, (3, 1024)).astype(np.float32))
+    np.testing.assert_array_equal(np.array(f.density(x)), np.array(f._density(f.params, x)))
+
+
+def test_frozen_training_steps_equal_traced_ones(tiny_dataset):
+    """A training step replays a recording of the field, compositing and backward pass:
+    losses and parameters after several steps (of changing sample counts) match a run that
+    traces every step."""
+    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, batch=256, batch_samples=2048,
+                            grid_resolution=16, grid_warmup=2, grid_every=2)
+    split = train.data.load_split(tiny_dataset, "train")
+
+    def run(traced):
+        t = train.Trainer(cfg, split)
+        if traced:
+            t._packed_loss = t._packed_loss_fn
+        rows = [t.step(k, k / 12) for k in range(12)]
+        return [r.loss for r in rows], [r.evaluated for r in rows], {k: t.opt[k].numpy() for k in t.field.params}
+
+    loss_a, evaluated, params_a = run(traced=True)
+    loss_b, evaluated_b, params_b = run(traced=False)
+    assert evaluated == evaluated_b and len(set(evaluated)) > 2  # the sizes changed
+    np.testing.assert_allclose(loss_b, loss_a, rtol=1e-5)
+    for k in params_a:
+        np.testing.assert_allclose(params_b[k], params_a[k], rtol=1e-4, atol=1e-6, err_msg=k)

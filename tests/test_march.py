@@ -205,3 +205,37 @@ def test_gradients_through_the_waves_match_the_dense_path(rng):
         scale = np.abs(grads[0][k]).max() + 1e-12
         np.testing.assert_allclose(grads[1][k], grads[0][k], atol=2e-3 * scale, err_msg=k)
     assert np.abs(grads[0]["grid"]).max() > 0
+
+
+def test_densities_in_waves_find_the_same_stop(rng):
+    """Training's pre-pass evaluates densities of every ray's first 16 samples, and the rest
+    only for rays still transparent: the truncated samples equal those found from every
+    density, with fewer evaluations."""
+    counts = [0, 5, 40, 100, 17, 16, 33, 200]
+    n = sum(counts)
+    sigma = rng.exponential(0.5, n)                       # fog: rays stay transparent
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    for r, k in ((2, 3), (3, 20), (4, 10), (6, 16), (7, 5)):      # walls inside and after the first wave
+        sigma[start[r] + k] = 1e4
+    t = np.concatenate([2.0 + 0.02 * np.arange(c) for c in counts])
+    s = packed(counts, t, np.full(n, 0.02))
+    sigma_f = mi.Float(sigma)
+
+    class ByIndex:  # density of sample i at x = (i, 0, 0); records which samples it saw
+        evaluated = set()
+
+        def density(self, x):
+            ByIndex.evaluated |= set(np.array(x.x).astype(int).tolist())
+            return dr.gather(mi.Float, sigma_f, mi.UInt32(x.x))
+
+    x = mi.Point3f(mi.Float(np.arange(n, dtype=np.float32)), 0.0, 0.0)
+    waves = march.truncate(s, volume._densities_to_stop(ByIndex(), x, s, 1e-4), 1e-4)
+    every = march.truncate(s, sigma_f, 1e-4)
+    np.testing.assert_array_equal(np.array(waves.count), np.array(every.count))
+    np.testing.assert_array_equal(np.array(waves.t), np.array(every.t))
+    assert np.array(every.count)[2] == 4 and np.array(every.count)[3] == 21
+    # Rays 2, 4 and 7 stop within the first wave; the others are evaluated in full.
+    needed = set()
+    for r, (o, c) in enumerate(zip(start, counts)):
+        needed |= set(range(o, o + (min(c, 16) if r in (2, 4, 7) else c)))
+    assert ByIndex.evaluated == needed and len(needed) <= n - 200

@@ -128,3 +128,32 @@ def test_cells_no_camera_sees_are_empty_for_good():
     np.testing.assert_array_equal(np.array(grid.occupied), np.array(grid.seen))
     loaded = occupancy.OccupancyGrid.from_arrays(grid.config(), grid.arrays())
     np.testing.assert_array_equal(np.array(loaded.seen), np.array(grid.seen))
+
+
+def test_update_checks_occupied_cells_and_a_fraction_of_empty_ones(rng):
+    per_cell = np.zeros((G, G, G))
+    per_cell[2:6, 3:9, 4:8] = 3.0
+    grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.5, decay=0.8, empty_check=0.125)
+    grid.update(CellField(per_cell.reshape(-1)).density, seed=1)   # young: every cell is checked
+    occupied = np.array(grid.occupied)
+    np.testing.assert_array_equal(occupied, per_cell.reshape(-1) > 0)
+    # Density 5 everywhere now: a checked cell's estimate becomes 5, an unchecked one decays.
+    grid.update(CellField(np.full(G ** 3, 5.0)).density, seed=2)
+    estimate = np.array(grid.estimate)
+    checked = estimate == np.float32(5.0)
+    np.testing.assert_allclose(estimate[~checked], 0.8 * per_cell.reshape(-1)[~checked])
+    assert np.all(checked[occupied])                      # every occupied cell
+    n_empty = (~occupied).sum()
+    fraction = checked[~occupied].sum() / n_empty          # and about 1/8 of the others
+    assert abs(fraction - 0.125) < 4 * np.sqrt(0.125 * 0.875 / n_empty)
+    # A cell that gained content comes back within a few updates.
+    grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.5, decay=0.8, empty_check=0.125)
+    grid.update(CellField(per_cell.reshape(-1)).density, seed=1)
+    grown = per_cell.copy()
+    grown[12, 12, 12] = 3.0
+    cell = (12 * G + 12) * G + 12
+    for k in range(64):
+        grid.update(CellField(grown.reshape(-1)).density, seed=3 + k)
+        if np.array(grid.occupied)[cell]:
+            break
+    assert np.array(grid.occupied)[cell] and k > 0
