@@ -9,6 +9,7 @@ The file is a zip of ``.npy`` arrays that loads with ``allow_pickle=False``:
     adam/<name>/m, /v    Adam's moment estimates (optional), adam/<name>/t its step count
     occupancy/estimate   the occupancy grid's density estimates and which cells a training
     occupancy/seen       camera sees (optional; the grid's settings are meta["occupancy"])
+    occupancy/updates    how many updates the grid has had (optional)
 
 Writes are atomic (temporary file, then rename), so a crash never leaves a torn file.
 """

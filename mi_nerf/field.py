@@ -10,6 +10,8 @@ arrays of width M. Densities are per scene unit; colours sRGB.
 """
 from __future__ import annotations
 
+import collections
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -21,15 +23,29 @@ from .errors import InputError
 ENCODINGS = ("frequency", "none")  # of the classic field
 
 
-def frozen(fn):
-    """``fn(params, *arrays)`` as a Dr.Jit frozen function (``dr.freeze``), recorded once for
-    each set of array widths and replayed after: a replay launches the recorded kernels
-    without tracing the Python code again, which for the hash field is ~5 ms a call whatever
-    its size (docs/benchmarks.md). The widths are part of the key because replaying one
-    recording at another width (Dr.Jit's kernel size inference) gave wrong densities, then
-    a crash, on these networks. Callers pad their arrays to a few sizes (``march.bucket``)."""
-    return dr.freeze(fn, state_fn=lambda params, *arrays: tuple(dr.width(a) for a in arrays),
-                     limit=256, warn_after=10_000)
+class frozen:
+    """``fn(params, *arrays)`` as a Dr.Jit frozen function (``dr.freeze``) once a set of
+    array widths recurs: recorded at its third call with those widths, then replayed, which
+    launches the recorded kernels without tracing the Python code again (for the hash field
+    ~5 ms a call whatever its size, docs/benchmarks.md). Widths met once or twice are traced
+    as usual: early in training every step has new sizes, and a recording costs more than a
+    trace. The widths are part of the key because replaying one recording at another width
+    (Dr.Jit's kernel size inference) gave wrong densities, then a crash, on these networks.
+    Callers pad their arrays to a few sizes (``march.bucket``)."""
+    RECORD_AFTER = 2
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.calls = collections.Counter()
+        self.frozen = dr.freeze(fn, state_fn=lambda params, *arrays: tuple(dr.width(a) for a in arrays),
+                                limit=256, warn_after=10_000)
+
+    def __call__(self, params, *arrays):
+        key = tuple(dr.width(a) for a in arrays)
+        self.calls[key] += 1
+        if self.calls[key] <= self.RECORD_AFTER:
+            return self.fn(params, *arrays)
+        return self.frozen(params, *arrays)
 
 
 class Field:

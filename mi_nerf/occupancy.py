@@ -9,8 +9,8 @@ one random point per cell and sets
 
 Rays then evaluate the field only at samples in occupied cells (``volume.render_rays``).
 
-An update evaluates the field only in the cells that are occupied and in a random
-``empty_check`` fraction of the others (Instant-NGP, too, samples occupied cells and some
+After the first ``FULL_UPDATES`` updates, an update evaluates the field only in the cells
+that are occupied and in a random ``empty_check`` fraction of the others (Instant-NGP, too, samples occupied cells and some
 random ones): the rest contribute sigma = 0, i.e. their estimate only decays. An empty
 cell is checked again every ~1 / empty_check updates, which is how a cell that gained
 content comes back; the update's cost follows the content (on lego ~13% occupied, a
@@ -34,8 +34,13 @@ MIN_THRESHOLD_FRACTION = 0.01
 # 0.01 in 20 updates (~330 steps). Instant-NGP's 0.95 takes 90 updates, most of a
 # 2-minute run here, during which the emptied cells are still sampled.
 DEFAULT_DECAY = 0.8
-# Fraction of the empty cells an update evaluates (each is checked every ~8 updates).
+# Fraction of the empty cells an update evaluates (each is checked every ~8 updates), once
+# FULL_UPDATES updates have checked every cell (as Instant-NGP does over its first 256
+# steps): while the field is young, unchecked cells would only decay, lowering the mean
+# estimate that caps the threshold, and more cells would stay occupied (measured: 32 against
+# 22 samples per ray at step 100 on lego).
 DEFAULT_EMPTY_CHECK = 0.125
+FULL_UPDATES = 16
 
 
 class OccupancyGrid:
@@ -116,6 +121,8 @@ class OccupancyGrid:
         n = self.resolution ** 3
         rng = mi.PCG32(size=n, initstate=mi.UInt64(dr.arange(mi.UInt32, n)),
                        initseq=mi.UInt64(dr.opaque(mi.UInt32, (seed * 0x9E3779B1 + 1) & 0xFFFFFFFF)))
+        if self.updates < FULL_UPDATES:
+            return dr.copy(self.seen)
         return self.seen & (self.occupied | (rng.next_float32() < self.empty_check))
 
     def update(self, density_fn, seed: int = 0, chunk: int = 1 << 18) -> None:
@@ -151,7 +158,8 @@ class OccupancyGrid:
         return float(dr.mean(mi.Float(self.occupied)).numpy().reshape(-1)[0])
 
     def arrays(self) -> dict:
-        return {"estimate": self.estimate.numpy().copy(), "seen": self.seen.numpy().copy()}
+        return {"estimate": self.estimate.numpy().copy(), "seen": self.seen.numpy().copy(),
+                "updates": np.array([self.updates], np.int64)}
 
     @classmethod
     def from_arrays(cls, config: dict, arrays: dict) -> "OccupancyGrid":
@@ -166,6 +174,6 @@ class OccupancyGrid:
                 raise InputError(f"occupancy grid has {seen.size} seen flags, expected {estimate.size}")
             grid.seen = mi.Bool(seen)
         grid.occupied = grid.seen & (grid.estimate > grid._effective_threshold())
-        grid.updates = 1
+        grid.updates = int(np.asarray(arrays.get("updates", [1])).reshape(-1)[0])
         return grid
 

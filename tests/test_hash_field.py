@@ -81,9 +81,10 @@ def test_hash_training_with_occupancy(tiny_dataset, tmp_path):
     assert float(rows[-1]["loss"]) < float(rows[0]["loss"])
 
 
-def test_frozen_density_equals_the_traced_one(rng):
+def test_frozen_density_equals_the_traced_one(rng, monkeypatch):
     """``density`` replays one recording per width: the same values as tracing, at widths met
     before and new ones, and after the parameters change."""
+    monkeypatch.setattr(field.frozen, "RECORD_AFTER", 0)  # record at once
     f = field.HashField(**TINY_HASH, seed=5)
     for m in (1024, 1280, 1024, 3000, 1280):
         x = mi.Point3f(rng.uniform(-1.6, 1.6, (3, m)).astype(np.float32))
@@ -91,12 +92,28 @@ def test_frozen_density_equals_the_traced_one(rng):
     f.set_params({"grid": f.params["grid"] * 3.0 + 0.01})
     x = mi.Point3f(rng.uniform(-1.0, 1.0, (3, 1024)).astype(np.float32))
     np.testing.assert_array_equal(np.array(f.density(x)), np.array(f._density(f.params, x)))
+    assert f._frozen_density.frozen.n_recordings == 3  # widths 1024, 1280, 3000
 
 
-def test_frozen_training_steps_equal_traced_ones(tiny_dataset):
+def test_frozen_records_a_width_once_it_recurs(monkeypatch):
+    class Log:  # (a plain object: a list in the closure would be an input whose length changes)
+        widths = []
+
+    fn = field.frozen(lambda params, x: Log.widths.append(dr.width(x)) or x + params["a"])
+    p = {"a": dr.opaque(mi.Float, 1.0)}
+    for m in (3, 3, 4, 3, 3, 3):
+        x = dr.arange(mi.Float, m)
+        dr.eval(x)
+        np.testing.assert_array_equal(np.array(fn(p, x)), np.arange(m) + 1.0)
+    # Traced for the first RECORD_AFTER = 2 calls of a width, recorded at the third, replayed after.
+    assert Log.widths == [3, 3, 4, 3] and fn.frozen.n_recordings == 1
+
+
+def test_frozen_training_steps_equal_traced_ones(tiny_dataset, monkeypatch):
     """A training step replays a recording of the field, compositing and backward pass:
     losses and parameters after several steps (of changing sample counts) match a run that
     traces every step."""
+    monkeypatch.setattr(field.frozen, "RECORD_AFTER", 0)
     cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, batch=256, batch_samples=2048,
                             grid_resolution=16, grid_warmup=2, grid_every=2)
     split = train.data.load_split(tiny_dataset, "train")
@@ -106,6 +123,7 @@ def test_frozen_training_steps_equal_traced_ones(tiny_dataset):
         if traced:
             t._packed_loss = t._packed_loss_fn
         rows = [t.step(k, k / 12) for k in range(12)]
+        assert traced or t._packed_loss.frozen.n_recordings >= 3
         return [r.loss for r in rows], [r.evaluated for r in rows], {k: t.opt[k].numpy() for k in t.field.params}
 
     loss_a, evaluated, params_a = run(traced=True)

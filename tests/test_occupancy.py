@@ -104,6 +104,7 @@ def test_checkpoint_keeps_the_grid(tmp_path, rng):
     _, meta, loaded = checkpoint.load(path)
     assert meta["occupancy"] == grid.config()
     np.testing.assert_array_equal(np.array(loaded.occupied), np.array(grid.occupied))
+    assert loaded.updates == grid.updates == 1 and loaded.empty_check == grid.empty_check
     with pytest.raises(ValueError, match="resolution"):
         occupancy.OccupancyGrid(BOUND, 0)
 
@@ -134,9 +135,12 @@ def test_update_checks_occupied_cells_and_a_fraction_of_empty_ones(rng):
     per_cell = np.zeros((G, G, G))
     per_cell[2:6, 3:9, 4:8] = 3.0
     grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.5, decay=0.8, empty_check=0.125)
-    grid.update(CellField(per_cell.reshape(-1)).density, seed=1)   # young: every cell is checked
+    grid.update(CellField(per_cell.reshape(-1)).density, seed=1)
     occupied = np.array(grid.occupied)
     np.testing.assert_array_equal(occupied, per_cell.reshape(-1) > 0)
+    # While the grid is young, an update checks every cell.
+    assert grid.updates < occupancy.FULL_UPDATES and np.array(grid.cells_to_check(5)).all()
+    grid.updates = occupancy.FULL_UPDATES
     # Density 5 everywhere now: a checked cell's estimate becomes 5, an unchecked one decays.
     grid.update(CellField(np.full(G ** 3, 5.0)).density, seed=2)
     estimate = np.array(grid.estimate)
@@ -149,6 +153,7 @@ def test_update_checks_occupied_cells_and_a_fraction_of_empty_ones(rng):
     # A cell that gained content comes back within a few updates.
     grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.5, decay=0.8, empty_check=0.125)
     grid.update(CellField(per_cell.reshape(-1)).density, seed=1)
+    grid.updates = occupancy.FULL_UPDATES
     grown = per_cell.copy()
     grown[12, 12, 12] = 3.0
     cell = (12 * G + 12) * G + 12
