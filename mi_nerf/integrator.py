@@ -24,7 +24,8 @@ Plugin parameters (XML or ``mi.load_dict``):
                           training (false: pixel centres and bin centres, deterministic)
     seed         integer  initialisation seed of a fresh field (0)
     chunk        integer  bins per pass (rays x samples), to bound memory (2^18 for classic,
-                          2^22 for hash: its march keeps only the samples in occupied cells)
+                          2^24 for hash: its march keeps only the samples in occupied cells,
+                          ~26 of 256 bins on lego; larger passes launch fewer kernels)
     aovs         string   comma-separated extra channels: ``depth``, ``opacity``
     occupancy    boolean  march through the checkpoint's occupancy grid, where it has
                           one (true): no sample in empty cells, early termination
@@ -111,7 +112,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         bad = [a for a in self.aovs if a not in _AOVS]
         if bad:
             raise InputError(f"nerf integrator: unknown aovs {', '.join(bad)}; available: {', '.join(_AOVS)}")
-        self.chunk = int(chunk) if chunk is not None else (1 << 22 if self.field.kind == "hash" else 1 << 18)
+        self.chunk = int(chunk) if chunk is not None else (1 << 24 if self.field.kind == "hash" else 1 << 18)
         if self.chunk < 1:
             raise InputError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
         self.grid = grid if bool(props.get("occupancy", True)) else None
