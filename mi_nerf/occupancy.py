@@ -8,16 +8,18 @@ one random point per cell and sets
     occupied = estimate > clip(mean estimate, 0.01 threshold, threshold)
 
 Rays then evaluate the field only at samples in occupied cells (``volume.render_rays``).
-
-After the first ``FULL_UPDATES`` updates, an update evaluates the field only in the cells
-that are occupied and in a random ``empty_check`` fraction of the others (Instant-NGP, too, samples occupied cells and some
-random ones): the rest contribute sigma = 0, i.e. their estimate only decays. An empty
-cell is checked again every ~1 / empty_check updates, which is how a cell that gained
-content comes back; the update's cost follows the content (on lego ~13% occupied, a
-quarter of the cells), not the grid.
 A cell whose density at the sampled point exceeds the threshold is never culled (the
 maximum keeps it, whatever the decay). ``threshold`` is a density (per scene unit): at
 1.0 a step of 0.01 units through an unoccupied cell would have had opacity below 1%.
+
+After the first ``FULL_UPDATES`` updates, an update evaluates the field only in the cells
+that are occupied or next to an occupied one (content grows and flickers at its border:
+on a 10-minute lego field, 99% of the culled cells that a full update would occupy again)
+and in a random ``empty_check`` fraction of the others (Instant-NGP, too, samples occupied
+cells and some random ones): the rest contribute sigma = 0, i.e. their estimate only
+decays. A far empty cell is checked every ~1 / empty_check updates, which is how content
+away from any other comes back; the update's cost follows the content (on lego, 11%
+occupied and 17% near: 28% of the cells), not the grid.
 """
 from __future__ import annotations
 
@@ -116,14 +118,26 @@ class OccupancyGrid:
         return mi.Point3f(u * (2.0 * self.bound / g) - self.bound)
 
     def cells_to_check(self, seed: int):
-        """``mi.Bool`` per cell: evaluated by the next update (the occupied cells, and each
-        empty seen cell with probability ``empty_check``)."""
+        """``mi.Bool`` per cell: evaluated by the next update (the occupied cells and their
+        neighbours, and each other seen cell with probability ``empty_check``)."""
         n = self.resolution ** 3
         rng = mi.PCG32(size=n, initstate=mi.UInt64(dr.arange(mi.UInt32, n)),
                        initseq=mi.UInt64(dr.opaque(mi.UInt32, (seed * 0x9E3779B1 + 1) & 0xFFFFFFFF)))
         if self.updates < FULL_UPDATES:
             return dr.copy(self.seen)
-        return self.seen & (self.occupied | (rng.next_float32() < self.empty_check))
+        return self.seen & (self.near(self.occupied) | (rng.next_float32() < self.empty_check))
+
+    def near(self, mask):
+        """``mi.Bool`` per cell: the cell or one of its 26 neighbours is set in ``mask``."""
+        g = self.resolution
+        idx = dr.arange(mi.UInt32, g ** 3)
+        out = mi.Bool(mask)
+        for coord, stride in ((idx % g, 1), ((idx // g) % g, g), (idx // (g * g), g * g)):
+            # One axis at a time: three passes of +-1 make the 3x3x3 neighbourhood.
+            out = (out | dr.gather(mi.Bool, out, idx - stride, coord > 0)
+                   | dr.gather(mi.Bool, out, idx + stride, coord < g - 1))
+            dr.eval(out)
+        return out
 
     def update(self, density_fn, seed: int = 0, chunk: int = 1 << 18) -> None:
         """Refresh the cells of ``cells_to_check`` from ``density_fn(points) -> mi.Float``

@@ -146,16 +146,24 @@ def test_update_checks_occupied_cells_and_a_fraction_of_empty_ones(rng):
     estimate = np.array(grid.estimate)
     checked = estimate == np.float32(5.0)
     np.testing.assert_allclose(estimate[~checked], 0.8 * per_cell.reshape(-1)[~checked])
-    assert np.all(checked[occupied])                      # every occupied cell
-    n_empty = (~occupied).sum()
-    fraction = checked[~occupied].sum() / n_empty          # and about 1/8 of the others
-    assert abs(fraction - 0.125) < 4 * np.sqrt(0.125 * 0.875 / n_empty)
+    near = np.zeros((G + 2,) * 3, bool)                    # occupied cells and their 26 neighbours
+    box = (per_cell > 0)
+    for dz in range(3):
+        for dy in range(3):
+            for dx in range(3):
+                near[dz:dz + G, dy:dy + G, dx:dx + G] |= box
+    near = near[1:-1, 1:-1, 1:-1].reshape(-1)
+    np.testing.assert_array_equal(np.array(grid.near(mi.Bool(occupied))), near)
+    assert near.sum() == 6 * 8 * 6 and np.all(checked[near])  # every one of them
+    far = ~near
+    fraction = checked[far].sum() / far.sum()              # and about 1/8 of the others
+    assert abs(fraction - 0.125) < 4 * np.sqrt(0.125 * 0.875 / far.sum())
     # A cell that gained content comes back within a few updates.
     grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.5, decay=0.8, empty_check=0.125)
     grid.update(CellField(per_cell.reshape(-1)).density, seed=1)
     grid.updates = occupancy.FULL_UPDATES
     grown = per_cell.copy()
-    grown[12, 12, 12] = 3.0
+    grown[12, 12, 12] = 3.0                                # far from the box
     cell = (12 * G + 12) * G + 12
     for k in range(64):
         grid.update(CellField(grown.reshape(-1)).density, seed=3 + k)
