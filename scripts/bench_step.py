@@ -13,8 +13,10 @@ change to the one before:
 - + pre-pass in two waves (``volume._densities_to_stop``);
 - + partial occupancy updates (occupied cells and 1/8 of the empty ones): the defaults.
 
-Prints a markdown table: median and mean milliseconds per step (the mean includes the
-occupancy update every 16 steps) and the kernel time per step from Dr.Jit's kernel history.
+The configurations take turns in blocks of 32 steps (this VM's speed drifts). Prints the
+share of CPU time stolen by the hypervisor meanwhile and a markdown table: median and mean
+milliseconds per step (the mean includes the occupancy update every 16 steps) and the kernel
+time per step from Dr.Jit's kernel history.
 """
 import argparse
 import time
@@ -49,27 +51,45 @@ def trainer(frozen: bool, two_waves: bool, partial: bool):
     return train.Trainer(config, split, fld, opt, grid, samples_per_ray=25.0), meta["step"]
 
 
-rows = []
-for label, flags in (("traced", (False, False, False)), ("+ frozen", (True, False, False)),
-                     ("+ pre-pass in two waves", (True, True, False)),
-                     ("+ partial occupancy updates (defaults)", (True, True, True))):
+def cpu_ticks():
+    """(busy, stolen) clock ticks of this machine so far (/proc/stat)."""
+    v = [int(x) for x in open("/proc/stat").readline().split()[1:]]
+    return v[0] + v[1] + v[2], v[7]
+
+
+configs = (("traced", (False, False, False)), ("+ frozen", (True, False, False)),
+           ("+ pre-pass in two waves", (True, True, False)),
+           ("+ partial occupancy updates (defaults)", (True, True, True)))
+trainers = {}
+for label, flags in configs:   # build and warm up each (compiles kernels, records)
     t, start = trainer(*flags)
     for k in range(start, start + 60):
         t.step(k, 0.5)
-    dr.sync_thread()
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    dr.kernel_history_clear()
-    times = []
-    for k in range(start + 60, start + 60 + args.steps):
-        t0 = time.perf_counter()
-        t.step(k, 0.5)
-        times.append(time.perf_counter() - t0)
-    kernels = sum(h["execution_time"] for h in dr.kernel_history()) / args.steps
-    dr.set_flag(dr.JitFlag.KernelHistory, False)
-    times = 1e3 * np.array(times)
-    rows.append((label, np.median(times), times.mean(), kernels))
-    print(rows[-1], flush=True)
+    trainers[label] = [t, start + 60, flags]
+# Blocks of 32 steps, configurations taking turns: this VM's speed drifts from minute to
+# minute, and interleaving spreads the drift over all of them alike.
+times = {label: [] for label, _ in configs}
+kernels = {label: 0.0 for label, _ in configs}
+busy0, stolen0 = cpu_ticks()
+for block in range(max(1, args.steps // 32)):
+    for label, _ in configs:
+        t, k, flags = trainers[label]
+        field.frozen.RECORD_AFTER = 2 if flags[0] else 10 ** 9
+        volume._densities_to_stop = waves if flags[1] else every_density
+        dr.sync_thread()
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history_clear()
+        for j in range(32):
+            t0 = time.perf_counter()
+            t.step(k + j, 0.5)
+            times[label].append(time.perf_counter() - t0)
+        kernels[label] += sum(h["execution_time"] for h in dr.kernel_history())
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        trainers[label][1] = k + 32
+busy1, stolen1 = cpu_ticks()
 
+print(f"\nsteal: {100 * (stolen1 - stolen0) / max(1, busy1 - busy0 + stolen1 - stolen0):.0f}% of the CPU time")
 print("\n| configuration | median ms/step | mean ms/step | kernel ms/step |\n|---|---|---|---|")
-for label, med, mean, kern in rows:
-    print(f"| {label} | {med:.1f} | {mean:.1f} | {kern:.1f} |")
+for label, _ in configs:
+    ms = 1e3 * np.array(times[label])
+    print(f"| {label} | {np.median(ms):.1f} | {ms.mean():.1f} | {kernels[label] / len(ms):.1f} |")
