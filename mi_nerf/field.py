@@ -10,42 +10,16 @@ arrays of width M. Densities are per scene unit; colours sRGB.
 """
 from __future__ import annotations
 
-import collections
-
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from . import encoding, mlp
+from .frozen import FrozenFunction
 from .errors import InputError
 
 
 ENCODINGS = ("frequency", "none")  # of the classic field
-
-
-class frozen:
-    """``fn(params, *arrays)`` as a Dr.Jit frozen function (``dr.freeze``) once a set of
-    array widths recurs: recorded at its third call with those widths, then replayed, which
-    launches the recorded kernels without tracing the Python code again (for the hash field
-    ~5 ms a call whatever its size, docs/benchmarks.md). Widths met once or twice are traced
-    as usual: early in training every step has new sizes, and a recording costs more than a
-    trace. The widths are part of the key because replaying one recording at another width
-    (Dr.Jit's kernel size inference) gave wrong densities, then a crash, on these networks.
-    Callers pad their arrays to a few sizes (``march.bucket``)."""
-    RECORD_AFTER = 2
-
-    def __init__(self, fn):
-        self.fn = fn
-        self.calls = collections.Counter()
-        self.frozen = dr.freeze(fn, state_fn=lambda params, *arrays: tuple(dr.width(a) for a in arrays),
-                                limit=256, warn_after=10_000)
-
-    def __call__(self, params, *arrays):
-        key = tuple(dr.width(a) for a in arrays)
-        self.calls[key] += 1
-        if self.calls[key] <= self.RECORD_AFTER:
-            return self.fn(params, *arrays)
-        return self.frozen(params, *arrays)
 
 
 class Field:
@@ -239,9 +213,9 @@ class HashField(Field):
 
     def density(self, x):
         """sigma (M,) without gradients (the occupancy grid, training's pre-pass, export),
-        skipping the colour network; a frozen function (``frozen``)."""
+        skipping the colour network; a frozen function (``frozen.FrozenFunction``)."""
         if self._frozen_density is None:
-            self._frozen_density = frozen(self._density)
+            self._frozen_density = FrozenFunction(self._density)
         # Detached: parameters that take part in AD would be recorded with their AD graph.
         params = {k: dr.detach(v) for k, v in self.params.items()}
         x = dr.detach(mi.Point3f(x))

@@ -33,7 +33,8 @@ import numpy as np
 
 from . import cameras, checkpoint, compositing, data, march, rundir, volume
 from .errors import ExistsError, InputError, MissingFileError
-from .field import FIELDS, frozen, make_field
+from .field import FIELDS, make_field
+from .frozen import FrozenFunction
 from .images import save_figure
 from .metrics import mse_to_psnr
 from .occupancy import DEFAULT_DECAY, DEFAULT_EMPTY_CHECK, OccupancyGrid
@@ -255,7 +256,7 @@ class Trainer:
                 grid.mark_unseen(split.poses, split.focal, split.width, split.height)
         self.grid = grid
         self.samples_per_ray = samples_per_ray  # of the last step: sizes the next one
-        self._packed_loss = frozen(self._packed_loss_fn)
+        self._packed_loss = FrozenFunction(self._packed_loss_fn)
 
     def step(self, step: int, progress: float) -> StepResult:
         """Step number ``step`` at ``progress`` (in [0, 1]) of the budget."""
@@ -290,7 +291,7 @@ class Trainer:
 
     def _packed_loss_fn(self, params, x, d, t, delta, valid, offset, count, target, background):
         """The loss of the rays of packed samples (positions x, directions d), and its
-        gradient accumulated into ``params``; frozen (``field.frozen``) in ``__init__``:
+        gradient accumulated into ``params``; frozen (``frozen.FrozenFunction``) in ``__init__``:
         replayed, it launches the recorded kernels of the field, compositing and the
         backward pass without tracing them again."""
         field = self.field

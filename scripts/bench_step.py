@@ -9,7 +9,7 @@ change to the one before:
 
 - traced: every step traced by Python (no frozen functions), the density pre-pass over every
   placed sample, occupancy updates that evaluate every cell (the code before these changes);
-- + frozen: the field's evaluations replayed from recordings (``field.frozen``);
+- + frozen: the field's evaluations replayed from recordings (``frozen.FrozenFunction``);
 - + pre-pass in two waves (``volume._densities_to_stop``);
 - + partial occupancy updates (occupied cells and 1/8 of the empty ones): the defaults.
 
@@ -25,7 +25,7 @@ import drjit as dr
 import numpy as np
 
 import mi_nerf  # noqa: F401
-from mi_nerf import checkpoint, data, field, rundir, train, volume
+from mi_nerf import checkpoint, data, frozen, rundir, train, volume
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("run")
@@ -42,8 +42,8 @@ def every_density(fld, x, s, stop, first=None):
     return fld.density(x)
 
 
-def trainer(frozen: bool, two_waves: bool, partial: bool):
-    field.frozen.RECORD_AFTER = 2 if frozen else 10 ** 9
+def trainer(replay: bool, two_waves: bool, partial: bool):
+    frozen.FrozenFunction.RECORD_AFTER = 2 if replay else 10 ** 9
     volume._densities_to_stop = waves if two_waves else every_density
     opt = train.new_optimizer(config)
     fld, meta, grid = checkpoint.load(rundir.checkpoint_path(args.run), kind=config.field, optimizer=opt)
@@ -74,7 +74,7 @@ busy0, stolen0 = cpu_ticks()
 for block in range(max(1, args.steps // 32)):
     for label, _ in configs:
         t, k, flags = trainers[label]
-        field.frozen.RECORD_AFTER = 2 if flags[0] else 10 ** 9
+        frozen.FrozenFunction.RECORD_AFTER = 2 if flags[0] else 10 ** 9
         volume._densities_to_stop = waves if flags[1] else every_density
         dr.sync_thread()
         dr.set_flag(dr.JitFlag.KernelHistory, True)

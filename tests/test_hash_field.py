@@ -8,7 +8,7 @@ import pytest
 
 from conftest import SMALL
 import conftest
-from mi_nerf import field, train, volume
+from mi_nerf import field, frozen, train, volume
 
 TINY_HASH = dict(conftest.TINY_HASH, geo_features=7, sh_degree=2)
 
@@ -84,7 +84,7 @@ def test_hash_training_with_occupancy(tiny_dataset, tmp_path):
 def test_frozen_density_equals_the_traced_one(rng, monkeypatch):
     """``density`` replays one recording per width: the same values as tracing, at widths met
     before and new ones, and after the parameters change."""
-    monkeypatch.setattr(field.frozen, "RECORD_AFTER", 0)  # record at once
+    monkeypatch.setattr(frozen.FrozenFunction, "RECORD_AFTER", 0)  # record at once
     f = field.HashField(**TINY_HASH, seed=5)
     for m in (1024, 1280, 1024, 3000, 1280):
         x = mi.Point3f(rng.uniform(-1.6, 1.6, (3, m)).astype(np.float32))
@@ -99,7 +99,7 @@ def test_frozen_records_a_width_once_it_recurs(monkeypatch):
     class Log:  # (a plain object: a list in the closure would be an input whose length changes)
         widths = []
 
-    fn = field.frozen(lambda params, x: Log.widths.append(dr.width(x)) or x + params["a"])
+    fn = frozen.FrozenFunction(lambda params, x: Log.widths.append(dr.width(x)) or x + params["a"])
     p = {"a": dr.opaque(mi.Float, 1.0)}
     for m in (3, 3, 4, 3, 3, 3):
         x = dr.arange(mi.Float, m)
@@ -113,7 +113,7 @@ def test_frozen_training_steps_equal_traced_ones(tiny_dataset, monkeypatch):
     """A training step replays a recording of the field, compositing and backward pass:
     losses and parameters after several steps (of changing sample counts) match a run that
     traces every step."""
-    monkeypatch.setattr(field.frozen, "RECORD_AFTER", 0)
+    monkeypatch.setattr(frozen.FrozenFunction, "RECORD_AFTER", 0)
     cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, batch=256, batch_samples=2048,
                             grid_resolution=16, grid_warmup=2, grid_every=2)
     split = train.data.load_split(tiny_dataset, "train")

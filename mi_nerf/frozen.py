@@ -1,0 +1,36 @@
+"""Frozen functions: Dr.Jit's ``dr.freeze``, recorded per set of array widths.
+
+Training calls the same field code on arrays of a few (padded) sizes thousands of times. Tracing it again each time costs Python time that does
+not depend on the size: ~5 ms a call for the hash field, a fifth of a training step
+(docs/benchmarks.md). A frozen function records the kernels of one call and replays them.
+"""
+from __future__ import annotations
+
+import collections
+
+import drjit as dr
+
+
+class FrozenFunction:
+    """``fn(params, *arrays)`` as a Dr.Jit frozen function (``dr.freeze``) once a set of
+    array widths recurs: recorded at its third call with those widths, then replayed, which
+    launches the recorded kernels without tracing the Python code again (for the hash field
+    ~5 ms a call whatever its size, docs/benchmarks.md). Widths met once or twice are traced
+    as usual: early in training every step has new sizes, and a recording costs more than a
+    trace. The widths are part of the key because replaying one recording at another width
+    (Dr.Jit's kernel size inference) gave wrong densities, then a crash, on these networks.
+    Callers pad their arrays to a few sizes (``march.bucket``)."""
+    RECORD_AFTER = 2
+
+    def __init__(self, fn):
+        self.fn = fn
+        self.calls = collections.Counter()
+        self.frozen = dr.freeze(fn, state_fn=lambda params, *arrays: tuple(dr.width(a) for a in arrays),
+                                limit=256, warn_after=10_000)
+
+    def __call__(self, params, *arrays):
+        key = tuple(dr.width(a) for a in arrays)
+        self.calls[key] += 1
+        if self.calls[key] <= self.RECORD_AFTER:
+            return self.fn(params, *arrays)
+        return self.frozen(params, *arrays)
