@@ -10,6 +10,8 @@ arrays of width M. Densities are per scene unit; colours sRGB.
 """
 from __future__ import annotations
 
+import contextlib
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -46,6 +48,16 @@ class Field:
     # in two parts: ``geometry(x) -> (sigma (M,), features)`` for every sample, then
     # ``color(features, d) -> rgb`` only where the sample's weight matters (rendering).
     two_part = False
+
+    @contextlib.contextmanager
+    def using(self, params: dict):
+        """Evaluate with ``params`` (same names) in place of ``self.params`` inside the block
+        (a frozen function's inputs are its own copies of the arrays)."""
+        held, self.params = self.params, params
+        try:
+            yield self
+        finally:
+            self.params = held
 
     def set_params(self, values) -> None:
         """Replace parameters by name (for example from an optimiser), checking shapes."""
@@ -195,9 +207,9 @@ class HashField(Field):
 
     two_part = True
 
-    def geometry(self, x, params=None):
+    def geometry(self, x):
         """(sigma (M,), geometry features: the density MLP's outputs (1 + geo_features, M))."""
-        p = self.params if params is None else params
+        p = self.params
         u = (mi.Vector3f(x) + self.bound) * (0.5 / self.bound)
         inside = dr.all((u >= 0.0) & (u <= 1.0))
         # The encoding reads its table from ``grid.data``: lend it this call's parameter, and
@@ -223,8 +235,8 @@ class HashField(Field):
         return self._frozen_density(params, x)
 
     def _density(self, params, x):
-        with dr.suspend_grad():
-            return self.geometry(x, params)[0]
+        with dr.suspend_grad(), self.using(params):
+            return self.geometry(x)[0]
 
     def __call__(self, x, d):
         sigma, out = self.geometry(x)

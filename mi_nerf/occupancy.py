@@ -120,11 +120,11 @@ class OccupancyGrid:
     def cells_to_check(self, seed: int):
         """``mi.Bool`` per cell: evaluated by the next update (the occupied cells and their
         neighbours, and each other seen cell with probability ``empty_check``)."""
+        if self.updates < FULL_UPDATES:
+            return dr.copy(self.seen)
         n = self.resolution ** 3
         rng = mi.PCG32(size=n, initstate=mi.UInt64(dr.arange(mi.UInt32, n)),
                        initseq=mi.UInt64(dr.opaque(mi.UInt32, (seed * 0x9E3779B1 + 1) & 0xFFFFFFFF)))
-        if self.updates < FULL_UPDATES:
-            return dr.copy(self.seen)
         return self.seen & (self.near(self.occupied) | (rng.next_float32() < self.empty_check))
 
     def near(self, mask):

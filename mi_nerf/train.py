@@ -31,7 +31,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, checkpoint, compositing, data, march, rundir, volume
+from . import cameras, checkpoint, data, march, rundir, volume
 from .errors import ExistsError, InputError, MissingFileError
 from .field import FIELDS, make_field
 from .frozen import FrozenFunction
@@ -294,15 +294,9 @@ class Trainer:
         gradient accumulated into ``params``; frozen (``frozen.FrozenFunction``) in ``__init__``:
         replayed, it launches the recorded kernels of the field, compositing and the
         backward pass without tracing them again."""
-        field = self.field
-        held, field.params = field.params, params
-        try:
-            sigma, rgb = field(x, d)
-        finally:
-            field.params = held
         s = march.PackedSamples(t=t, delta=delta, ray=None, valid=valid, offset=offset, count=count, total=0)
-        out = compositing.composite_packed(dr.select(valid, sigma, 0.0), rgb, s, background,
-                                           volume.STOP_TRANSMITTANCE)
+        with self.field.using(params):
+            out = volume.shade_packed(self.field, x, d, s, background)
         return _mse_backward(out.rgb, target)
 
     def save(self, path, step: int) -> None:

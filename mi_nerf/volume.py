@@ -62,16 +62,22 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
         generated = s.total
         x, d = sample_points(origin, direction, s)
         sigma, rgb, evaluated, colored = _evaluate_in_waves(field, x, d, s, waves, stop_transmittance)
+        out = compositing.composite_packed(sigma, rgb, s, background, stop_transmittance)
     else:
         s, generated = marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_seed,
                                        jitter_offset, stop_transmittance, t_max)
         x, d = sample_points(origin, direction, s)
-        sigma, rgb = field(x, d)
-        sigma = dr.select(s.valid, sigma, 0.0)
+        out = shade_packed(field, x, d, s, background, stop_transmittance)
         evaluated = colored = s.total
-    out = compositing.composite_packed(sigma, rgb, s, background, stop_transmittance)
     out.evaluated, out.generated, out.colored = evaluated, generated, colored
     return out
+
+
+def shade_packed(field, x, d, s, background, stop_transmittance=STOP_TRANSMITTANCE) -> compositing.Composited:
+    """The field at every packed sample (positions x, directions d; padding counts as empty),
+    composited per ray: training's forward pass (with gradients, where the field has them)."""
+    sigma, rgb = field(x, d)
+    return compositing.composite_packed(dr.select(s.valid, sigma, 0.0), rgb, s, background, stop_transmittance)
 
 
 def marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_seed=None, jitter_offset=0,

@@ -42,9 +42,14 @@ def every_density(fld, x, s, stop, first=None):
     return fld.density(x)
 
 
-def trainer(replay: bool, two_waves: bool, partial: bool):
+def use(replay: bool, two_waves: bool, partial: bool):
+    """Switch the process-wide parts of a configuration (the grid's is per trainer)."""
     frozen.FrozenFunction.RECORD_AFTER = 2 if replay else 10 ** 9
     volume._densities_to_stop = waves if two_waves else every_density
+
+
+def trainer(replay: bool, two_waves: bool, partial: bool):
+    use(replay, two_waves, partial)
     opt = train.new_optimizer(config)
     fld, meta, grid = checkpoint.load(rundir.checkpoint_path(args.run), kind=config.field, optimizer=opt)
     grid.empty_check = grid.empty_check if partial else 1.0
@@ -74,8 +79,7 @@ busy0, stolen0 = cpu_ticks()
 for block in range(max(1, args.steps // 32)):
     for label, _ in configs:
         t, k, flags = trainers[label]
-        frozen.FrozenFunction.RECORD_AFTER = 2 if flags[0] else 10 ** 9
-        volume._densities_to_stop = waves if flags[1] else every_density
+        use(*flags)
         dr.sync_thread()
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         dr.kernel_history_clear()
