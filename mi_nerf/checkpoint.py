@@ -23,7 +23,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .field import make_field
+from .field import LEGACY_OPTIONS, make_field
 from .images import atomic_path
 from .occupancy import OccupancyGrid
 from .errors import InputError, MissingFileError
@@ -85,7 +85,8 @@ def load(path, kind: str | None = None, optimizer=None):
     if kind is not None and meta["kind"] != kind:
         raise InputError(f"checkpoint {path} holds a {meta['kind']!r} field, not {kind!r}")
     try:
-        field = make_field(meta["kind"], **meta["config"])
+        # (options added since a checkpoint was written take the value it was trained with)
+        field = make_field(meta["kind"], **{**LEGACY_OPTIONS.get(meta["kind"], {}), **meta["config"]})
     except (TypeError, ValueError) as e:
         raise InputError(f"checkpoint {path} has an invalid field configuration: {e}") from None
     missing = [n for n in field.params if f"param/{n}" not in arrays]

@@ -205,6 +205,9 @@ def _train_parser(sub) -> None:
                         "may be given with it")
     t.add_argument("--occupancy", action=argparse.BooleanOptionalAction,
                    help="march through an occupancy grid (default: on for hash, off for classic)")
+    t.add_argument("--grid-carve", action=argparse.BooleanOptionalAction,
+                   help="before training, empty the grid cells that images with alpha show background through "
+                        "(default: on)")
     t.add_argument("--grid-resolution", type=_positive_int,
                    help=f"occupancy grid cells per axis (default: {c.grid_resolution})")
     t.add_argument("--bound", type=_positive_float,

@@ -48,9 +48,14 @@ def composite(sigma, rgb, t, delta, per_ray: int, background) -> Composited:
     """
     w = weights(sigma, delta, per_ray)
     opacity = dr.block_sum(w, per_ray)
-    color = mi.Color3f(*(dr.block_sum(w * rgb[k], per_ray) for k in range(3)))
+    color = mi.Color3f(*accumulate(w, (rgb[0], rgb[1], rgb[2]), per_ray))
     depth = dr.block_sum(w * t, per_ray)
     return Composited(rgb=color + (1.0 - opacity) * background, depth=depth, opacity=opacity, weights=w)
+
+
+def accumulate(w, values, per_ray: int) -> tuple:
+    """Per-ray sums sum_i w_i c_i of each channel c of ``values`` (samples ray-major)."""
+    return tuple(dr.block_sum(w * c, per_ray) for c in values)
 
 
 # ---------------------------------------------------------------------- packed samples
@@ -72,13 +77,12 @@ def composite(sigma, rgb, t, delta, per_ray: int, background) -> Composited:
 # from the forward pass's outputs.
 
 
-def _sample(sigma, rgb, t, delta, idx, tau_sum, color: bool = True):
-    """One step of the loops: (sigma_i, tau_i, T_{i+1} optical depth, w_i, c_i, t_i)."""
+def _sample(sigma, t, delta, idx, tau_sum):
+    """One step of the loops: (sigma_i, tau_i, T_{i+1} optical depth, w_i, t_i)."""
     s = dr.gather(mi.Float, sigma, idx)
     tau = dr.minimum(dr.maximum(s, 0.0), MAX_DENSITY) * dr.gather(mi.Float, delta, idx)
     w = dr.exp(-tau_sum) * (1.0 - dr.exp(-tau))
-    c = dr.gather(mi.Color3f, rgb, idx) if color else None
-    return s, tau, tau_sum + tau, w, c, dr.gather(mi.Float, t, idx)
+    return s, tau, tau_sum + tau, w, dr.gather(mi.Float, t, idx)
 
 
 def packed_weights(sigma, samples, stop: float = 0.0) -> "mi.Float":
@@ -91,7 +95,7 @@ def packed_weights(sigma, samples, stop: float = 0.0) -> "mi.Float":
 
         def body(j, tau_sum):
             idx = samples.offset + j
-            _, _, tau_sum, w, _, _ = _sample(sigma, sigma, samples.t, samples.delta, idx, tau_sum, color=False)
+            _, _, tau_sum, w, _ = _sample(sigma, samples.t, samples.delta, idx, tau_sum)
             dr.scatter(w_out, w, idx)
             return j + 1, tau_sum
 
@@ -107,8 +111,7 @@ def stop_counts(sigma, samples, stop: float) -> "mi.UInt32":
         sigma = dr.detach(sigma)
 
         def body(j, tau_sum):
-            _, _, tau_sum, _, _, _ = _sample(sigma, sigma, samples.t, samples.delta, samples.offset + j, tau_sum,
-                                             color=False)
+            _, _, tau_sum, _, _ = _sample(sigma, samples.t, samples.delta, samples.offset + j, tau_sum)
             return j + 1, tau_sum
 
         n = dr.width(samples.offset)
@@ -118,49 +121,70 @@ def stop_counts(sigma, samples, stop: float) -> "mi.UInt32":
         return count
 
 
-class _PackedComposite(dr.CustomOp):
-    def eval(self, sigma, rgb, t, delta, offset, count, stop):
-        self.inputs = sigma, rgb, t, delta, offset, count, stop
+class _PackedAccumulate(dr.CustomOp):
+    """(sum_i w_i c_i for each channel c, sum_i w_i t_i, 1 - T) per ray of packed samples."""
+
+    def eval(self, sigma, values, t, delta, offset, count, stop):
+        self.inputs = sigma, values, t, delta, offset, count, stop
         n = dr.width(offset)
 
         def body(j, tau_sum, acc, depth):
-            _, _, tau_sum, w, c, t_i = _sample(sigma, rgb, t, delta, offset + j, tau_sum)
-            return j + 1, tau_sum, acc + w * c, depth + w * t_i
+            idx = offset + j
+            _, _, tau_sum, w, t_i = _sample(sigma, t, delta, idx, tau_sum)
+            acc = tuple(a + w * dr.gather(mi.Float, c, idx) for a, c in zip(acc, values))
+            return j + 1, tau_sum, acc, depth + w * t_i
 
+        zeros = lambda: dr.zeros(mi.Float, n)  # noqa: E731
         _, tau_sum, acc, depth = dr.while_loop(
-            (dr.zeros(mi.UInt32, n), dr.zeros(mi.Float, n), dr.zeros(mi.Color3f, n), dr.zeros(mi.Float, n)),
+            (dr.zeros(mi.UInt32, n), zeros(), tuple(zeros() for _ in values), zeros()),
             lambda j, tau_sum, acc, depth: (j < count) & (dr.exp(-tau_sum) > stop), body, label="composite")
         self.outputs = acc, depth, 1.0 - dr.exp(-tau_sum)
         return self.outputs
 
     def backward(self):
-        sigma, rgb, t, delta, offset, count, stop = self.inputs
+        sigma, values, t, delta, offset, count, stop = self.inputs
         g_acc, g_depth, g_opacity = self.grad_out()
         acc, depth, opacity = self.outputs
-        total = dr.dot(g_acc, acc) + g_depth * depth + g_opacity * opacity
+        total = g_depth * depth + g_opacity * opacity
+        for g, a in zip(g_acc, acc):
+            total += g * a
         d_sigma = dr.zeros(mi.Float, dr.width(sigma))
-        d_rgb = dr.zeros(mi.Color3f, dr.width(sigma))
+        d_values = tuple(dr.zeros(mi.Float, dr.width(sigma)) for _ in values)
         n = dr.width(offset)
 
         def body(j, tau_sum, partial):
             idx = offset + j
-            s, tau, tau_sum, w, c, t_i = _sample(sigma, rgb, t, delta, idx, tau_sum)
-            v = dr.dot(g_acc, c) + g_depth * t_i + g_opacity
+            s, tau, tau_sum, w, t_i = _sample(sigma, t, delta, idx, tau_sum)
+            v = g_depth * t_i + g_opacity
+            for g, c, d_c in zip(g_acc, values, d_values):
+                v += g * dr.gather(mi.Float, c, idx)
+                dr.scatter(d_c, g * w, idx)
             partial = partial + w * v
             d_tau = dr.exp(-tau_sum) * v - (total - partial)
             unclamped = (s >= 0.0) & (s <= MAX_DENSITY)
             dr.scatter(d_sigma, dr.select(unclamped, d_tau * dr.gather(mi.Float, delta, idx), 0.0), idx)
-            dr.scatter(d_rgb, g_acc * w, idx)
             return j + 1, tau_sum, partial
 
         dr.while_loop((dr.zeros(mi.UInt32, n), dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)),
                       lambda j, tau_sum, partial: (j < count) & (dr.exp(-tau_sum) > stop), body,
                       label="composite_backward")
         self.set_grad_in("sigma", d_sigma)
-        self.set_grad_in("rgb", d_rgb)
+        self.set_grad_in("values", d_values)
 
     def name(self):
         return "composite_packed"
+
+
+def accumulate_packed(sigma, values, samples, stop: float = 0.0):
+    """(tuple of per-ray sums sum_i w_i c_i, one per channel of ``values``; depth; opacity)
+    of packed samples (``march.PackedSamples``), front to back, stopping where the
+    transmittance falls below ``stop`` (0: never).
+
+    Args: sigma ``mi.Float`` per packed sample; values: a tuple of K ``mi.Float`` per
+    packed sample (K may be 0: opacity and depth alone). Differentiable in sigma and values.
+    """
+    return dr.custom(_PackedAccumulate, sigma, tuple(values), samples.t, samples.delta, samples.offset,
+                     samples.count, stop)
 
 
 def composite_packed(sigma, rgb, samples, background, stop: float = 0.0) -> Composited:
@@ -170,6 +194,6 @@ def composite_packed(sigma, rgb, samples, background, stop: float = 0.0) -> Comp
     background ``mi.Color3f`` of width 1 or R; stop: transmittance below which a ray
     stops (0: never). ``weights`` of the result is None (they are not stored).
     """
-    acc, depth, opacity = dr.custom(_PackedComposite, sigma, rgb, samples.t, samples.delta,
-                                    samples.offset, samples.count, stop)
-    return Composited(rgb=acc + (1.0 - opacity) * background, depth=depth, opacity=opacity, weights=None)
+    acc, depth, opacity = accumulate_packed(sigma, (rgb[0], rgb[1], rgb[2]), samples, stop)
+    return Composited(rgb=mi.Color3f(*acc) + (1.0 - opacity) * background, depth=depth, opacity=opacity,
+                      weights=None)

@@ -48,6 +48,9 @@ class Field:
     # in two parts: ``geometry(x) -> (sigma (M,), features)`` for every sample, then
     # ``color(features, d) -> rgb`` only where the sample's weight matters (rendering).
     two_part = False
+    # Fields with deferred shading composite per-sample ``channels(out)`` of ``geometry``
+    # along each ray, then ``shade(acc, opacity, d)`` once per ray (``HashField``).
+    deferred = False
 
     @contextlib.contextmanager
     def using(self, params: dict):
@@ -165,47 +168,64 @@ class HashField(Field):
 
     x in the box [-bound, bound]^3 -> multiresolution hash encoding (``levels`` x
     ``features`` values) -> density MLP (one hidden ReLU layer of ``hidden``) -> log-density
-    and ``geo_features`` features; sigma = exp(log-density) (clamped at e^15), zero outside
-    the box. Features plus spherical harmonics of d up to ``sh_degree`` -> colour MLP
-    (``color_layers`` hidden ReLU layers of ``color_hidden``) -> rgb through a sigmoid.
+    and more outputs; sigma = exp(log-density) (clamped at e^15), zero outside the box.
+
+    How colour is made (``shading``):
+
+    - ``"sample"`` (Instant-NGP's): the density MLP's ``geo_features`` features plus
+      spherical harmonics of d up to ``sh_degree`` -> colour MLP (``color_layers`` hidden
+      ReLU layers of ``color_hidden``) -> rgb through a sigmoid, at every sample.
+    - ``"deferred"`` (SNeRG's deferred shading): the density MLP also gives each sample a
+      diffuse colour c_d and ``geo_features`` specular features v (both through a sigmoid);
+      the ray composites them like colours, C_d = sum_i w_i c_d,i and V = sum_i w_i v_i, and
+      the colour MLP runs once per ray on (C_d, V, SH(d)), adding a view-dependent residual
+      r in (-1, 1): the ray's colour is C_d + O r + (1 - O) background (O its opacity).
+      The colour network then costs one evaluation per ray instead of one per sample.
     """
     kind = "hash"
 
     def __init__(self, levels: int = 16, features: int = 2, log2_table: int = 17, base_resolution: int = 16,
-                 max_resolution: int = 1024, hidden: int = 64, geo_features: int = 15,
+                 max_resolution: int = 1024, hidden: int = 64, geo_features: int | None = None,
                  color_hidden: int = 64, color_layers: int = 2, sh_degree: int = 3, bound: float = 1.5,
-                 seed: int = 0):
+                 shading: str = "deferred", seed: int = 0):
         super().__init__()
+        if shading not in SHADINGS:
+            raise InputError(f"hash field: shading must be one of {', '.join(SHADINGS)}, not {shading!r}")
+        if geo_features is None:
+            geo_features = DEFAULT_GEO_FEATURES[shading]
         if min(levels, features, hidden, geo_features, color_hidden, color_layers) < 1 or not bound > 0:
             raise InputError("hash field: levels, features, hidden, geo_features, color_hidden, color_layers "
                              "and bound must be positive")
         self.options = dict(levels=levels, features=features, log2_table=log2_table,
                             base_resolution=base_resolution, max_resolution=max_resolution, hidden=hidden,
                             geo_features=geo_features, color_hidden=color_hidden, color_layers=color_layers,
-                            sh_degree=sh_degree, bound=bound, seed=seed)
+                            sh_degree=sh_degree, bound=bound, shading=shading, seed=seed)
         self.bound, self.sh_degree, self.color_layers = bound, sh_degree, color_layers
+        self.deferred = shading == "deferred"
+        self.two_part = not self.deferred
+        # Per-sample outputs of the density MLP after the log-density: the features, and
+        # for deferred shading first the diffuse colour.
+        self.n_channels = geo_features + (3 if self.deferred else 0)
         self._frozen_density = None
         self.grid = encoding.hash_grid(levels, features, log2_table, base_resolution, max_resolution, seed)
         self.params["grid"] = mi.TensorXf(self.grid.data)
         rng = np.random.default_rng(seed)
         n_sh = (sh_degree + 1) ** 2
-        layers = [("density0", levels * features, hidden), ("density1", hidden, 1 + geo_features),
-                  ("color0", geo_features + n_sh, color_hidden)]
+        layers = [("density0", levels * features, hidden), ("density1", hidden, 1 + self.n_channels),
+                  ("color0", self.n_channels + n_sh, color_hidden)]
         layers += [(f"color{i}", color_hidden, color_hidden) for i in range(1, color_layers)]
         layers += [(f"color{color_layers}", color_hidden, 3)]
         for name, fan_in, fan_out in layers:
             w, b = mlp.init_dense(rng, fan_in, fan_out)
             if name == "color0":  # W @ [geo, sh(d)] as W_geo @ geo + W_dir @ sh
-                self._put("color0.weight", w[:, :geo_features])
-                self._put("color0.weight_dir", w[:, geo_features:])
+                self._put("color0.weight", w[:, :self.n_channels])
+                self._put("color0.weight_dir", w[:, self.n_channels:])
             else:
                 self._put(f"{name}.weight", w)
             self._put(f"{name}.bias", b)
 
     def config(self) -> dict:
         return dict(self.options)
-
-    two_part = True
 
     def geometry(self, x):
         """(sigma (M,), geometry features: the density MLP's outputs (1 + geo_features, M))."""
@@ -240,17 +260,47 @@ class HashField(Field):
 
     def __call__(self, x, d):
         sigma, out = self.geometry(x)
+        if self.deferred:  # a sample seen alone, as an opaque ray would see it
+            return sigma, self.shade(self.channels(out), 1.0, d)
         return sigma, self.color(out, d)
 
     def color(self, out, d):
-        """rgb (M,) from ``geometry``'s features and unit directions ``mi.Vector3f``."""
+        """rgb (M,) from ``geometry``'s features and unit directions ``mi.Vector3f``
+        (per-sample shading)."""
+        return self._color_mlp(out[1:], d, offset=False)
+
+    def channels(self, out) -> tuple:
+        """The values a ray composites (deferred shading): ``n_channels`` ``mi.Float`` per
+        sample, the diffuse rgb then the specular features, each in (0, 1)."""
+        return tuple(mlp.sigmoid(mlp.row(out, k)) for k in range(1, 1 + self.n_channels))
+
+    def shade(self, acc, opacity, d):
+        """Deferred shading: the rgb of rays (before their background) from their composited
+        ``channels`` ``acc`` (a tuple of ``mi.Float`` (R,)), opacity (R,) and unit
+        directions d (R,): C_d + O r, with r the colour MLP's view-dependent residual."""
+        residual = self._color_mlp(mlp.stack(list(acc)), d, offset=True)
+        return mi.Color3f(acc[0], acc[1], acc[2]) + opacity * residual
+
+    def _color_mlp(self, inputs, d, offset: bool):
+        """The colour MLP on ``inputs`` (F, M) and SH(d): rgb in (0, 1), or in (-1, 1) with
+        ``offset`` (a residual)."""
         p = self.params
         sh = mlp.stack(encoding.spherical_harmonics(d, self.sh_degree))
-        h = mlp.relu(mlp.dense(p, "color0", out[1:], dir=sh))
+        h = mlp.relu(mlp.dense(p, "color0", inputs, dir=sh))
         for i in range(1, self.color_layers):
             h = mlp.relu(mlp.dense(p, f"color{i}", h))
         c = mlp.sigmoid(mlp.dense(p, f"color{self.color_layers}", h))
+        if offset:
+            c = 2.0 * c - 1.0
         return mi.Color3f(mlp.row(c, 0), mlp.row(c, 1), mlp.row(c, 2))
+
+
+SHADINGS = ("deferred", "sample")
+# Features after the log-density: Instant-NGP's 15 for per-sample shading; for deferred
+# shading each is composited along the ray, and 4 is SNeRG's count.
+DEFAULT_GEO_FEATURES = {"sample": 15, "deferred": 4}
+# Options a checkpoint written before they existed was trained with.
+LEGACY_OPTIONS = {"hash": {"shading": "sample"}}
 
 
 FIELDS = {"classic": ClassicField, "hash": HashField}

@@ -5,7 +5,7 @@ of the largest density in each cell: every ``update`` evaluates the field's dens
 one random point per cell and sets
 
     estimate = max(decay * estimate, sigma)
-    occupied = estimate > clip(mean estimate, 0.01 threshold, threshold)
+    occupied = estimate > clip(mean estimate, 0.05 threshold, threshold)
 
 Rays then evaluate the field only at samples in occupied cells (``volume.render_rays``).
 A cell whose density at the sampled point exceeds the threshold is never culled (the
@@ -31,7 +31,7 @@ from .errors import InputError
 from .march import padded_indices
 
 
-MIN_THRESHOLD_FRACTION = 0.01
+MIN_THRESHOLD_FRACTION = 0.05
 # Per update (every 16 training steps): a cell that emptied falls from a density of 1 to
 # 0.01 in 20 updates (~330 steps). Instant-NGP's 0.95 takes 90 updates, most of a
 # 2-minute run here, during which the emptied cells are still sampled.
@@ -43,6 +43,9 @@ DEFAULT_DECAY = 0.8
 # 22 samples per ray at step 100 on lego).
 DEFAULT_EMPTY_CHECK = 0.125
 FULL_UPDATES = 16
+# A pixel with less alpha than this shows background (``carve``): whatever lies along its
+# ray contributes less than that to it.
+BACKGROUND_ALPHA = 1e-3
 
 
 class OccupancyGrid:
@@ -75,32 +78,43 @@ class OccupancyGrid:
         index, inside = self.cell(x)
         return inside & dr.gather(mi.Bool, self.occupied, index, inside)
 
-    def mark_unseen(self, poses, focal: float, width: int, height: int) -> int:
-        """Empty, for good, every cell that no camera sees (Instant-NGP does the same).
+    def carve(self, poses, focal: float, width: int, height: int, alpha=None) -> int:
+        """Empty, for good, every cell that the training images show cannot hold content.
 
-        No training ray passes through such a cell, so the field there is never trained:
-        whatever density it starts with would stay, and be rendered from new viewpoints.
-        A cell counts as seen when one of its 8 corners projects into some image
-        (``poses``: (N, 4, 4) OpenGL camera-to-world, ``focal`` in pixels). Returns the
-        number of cells that stay.
+        - Cells no camera sees (Instant-NGP culls them too): no training ray passes through
+          them, so whatever density they start with would stay, and be rendered from new
+          viewpoints. A cell counts as seen when one of its 8 corners projects into an image.
+        - With ``alpha`` (N, H, W) in [0, 1], cells that some image shows background through
+          (a visual hull, as space carving builds one): if every pixel the cell projects onto
+          has alpha below ``BACKGROUND_ALPHA``, each ray through those pixels crossed the cell
+          and met nothing, so the cell is empty. The test is conservative: the pixel rectangle
+          that bounds the projected corners, which must lie in the image and in front of the
+          camera, holds no foreground pixel (a summed-area table counts them).
+
+        ``poses``: (N, 4, 4) OpenGL camera-to-world; ``focal`` in pixels. Returns the number
+        of cells that stay.
         """
         g = self.resolution
         axis = np.linspace(-self.bound, self.bound, g + 1)
         corners = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)  # (x, y, z)
         corner_seen = np.zeros(len(corners), bool)
-        for c2w in np.asarray(poses, np.float64):
+        carved = np.zeros((g, g, g), bool)
+        for k, c2w in enumerate(np.asarray(poses, np.float64)):
             p = (corners - c2w[:3, 3]) @ c2w[:3, :3]      # camera frame: looking down -z
             z = -p[:, 2]
             with np.errstate(divide="ignore", invalid="ignore"):
                 px = 0.5 * width + focal * p[:, 0] / z
                 py = 0.5 * height - focal * p[:, 1] / z
             corner_seen |= (z > 0) & (px >= 0) & (px <= width) & (py >= 0) & (py <= height)
+            if alpha is not None:
+                carved |= _shows_background(px, py, z, np.asarray(alpha[k]) >= BACKGROUND_ALPHA, g)
         c = corner_seen.reshape(g + 1, g + 1, g + 1)  # indexed (x, y, z)
         cell = np.zeros((g, g, g), bool)
         for dx in (0, 1):
             for dy in (0, 1):
                 for dz in (0, 1):
                     cell |= c[dx:dx + g, dy:dy + g, dz:dz + g]
+        cell &= ~carved
         seen = np.ascontiguousarray(cell.transpose(2, 1, 0)).reshape(-1)  # flat index (z * g + y) * g + x
         self.seen = mi.Bool(seen)
         self.estimate = dr.select(self.seen, self.estimate, 0.0)
@@ -163,9 +177,11 @@ class OccupancyGrid:
     def _effective_threshold(self):
         # As in Instant-NGP, never above the mean estimate: a young field whose density
         # is still below the threshold everywhere must not be culled away entirely
-        # (culled cells get no gradient and could never come back). But never below 1%
+        # (culled cells get no gradient and could never come back). But never below 5%
         # of the threshold either: in a scene with little or nothing in it the mean is
-        # itself tiny, and half the (empty) cells would stay above it.
+        # itself tiny, and half the (empty) cells would stay above it. (At 1%, cells that
+        # cameras see only in part kept ~0.012 on the empty scene, a density that changes a
+        # ray crossing one 64^3 cell of the +-1.5 box by 0.06%; at 5%, 0.2%.)
         return dr.clip(dr.mean(self.estimate), MIN_THRESHOLD_FRACTION * self.threshold, self.threshold)
 
     def occupied_fraction(self) -> float:
@@ -191,3 +207,34 @@ class OccupancyGrid:
         grid.updates = int(np.asarray(arrays.get("updates", [1])).reshape(-1)[0])
         return grid
 
+
+
+def _shows_background(px, py, z, foreground, g: int):
+    """(g, g, g) bool indexed (x, y, z): cells whose projected corners (px, py, depth z of
+    the (g+1)^3 lattice, flattened (x, y, z)) lie in front of the camera and bound a pixel
+    rectangle inside the image without a ``foreground`` pixel ((H, W) bool)."""
+    h, w = foreground.shape
+    # Summed-area table: sat[y, x] = foreground pixels in rows < y, columns < x.
+    sat = np.zeros((h + 1, w + 1), np.int32)
+    sat[1:, 1:] = np.cumsum(np.cumsum(foreground, 0, dtype=np.int32), 1, dtype=np.int32)
+    shape = (g + 1, g + 1, g + 1)
+
+    def over_corners(a, op):  # op over each cell's 8 corners, one axis at a time
+        a = op(a[:-1], a[1:])
+        a = op(a[:, :-1], a[:, 1:])
+        return op(a[:, :, :-1], a[:, :, 1:])
+
+    px, py = px.astype(np.float32).reshape(shape), py.astype(np.float32).reshape(shape)
+    front = over_corners(z.reshape(shape), np.minimum) > 0
+    with np.errstate(invalid="ignore"):
+        lo_x, hi_x = over_corners(px, np.minimum), over_corners(px, np.maximum)
+        lo_y, hi_y = over_corners(py, np.minimum), over_corners(py, np.maximum)
+        inside = front & (lo_x >= 0) & (hi_x <= w) & (lo_y >= 0) & (hi_y <= h)
+    # Pixel columns floor(lo_x) .. ceil(hi_x) - 1 (and rows alike) cover the rectangle.
+    x0 = np.floor(lo_x[inside]).astype(np.int64)
+    x1 = np.minimum(np.maximum(np.ceil(hi_x[inside]).astype(np.int64), x0 + 1), w)
+    y0 = np.floor(lo_y[inside]).astype(np.int64)
+    y1 = np.minimum(np.maximum(np.ceil(hi_y[inside]).astype(np.int64), y0 + 1), h)
+    out = np.zeros((g, g, g), bool)
+    out[inside] = (sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]) == 0
+    return out

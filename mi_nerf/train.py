@@ -89,6 +89,8 @@ class TrainConfig:
     grid_decay: float = DEFAULT_DECAY  # of the grid's density estimates, per update
     grid_empty_check: float = DEFAULT_EMPTY_CHECK  # fraction of empty cells an update re-checks
     grid_warmup: int = 4             # steps before the first update (all cells occupied)
+    grid_carve: bool = True          # empty the cells that images with alpha show background
+                                     # through, before training (a visual hull)
 
     def __post_init__(self):
         if self.field not in FIELDS:
@@ -253,7 +255,8 @@ class Trainer:
         if grid is None:
             grid = config.new_grid()
             if grid is not None:
-                grid.mark_unseen(split.poses, split.focal, split.width, split.height)
+                grid.carve(split.poses, split.focal, split.width, split.height,
+                           split.alpha if config.grid_carve else None)
         self.grid = grid
         self.samples_per_ray = samples_per_ray  # of the last step: sizes the next one
         self._packed_loss = FrozenFunction(self._packed_loss_fn)
@@ -276,10 +279,10 @@ class Trainer:
         else:
             s, generated = volume.marched_to_stop(field, grid, o, d, config.near, config.far, config.samples,
                                                   jitter_seed=seed)
-            x, xd = volume.sample_points(o, d, s)
-            dr.eval(x, xd)
-            loss = self._packed_loss(field.params, x, xd, s.t, s.delta, s.valid, s.offset, s.count, target,
-                                     background)
+            x, _ = volume.sample_points(o, d, s)
+            dr.eval(x, d)
+            loss = self._packed_loss(field.params, x, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count,
+                                     target, background)
             evaluated = s.total
         loss_value = float(loss.numpy().reshape(-1)[0])
         if not math.isfinite(loss_value):
@@ -289,12 +292,12 @@ class Trainer:
         self.samples_per_ray = generated / rays
         return StepResult(loss_value, rays, evaluated, generated, lr)
 
-    def _packed_loss_fn(self, params, x, d, t, delta, valid, offset, count, target, background):
-        """The loss of the rays of packed samples (positions x, directions d), and its
+    def _packed_loss_fn(self, params, x, d, t, delta, ray, valid, offset, count, target, background):
+        """The loss of the rays (unit directions d) of packed samples (positions x), and its
         gradient accumulated into ``params``; frozen (``frozen.FrozenFunction``) in ``__init__``:
         replayed, it launches the recorded kernels of the field, compositing and the
         backward pass without tracing them again."""
-        s = march.PackedSamples(t=t, delta=delta, ray=None, valid=valid, offset=offset, count=count, total=0)
+        s = march.PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=0)
         with self.field.using(params):
             out = volume.shade_packed(self.field, x, d, s, background)
         return _mse_backward(out.rgb, target)

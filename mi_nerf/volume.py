@@ -10,6 +10,9 @@ ray, and they are composited per ray (``compositing.composite_packed``). Both pa
 place the same samples (the grid only removes some), so where the grid is full they
 agree exactly, and elsewhere up to the densities of the culled samples.
 
+A field with deferred shading (``field.deferred``) is composited in two parts: its
+per-sample ``channels`` along each ray like colours, then ``field.shade`` once per ray.
+
 Early termination (with a grid): with ``waves`` > 1 the field is evaluated in waves
 along the rays (each ray's first 16 samples, the next 32, 64, ...), and rays whose
 transmittance fell below ``stop_transmittance`` after a wave evaluate no more
@@ -61,23 +64,40 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
         s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
         generated = s.total
         x, d = sample_points(origin, direction, s)
-        sigma, rgb, evaluated, colored = _evaluate_in_waves(field, x, d, s, waves, stop_transmittance)
-        out = compositing.composite_packed(sigma, rgb, s, background, stop_transmittance)
+        if getattr(field, "deferred", False):
+            out, evaluated, colored = _deferred_in_waves(field, x, direction, s, waves, stop_transmittance,
+                                                         background)
+        else:
+            sigma, rgb, evaluated, colored = _evaluate_in_waves(field, x, d, s, waves, stop_transmittance)
+            out = compositing.composite_packed(sigma, rgb, s, background, stop_transmittance)
     else:
         s, generated = marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_seed,
                                        jitter_offset, stop_transmittance, t_max)
-        x, d = sample_points(origin, direction, s)
-        out = shade_packed(field, x, d, s, background, stop_transmittance)
-        evaluated = colored = s.total
+        x, _ = sample_points(origin, direction, s)
+        out = shade_packed(field, x, direction, s, background, stop_transmittance)
+        evaluated = s.total
+        colored = dr.width(origin) if getattr(field, "deferred", False) else s.total
     out.evaluated, out.generated, out.colored = evaluated, generated, colored
     return out
 
 
-def shade_packed(field, x, d, s, background, stop_transmittance=STOP_TRANSMITTANCE) -> compositing.Composited:
-    """The field at every packed sample (positions x, directions d; padding counts as empty),
-    composited per ray: training's forward pass (with gradients, where the field has them)."""
-    sigma, rgb = field(x, d)
+def shade_packed(field, x, direction, s, background, stop_transmittance=STOP_TRANSMITTANCE) -> compositing.Composited:
+    """The field at every packed sample (positions x; padding counts as empty), composited
+    per ray (unit directions ``direction`` (R,)): training's forward pass (with gradients,
+    where the field has them)."""
+    if getattr(field, "deferred", False):
+        sigma, out = field.geometry(x)
+        return _shade_deferred(field, dr.select(s.valid, sigma, 0.0), field.channels(out), s, direction,
+                               background, stop_transmittance)
+    sigma, rgb = field(x, dr.gather(mi.Vector3f, direction, s.ray))
     return compositing.composite_packed(dr.select(s.valid, sigma, 0.0), rgb, s, background, stop_transmittance)
+
+
+def _shade_deferred(field, sigma, channels, s, direction, background, stop) -> compositing.Composited:
+    """Deferred shading of packed samples: composite ``channels``, then shade each ray."""
+    acc, depth, opacity = compositing.accumulate_packed(sigma, channels, s, stop)
+    rgb = field.shade(acc, opacity, direction) + (1.0 - opacity) * background
+    return compositing.Composited(rgb=rgb, depth=depth, opacity=opacity, weights=None)
 
 
 def marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_seed=None, jitter_offset=0,
@@ -107,9 +127,21 @@ def _render_dense(field, origin, direction, near, far, samples, background, jitt
     jitter = None if jitter_seed is None else sampler.uniform_jitter(n_rays * samples, jitter_seed, jitter_offset)
     s = sampler.stratified(n_rays, samples, near, far, jitter)
     x, d = sample_points(origin, direction, s)
-    sigma, rgb = field(x, d)
+    if getattr(field, "deferred", False):
+        sigma, features = field.geometry(x)
+    else:
+        sigma, rgb = field(x, d)
     if t_max is not None:
         sigma = dr.select(s.t < dr.gather(mi.Float, t_max, s.ray), sigma, 0.0)
+    if getattr(field, "deferred", False):
+        w = compositing.weights(sigma, s.delta, samples)
+        opacity = dr.block_sum(w, samples)
+        acc = compositing.accumulate(w, field.channels(features), samples)
+        out = compositing.Composited(rgb=field.shade(acc, opacity, direction) + (1.0 - opacity) * background,
+                                     depth=dr.block_sum(w * s.t, samples), opacity=opacity, weights=w)
+        out.evaluated = out.generated = n_rays * samples
+        out.colored = n_rays
+        return out
     out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
     out.evaluated = out.generated = out.colored = n_rays * samples
     return out
@@ -190,3 +222,53 @@ def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: fl
             rgb_k = field.color(features, dr.gather(mi.Vector3f, d, src))
             dr.scatter(rgb, rgb_k, src, valid, mode=dr.ReduceMode.NoConflicts)
     return sigma, rgb, evaluated, colored
+
+
+def _deferred_in_waves(field, x, direction, s: march.PackedSamples, waves: int, stop: float, background):
+    """(composited rays, evaluations, rays shaded) of a deferred field: its geometry in
+    waves along the rays (as ``_evaluate_in_waves``), the channels composited, then the
+    colour network once for every ray that has content (the others show the background)."""
+    size = dr.width(s.t)
+    sigma = dr.zeros(mi.Float, size)
+    channels = [dr.zeros(mi.Float, size) for _ in range(field.n_channels)]
+    local = dr.arange(mi.UInt32, size) - dr.gather(mi.UInt32, s.offset, s.ray)
+    longest = int(dr.max(s.count)[0]) if dr.width(s.count) else 0
+    alive = dr.full(mi.Bool, True, dr.width(s.count))
+    evaluated, lo = 0, 0
+    for w in range(waves):
+        if lo >= longest:
+            break
+        hi = longest if w == waves - 1 else FIRST_WAVE * (2 ** (w + 1) - 1)
+        mask = s.valid & (local >= lo) & (local < hi)
+        if w > 0:
+            mask &= dr.gather(mi.Bool, alive, s.ray)
+        src, valid, count = march.padded_indices(mask)
+        if count:
+            sig_k, out_k = field.geometry(dr.gather(mi.Point3f, x, src))
+            # Kept samples are distinct: no two threads write one element.
+            for buf, v in zip(channels, field.channels(out_k)):
+                dr.scatter(buf, v, src, valid, mode=dr.ReduceMode.NoConflicts)
+            dr.scatter(sigma, sig_k, src, valid, mode=dr.ReduceMode.NoConflicts)
+            evaluated += count
+        lo = hi
+        if lo < longest:
+            with dr.suspend_grad():  # which rays go on is a decision, not a differentiable value
+                prefix = replace(s, count=dr.minimum(s.count, dr.opaque(mi.UInt32, hi)))
+                alive = compositing.accumulate_packed(dr.detach(sigma), (), prefix)[2] < 1.0 - stop
+                dr.eval(alive, sigma, channels)
+    acc, depth, opacity = compositing.accumulate_packed(sigma, tuple(channels), s, stop)
+    rgb = (1.0 - opacity) * background
+    # Rays with nothing in front of the background skip the colour network.
+    src, valid, shaded = march.padded_indices(dr.detach(opacity) > 0.0)
+    if shaded:
+        rgb_k = field.shade(tuple(dr.gather(mi.Float, a, src) for a in acc), dr.gather(mi.Float, opacity, src),
+                            dr.gather(mi.Vector3f, direction, src))
+        rgb = _add_at(rgb, rgb_k, src, valid)
+    return compositing.Composited(rgb=rgb, depth=depth, opacity=opacity, weights=None), evaluated, shaded
+
+
+def _add_at(base, values, index, active):
+    """``base`` (``mi.Color3f`` (R,)) plus ``values`` at distinct entries ``index``."""
+    out = dr.zeros(mi.Color3f, dr.width(base))
+    dr.scatter(out, values, index, active, mode=dr.ReduceMode.NoConflicts)
+    return base + out

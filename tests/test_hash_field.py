@@ -25,8 +25,9 @@ def test_density_zero_outside_the_box_and_colours_valid(rng):
         int(np.prod(v.shape)) for k, v in f.params.items() if k != "grid")
 
 
-def test_gradients_match_finite_differences(rng):
-    f = field.HashField(**TINY_HASH, seed=3)
+@pytest.mark.parametrize("shading", ["sample", "deferred"])
+def test_gradients_match_finite_differences(rng, shading):
+    f = field.HashField(**TINY_HASH, shading=shading, seed=3)
     grid = f.params["grid"].numpy().copy()
     f.set_params({"grid": mi.TensorXf(rng.normal(0, 0.5, grid.shape).astype(np.float32))})
     o = mi.Point3f(np.array([[0.0, 4.0, 0.3], [3.5, 1.0, 1.0], [-2.0, -3.0, 1.5]], np.float32).T)
@@ -57,6 +58,49 @@ def test_gradients_match_finite_differences(rng):
             vals.append(float(loss(g).numpy().reshape(-1)[0]))
         fd = (vals[0] - vals[1]) / 2e-2
         assert ad == pytest.approx(fd, rel=0.03, abs=5e-4), (name, idx, ad, fd)
+
+
+def test_deferred_shading_is_diffuse_plus_opacity_times_a_residual(rng):
+    """shade(acc, O, d) = C_d + O r(acc, d) with |r| < 1; a sample alone is shaded as an
+    opaque ray (O = 1) would shade it; the channels are the density MLP's outputs 1..3+F
+    through a sigmoid."""
+    f = field.HashField(**TINY_HASH, shading="deferred", seed=2)
+    assert f.deferred and not f.two_part and f.n_channels == 3 + TINY_HASH["geo_features"]
+    m = 50
+    acc = tuple(mi.Float(v) for v in rng.random((f.n_channels, m)).astype(np.float32))
+    d = dr.normalize(mi.Vector3f(rng.normal(size=(3, m)).astype(np.float32)))
+    opacity = rng.random(m).astype(np.float32)
+    diffuse = np.array([np.array(a) for a in acc[:3]])
+    residual = np.array(f.shade(acc, 1.0, d)) - diffuse
+    assert np.all(np.abs(residual) < 1) and np.abs(residual).max() > 1e-3
+    np.testing.assert_allclose(np.array(f.shade(acc, mi.Float(opacity), d)), diffuse + opacity * residual,
+                               atol=1e-6)
+    x = mi.Point3f(rng.uniform(-1, 1, (3, m)).astype(np.float32))
+    sigma, out = f.geometry(x)
+    channels = f.channels(out)
+    raw = out.numpy()
+    for k, c in enumerate(channels):
+        np.testing.assert_allclose(np.array(c), 1 / (1 + np.exp(-raw[1 + k])), rtol=1e-5)
+    s2, rgb = f(x, d)
+    np.testing.assert_array_equal(np.array(s2), np.array(sigma))
+    np.testing.assert_allclose(np.array(rgb), np.array(f.shade(channels, 1.0, d)), atol=1e-6)
+
+
+def test_checkpoints_from_before_deferred_shading_load_as_per_sample(tmp_path):
+    """A checkpoint written before the ``shading`` option existed has per-sample shading."""
+    import json
+    from mi_nerf import checkpoint
+    f = field.HashField(**TINY_HASH, shading="sample")
+    checkpoint.save(tmp_path / "c.npz", f)
+    meta, arrays = checkpoint.read(tmp_path / "c.npz")
+    del meta["config"]["shading"]
+    arrays["meta"] = np.array(json.dumps(meta))
+    np.savez(tmp_path / "old.npz", **arrays)
+    g, _, _ = checkpoint.load(tmp_path / "old.npz")
+    assert g.config()["shading"] == "sample" and not g.deferred
+    x = mi.Point3f(0.1, 0.2, 0.3)
+    d = mi.Vector3f(0, 0, 1)
+    np.testing.assert_array_equal(np.array(g(x, d)[1]), np.array(f(x, d)[1]))
 
 
 def test_hash_beats_classic_at_the_same_step_count(tiny_dataset, tmp_path):
@@ -109,12 +153,13 @@ def test_frozen_records_a_width_once_it_recurs(monkeypatch):
     assert Log.widths == [3, 3, 4, 3] and fn.frozen.n_recordings == 1
 
 
-def test_frozen_training_steps_equal_traced_ones(tiny_dataset, monkeypatch):
+@pytest.mark.parametrize("shading", ["sample", "deferred"])
+def test_frozen_training_steps_equal_traced_ones(tiny_dataset, monkeypatch, shading):
     """A training step replays a recording of the field, compositing and backward pass:
     losses and parameters after several steps (of changing sample counts) match a run that
     traces every step."""
     monkeypatch.setattr(frozen.FrozenFunction, "RECORD_AFTER", 0)
-    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, batch=256, batch_samples=2048,
+    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH | {"shading": shading}, samples=32, batch=256, batch_samples=2048,
                             grid_resolution=16, grid_warmup=2, grid_every=2)
     split = train.data.load_split(tiny_dataset, "train")
 

@@ -58,6 +58,53 @@ def test_packed_composite_matches_float64(rng, case):
         np.testing.assert_array_equal(np.array(out.opacity), [1.0, 1.0])  # T exactly 0 behind a wall
 
 
+@pytest.mark.parametrize("k", [0, 1, 7])
+def test_accumulated_channels_match_float64_and_finite_differences(rng, k):
+    """K channels composited at once (deferred shading) equal each composited alone in
+    float64, and their gradients equal central differences of that reference."""
+    counts = [6, 0, 11, 1]
+    n = sum(counts)
+    sigma = rng.exponential(4.0, n)
+    values = rng.random((k, n))
+    delta = np.full(n, 0.05)
+    t = np.concatenate([2.0 + 0.05 * np.arange(c) for c in counts])
+    g_acc, g_o = rng.normal(size=(k, len(counts))), rng.normal(size=len(counts))
+    zero = np.zeros(3)
+
+    def reference64(sig, vals):
+        opacity = reference(counts, sig, np.zeros((n, 3)), t, delta, zero)[2]
+        acc = [reference(counts, sig, np.repeat(v[:, None], 3, 1), t, delta, zero)[0][:, 0] for v in vals]
+        return np.array(acc).reshape(k, len(counts)), opacity
+
+    def loss64(sig, vals):
+        acc, o = reference64(sig, vals)
+        return np.sum(acc * g_acc) + np.sum(o * g_o)
+
+    s_dr, v_dr = mi.Float(sigma), tuple(mi.Float(v) for v in values)
+    dr.enable_grad(s_dr, *v_dr)
+    acc, depth, opacity = compositing.accumulate_packed(s_dr, v_dr, packed(counts, t, delta))
+    ref_acc, ref_o = reference64(sigma, values)
+    assert len(acc) == k
+    for a, r in zip(acc, ref_acc):
+        np.testing.assert_allclose(np.array(a), r, atol=1e-5)
+    np.testing.assert_allclose(np.array(opacity), ref_o, atol=1e-5)
+    loss = dr.sum(opacity * mi.Float(g_o))
+    for a, g in zip(acc, g_acc):
+        loss += dr.sum(a * mi.Float(g))
+    dr.backward(loss)
+    eps = 1e-6
+    fd_sigma = [(loss64(sigma + eps * e, values) - loss64(sigma - eps * e, values)) / (2 * eps) for e in np.eye(n)]
+    np.testing.assert_allclose(np.array(dr.grad(s_dr)), fd_sigma, rtol=1e-3, atol=1e-4)
+    for c in range(k):
+        fd = []
+        for e in np.eye(n):
+            up, down = values.copy(), values.copy()
+            up[c] += eps * e
+            down[c] -= eps * e
+            fd.append((loss64(sigma, up) - loss64(sigma, down)) / (2 * eps))
+        np.testing.assert_allclose(np.array(dr.grad(v_dr[c])), fd, rtol=1e-3, atol=1e-4)
+
+
 def test_packed_gradients_match_finite_differences(rng):
     counts = [5, 0, 12, 1]
     n = sum(counts)
@@ -157,35 +204,48 @@ def test_truncate_keeps_what_early_termination_composites(rng):
     np.testing.assert_allclose(np.array(short.rgb), np.array(plain.rgb), atol=1e-4)
 
 
+@pytest.mark.parametrize("shading", ["sample", "deferred"])
 @pytest.mark.parametrize("shift", [-1.0, 2.5])
-def test_two_part_hash_field_renders_as_the_dense_path(rng, shift):
-    """Waves of geometry, then colour only where the weight shows (> 1e-4): within 1e-3."""
+def test_hash_field_renders_in_waves_as_the_dense_path(rng, shift, shading):
+    """Waves of geometry, then colour only where it shows (per sample: weight > 1e-4;
+    deferred: rays with content): within 1e-3 of the dense path."""
     from conftest import TINY_HASH
     from mi_nerf import field
-    f = field.HashField(**TINY_HASH)
+    f = field.HashField(**TINY_HASH, shading=shading)
     b = f.params["density1.bias"].numpy().copy()
     b[0] += shift  # a fresh field made translucent (-1) or opaque (+2.5) along these rays
     f.set_params({"density1.bias": b})
     grid = occupancy.OccupancyGrid(BOUND, G)
     o, d = random_rays(rng, 300)
+    d = np.array(d)
+    d[:, 250:] *= -1  # the last 50 rays look away from the box: they show the background
+    d = mi.Vector3f(d)
     bg = mi.Color3f(0.2, 0.3, 0.4)
     dense = volume.render_rays(f, o, d, 2.0, 6.0, 128, bg)
     waved = volume.render_rays(f, o, d, 2.0, 6.0, 128, bg, grid=grid, waves=4)
     np.testing.assert_allclose(np.array(waved.rgb), np.array(dense.rgb), atol=1e-3)
     np.testing.assert_allclose(np.array(waved.opacity), np.array(dense.opacity), atol=2e-4)
+    np.testing.assert_array_equal(np.array(waved.rgb)[:, 250:], np.tile(np.array([[0.2], [0.3], [0.4]], np.float32), 50))
+    hit = int(np.sum(np.array(dense.opacity) > 0))
+    assert hit == 250
     if shift < 0:
-        assert 0.5 < np.array(dense.opacity).mean() < 0.99
-        assert waved.colored == waved.evaluated == waved.generated  # every sample shows
+        assert 0.5 < np.array(dense.opacity)[np.array(dense.opacity) > 0].mean() < 0.99
+        assert waved.evaluated == waved.generated
+        # per sample: every sample shows; deferred: one colour evaluation per ray hit
+        assert waved.colored == (waved.evaluated if shading == "sample" else hit)
     else:
-        assert np.array(dense.opacity).mean() > 0.999
-        assert waved.colored < waved.evaluated < waved.generated  # terminated, and faint samples skipped
+        assert np.array(dense.opacity)[np.array(dense.opacity) > 0].mean() > 0.99
+        assert waved.evaluated < waved.generated  # terminated
+        assert waved.colored < waved.evaluated if shading == "sample" else waved.colored == hit
 
 
-def test_gradients_through_the_waves_match_the_dense_path(rng):
-    """The integrator's rendering path (waves, two-part colour) differentiates like the dense one."""
+@pytest.mark.parametrize("shading", ["sample", "deferred"])
+def test_gradients_through_the_waves_match_the_dense_path(rng, shading):
+    """The integrator's rendering path (waves, two-part or deferred colour) differentiates
+    like the dense one."""
     from conftest import TINY_HASH
     from mi_nerf import field
-    f = field.HashField(**TINY_HASH)
+    f = field.HashField(**TINY_HASH, shading=shading)
     b = f.params["density1.bias"].numpy().copy()
     b[0] -= 1.0  # translucent: every sample shows, nothing is terminated or skipped
     f.set_params({"density1.bias": b})
@@ -205,6 +265,7 @@ def test_gradients_through_the_waves_match_the_dense_path(rng):
         scale = np.abs(grads[0][k]).max() + 1e-12
         np.testing.assert_allclose(grads[1][k], grads[0][k], atol=2e-3 * scale, err_msg=k)
     assert np.abs(grads[0]["grid"]).max() > 0
+    assert all(np.abs(g).max() > 0 for g in grads[0].values())  # every parameter takes part
 
 
 def test_densities_in_waves_find_the_same_stop(rng):

@@ -116,7 +116,7 @@ def test_cells_no_camera_sees_are_empty_for_good():
     pose = cameras.look_at((4.0, 0.0, 0.0))
     width = 32
     focal = width / 2 / (0.5 / 4.0)
-    kept = grid.mark_unseen([pose], focal, width, width)
+    kept = grid.carve([pose], focal, width, width)
     seen = np.array(grid.seen).reshape(G, G, G)  # (z, y, x)
     centre = np.linspace(-BOUND + CELL / 2, BOUND - CELL / 2, G)
     z, y, x = np.meshgrid(centre, centre, centre, indexing="ij")
@@ -129,6 +129,50 @@ def test_cells_no_camera_sees_are_empty_for_good():
     np.testing.assert_array_equal(np.array(grid.occupied), np.array(grid.seen))
     loaded = occupancy.OccupancyGrid.from_arrays(grid.config(), grid.arrays())
     np.testing.assert_array_equal(np.array(loaded.seen), np.array(grid.seen))
+
+
+def test_carving_keeps_every_cell_of_the_object_and_empties_what_images_show_around_it():
+    """A sphere (radius 0.5) seen by three cameras with its exact alpha masks: every cell
+    it touches stays; every cell whose pixels in some image surely show background (by the
+    cell's angular size and a pixel) goes; an all-background image empties its whole view."""
+    from mi_nerf import cameras
+    radius, dist, width = 0.5, 4.0, 64
+    focal = width / 2 / 0.5  # tangent of the half field of view: 0.5
+    eyes = [(dist, 0, 0), (0, dist, 0), (0, 0, dist)]
+    poses = [cameras.look_at(e, up=(0, 1, 0) if e[2] else (0, 0, 1)) for e in eyes]
+    pix = (np.arange(width) + 0.5 - width / 2) / focal
+    rho = np.hypot(*np.meshgrid(pix, pix, indexing="ij"))  # tangent off the axis, per pixel centre
+    silhouette = np.arcsin(radius / dist)
+    alpha = np.where(np.arctan(rho) < silhouette + 0.71 / focal, 1.0, 0.0)  # the pixel's cone meets it
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    kept = grid.carve(poses, focal, width, width, np.stack([alpha] * 3))
+    seen = np.array(grid.seen).reshape(G, G, G)  # (z, y, x)
+    lo = np.linspace(-BOUND, BOUND - CELL, G)
+    z0, y0, x0 = np.meshgrid(lo, lo, lo, indexing="ij")
+    nearest = np.stack([np.clip(0.0, a, a + CELL) for a in (x0, y0, z0)])
+    touches = np.linalg.norm(nearest, axis=0) < radius
+    assert touches.sum() > 8 and np.all(seen[touches])
+    centre = np.stack([x0, y0, z0]) + CELL / 2
+    surely_out = np.zeros_like(touches)
+    for axis in range(3):
+        along = dist - centre[axis]
+        tau = np.linalg.norm(np.delete(centre, axis, 0), axis=0) / along
+        margin = CELL * np.sqrt(3) / (along - CELL) + 2 / focal
+        surely_out |= (np.arctan(tau - margin) > silhouette + 1 / focal) & (tau + margin < 0.5)
+    assert surely_out.sum() > 0.3 * G ** 3 and not np.any(seen[surely_out])
+    assert kept == seen.sum() < G ** 3 - surely_out.sum()
+    # Nothing in an image: the cells in its view go, all but those its border cuts.
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    assert grid.carve(poses[:1], focal, width, width, np.zeros((1, width, width))) > 0
+    along = dist - centre[0]
+    edge = np.abs(centre[1:]).max(axis=0) / along  # the image's border is at 0.5 on either axis
+    margin = CELL * np.sqrt(3) / (along - CELL)
+    stays = np.array(grid.seen).reshape(G, G, G)
+    assert np.all(np.abs(edge[stays] - 0.5) < margin[stays])
+    # Without alpha (images that are all foreground), only unseen cells go.
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    assert grid.carve(poses, focal, width, width) == grid.carve(poses, focal, width, width,
+                                                                 np.ones((3, width, width)))
 
 
 def test_update_checks_occupied_cells_and_a_fraction_of_empty_ones(rng):
