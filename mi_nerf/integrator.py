@@ -122,7 +122,8 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise InputError("nerf integrator: 'surfaces' must be a sampling integrator (e.g. path), "
                              f"not {type(self.surfaces).__name__}")
         self._default_surfaces = None  # Mitsuba's path tracer, for scenes with shapes but no 'surfaces'
-        # Of the last render: samples placed, field evaluations, evaluations with colour.
+        # Of the last render: samples placed, field evaluations, colour network evaluations
+        # (per sample, or per ray for deferred shading).
         self.generated = self.evaluated = self.colored = 0
 
     @staticmethod

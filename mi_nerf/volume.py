@@ -172,13 +172,15 @@ def _densities_to_stop(field, x, s: march.PackedSamples, stop: float, first: int
     return sigma
 
 
-def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: float):
-    """(sigma, rgb, evaluations, colour evaluations) of packed samples, skipping those
-    behind opaque content; the colour of a ``two_part`` field only where it shows."""
-    size = dr.width(s.t)
-    sigma, rgb = dr.zeros(mi.Float, size), dr.zeros(mi.Color3f, size)
-    geo = None
-    local = dr.arange(mi.UInt32, size) - dr.gather(mi.UInt32, s.offset, s.ray)
+def _in_waves(s: march.PackedSamples, waves: int, stop: float, sigma, evaluate, buffers) -> int:
+    """Evaluate packed samples in waves along the rays, skipping those behind opaque content.
+
+    ``evaluate(src, valid)`` evaluates the samples ``src`` (padded, ``valid``) and scatters
+    their densities into ``sigma`` (and whatever else into ``buffers``): the rays whose
+    opacity after a wave reached 1 - ``stop`` take no part in the next. Returns the number
+    of samples evaluated.
+    """
+    local = dr.arange(mi.UInt32, dr.width(s.t)) - dr.gather(mi.UInt32, s.offset, s.ray)
     longest = int(dr.max(s.count)[0]) if dr.width(s.count) else 0
     alive = dr.full(mi.Bool, True, dr.width(s.count))
     evaluated, lo = 0, 0
@@ -191,36 +193,50 @@ def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: fl
             mask &= dr.gather(mi.Bool, alive, s.ray)
         src, valid, count = march.padded_indices(mask)
         if count:
-            xk = dr.gather(mi.Point3f, x, src)
-            # Kept samples are distinct: no two threads write one element.
-            if getattr(field, "two_part", False):
-                sig_k, geo_k = field.geometry(xk)
-                if geo is None:
-                    geo = [dr.zeros(mi.Float, size) for _ in range(geo_k.shape[0])]
-                for row, buf in enumerate(geo):
-                    dr.scatter(buf, mlp.row(geo_k, row), src, valid, mode=dr.ReduceMode.NoConflicts)
-            else:
-                sig_k, rgb_k = field(xk, dr.gather(mi.Vector3f, d, src))
-                dr.scatter(rgb, rgb_k, src, valid, mode=dr.ReduceMode.NoConflicts)
-            dr.scatter(sigma, sig_k, src, valid, mode=dr.ReduceMode.NoConflicts)
+            evaluate(src, valid)
             evaluated += count
         lo = hi
         if lo < longest:
             with dr.suspend_grad():  # which rays go on is a decision, not a differentiable value
                 prefix = replace(s, count=dr.minimum(s.count, dr.opaque(mi.UInt32, hi)))
-                alive = compositing.composite_packed(dr.detach(sigma), dr.detach(rgb), prefix,
-                                                     mi.Color3f(0.0)).opacity < 1.0 - stop
-                dr.eval(alive, sigma, rgb, geo)
-    colored = evaluated
-    if geo is not None:
+                alive = compositing.accumulate_packed(dr.detach(sigma), (), prefix)[2] < 1.0 - stop
+                dr.eval(alive, sigma, buffers)
+    return evaluated
+
+
+def _scatter(target, value, src, valid):
+    # Kept samples are distinct: no two threads write one element.
+    dr.scatter(target, value, src, valid, mode=dr.ReduceMode.NoConflicts)
+
+
+def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: float):
+    """(sigma, rgb, evaluations, colour evaluations) of packed samples, skipping those
+    behind opaque content; the colour of a ``two_part`` field only where it shows."""
+    size = dr.width(s.t)
+    sigma, rgb = dr.zeros(mi.Float, size), dr.zeros(mi.Color3f, size)
+    two_part = getattr(field, "two_part", False)
+    geo = [dr.zeros(mi.Float, size) for _ in range(1 + field.n_channels)] if two_part else []
+
+    def evaluate(src, valid):
+        xk = dr.gather(mi.Point3f, x, src)
+        if two_part:
+            sig_k, geo_k = field.geometry(xk)
+            for row, buf in enumerate(geo):
+                _scatter(buf, mlp.row(geo_k, row), src, valid)
+        else:
+            sig_k, rgb_k = field(xk, dr.gather(mi.Vector3f, d, src))
+            _scatter(rgb, rgb_k, src, valid)
+        _scatter(sigma, sig_k, src, valid)
+
+    evaluated = colored = _in_waves(s, waves, stop, sigma, evaluate, [rgb] + geo)
+    if two_part:
         # A sample of weight below MIN_WEIGHT changes its pixel by less than that: its colour
         # (the larger part of the field) is left at zero.
         shows = s.valid & (compositing.packed_weights(sigma, s, stop) > MIN_WEIGHT)
         src, valid, colored = march.padded_indices(shows)
         if colored:
             features = mlp.stack([dr.gather(mi.Float, buf, src) for buf in geo])
-            rgb_k = field.color(features, dr.gather(mi.Vector3f, d, src))
-            dr.scatter(rgb, rgb_k, src, valid, mode=dr.ReduceMode.NoConflicts)
+            _scatter(rgb, field.color(features, dr.gather(mi.Vector3f, d, src)), src, valid)
     return sigma, rgb, evaluated, colored
 
 
@@ -231,31 +247,14 @@ def _deferred_in_waves(field, x, direction, s: march.PackedSamples, waves: int, 
     size = dr.width(s.t)
     sigma = dr.zeros(mi.Float, size)
     channels = [dr.zeros(mi.Float, size) for _ in range(field.n_channels)]
-    local = dr.arange(mi.UInt32, size) - dr.gather(mi.UInt32, s.offset, s.ray)
-    longest = int(dr.max(s.count)[0]) if dr.width(s.count) else 0
-    alive = dr.full(mi.Bool, True, dr.width(s.count))
-    evaluated, lo = 0, 0
-    for w in range(waves):
-        if lo >= longest:
-            break
-        hi = longest if w == waves - 1 else FIRST_WAVE * (2 ** (w + 1) - 1)
-        mask = s.valid & (local >= lo) & (local < hi)
-        if w > 0:
-            mask &= dr.gather(mi.Bool, alive, s.ray)
-        src, valid, count = march.padded_indices(mask)
-        if count:
-            sig_k, out_k = field.geometry(dr.gather(mi.Point3f, x, src))
-            # Kept samples are distinct: no two threads write one element.
-            for buf, v in zip(channels, field.channels(out_k)):
-                dr.scatter(buf, v, src, valid, mode=dr.ReduceMode.NoConflicts)
-            dr.scatter(sigma, sig_k, src, valid, mode=dr.ReduceMode.NoConflicts)
-            evaluated += count
-        lo = hi
-        if lo < longest:
-            with dr.suspend_grad():  # which rays go on is a decision, not a differentiable value
-                prefix = replace(s, count=dr.minimum(s.count, dr.opaque(mi.UInt32, hi)))
-                alive = compositing.accumulate_packed(dr.detach(sigma), (), prefix)[2] < 1.0 - stop
-                dr.eval(alive, sigma, channels)
+
+    def evaluate(src, valid):
+        sig_k, out_k = field.geometry(dr.gather(mi.Point3f, x, src))
+        for buf, v in zip(channels, field.channels(out_k)):
+            _scatter(buf, v, src, valid)
+        _scatter(sigma, sig_k, src, valid)
+
+    evaluated = _in_waves(s, waves, stop, sigma, evaluate, channels)
     acc, depth, opacity = compositing.accumulate_packed(sigma, tuple(channels), s, stop)
     rgb = (1.0 - opacity) * background
     # Rays with nothing in front of the background skip the colour network.
@@ -263,12 +262,7 @@ def _deferred_in_waves(field, x, direction, s: march.PackedSamples, waves: int, 
     if shaded:
         rgb_k = field.shade(tuple(dr.gather(mi.Float, a, src) for a in acc), dr.gather(mi.Float, opacity, src),
                             dr.gather(mi.Vector3f, direction, src))
-        rgb = _add_at(rgb, rgb_k, src, valid)
+        lit = dr.zeros(mi.Color3f, dr.width(opacity))
+        _scatter(lit, rgb_k, src, valid)
+        rgb += lit
     return compositing.Composited(rgb=rgb, depth=depth, opacity=opacity, weights=None), evaluated, shaded
-
-
-def _add_at(base, values, index, active):
-    """``base`` (``mi.Color3f`` (R,)) plus ``values`` at distinct entries ``index``."""
-    out = dr.zeros(mi.Color3f, dr.width(base))
-    dr.scatter(out, values, index, active, mode=dr.ReduceMode.NoConflicts)
-    return base + out

@@ -5,7 +5,7 @@
 Renders, after one warm-up frame each (kernels compiled): the first test view of DATA at
 400x400 and 800x800, and the demo's 36-frame turntable at 200x200; prints a markdown table
 of seconds per frame (the turntable: in all) and samples per ray (generated: placed along the
-rays; evaluated: field evaluations; coloured: of those, with the colour network; the dense
+rays; evaluated: field evaluations; coloured: colour network evaluations, per ray for deferred shading; the dense
 path before generates S per ray), and the PSNR of the 400x400
 frame against the ground truth.
 
