@@ -1,0 +1,72 @@
+"""Training step time of per-sample against deferred shading, on checkpoints of each.
+
+    .venv/bin/python scripts/bench_shading.py RUN_SAMPLE RUN_DEFERRED DATA [--steps 256]
+
+Resumes both runs (trained with ``shading=sample`` and ``shading=deferred``, e.g. 2-minute lego
+runs) on DATA's training split, warms each up for 60 steps (kernels compiled, frozen functions
+recorded), then times ``--steps`` steps of each, taking turns in blocks of 32 (this VM's speed
+drifts from minute to minute). Prints the share of CPU time stolen meanwhile and a markdown
+table: median and mean milliseconds per step, kernel milliseconds per step (Dr.Jit's kernel
+history; of them in tensor products), and rays and evaluated samples per step.
+"""
+import argparse
+import time
+
+import drjit as dr
+import numpy as np
+
+import mi_nerf  # noqa: F401
+from mi_nerf import checkpoint, data, rundir, train
+
+p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+p.add_argument("sample_run")
+p.add_argument("deferred_run")
+p.add_argument("data")
+p.add_argument("--steps", type=int, default=256)
+args = p.parse_args()
+
+
+def trainer(run):
+    config = train.load_config(run)
+    split = data.load_split(args.data, "train", background=config.background, res=config.res)
+    opt = train.new_optimizer(config)
+    fld, meta, grid = checkpoint.load(rundir.checkpoint_path(run), kind=config.field, optimizer=opt)
+    t = train.Trainer(config, split, fld, opt, grid, samples_per_ray=25.0)
+    for k in range(meta["step"], meta["step"] + 60):
+        t.step(k, 0.5)
+    return [t, meta["step"] + 60, fld.config().get("shading", "sample")]
+
+
+def cpu_ticks():
+    v = [int(x) for x in open("/proc/stat").readline().split()[1:]]
+    return v[0] + v[1] + v[2], v[7]
+
+
+runs = [trainer(args.sample_run), trainer(args.deferred_run)]
+stats = [dict(ms=[], kernel=0.0, gemm=0.0, rays=0, evaluated=0) for _ in runs]
+busy0, stolen0 = cpu_ticks()
+for block in range(max(1, args.steps // 32)):
+    for (t, k, _), st in zip(runs, stats):
+        dr.sync_thread()
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history_clear()
+        for j in range(32):
+            t0 = time.perf_counter()
+            r = t.step(k + j, 0.5)
+            st["ms"].append(1e3 * (time.perf_counter() - t0))
+            st["rays"] += r.rays
+            st["evaluated"] += r.evaluated
+        history = dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        st["kernel"] += sum(h["execution_time"] for h in history)
+        st["gemm"] += sum(h["execution_time"] for h in history if "BatchedGemm" in str(h["type"]))
+    for run in runs:
+        run[1] += 32
+busy1, stolen1 = cpu_ticks()
+print(f"\nsteal: {100 * (stolen1 - stolen0) / max(1, busy1 - busy0 + stolen1 - stolen0):.0f}% of the CPU time")
+print("\n| shading | median ms/step | mean ms/step | kernel ms/step (products) | rays / evaluated samples per step |")
+print("|---|---|---|---|---|")
+for (_, _, shading), st in zip(runs, stats):
+    ms, n = np.array(st["ms"]), len(st["ms"])
+    print(f"| {shading} | {np.median(ms):.1f} | {ms.mean():.1f} | {st['kernel'] / n:.1f} ({st['gemm'] / n:.1f}) | "
+          f"{st['rays'] / n:.0f} / {st['evaluated'] / n:.0f} |")
