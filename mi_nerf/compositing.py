@@ -46,16 +46,18 @@ def composite(sigma, rgb, t, delta, per_ray: int, background) -> Composited:
     Args: sigma, t, delta ``mi.Float`` (R*S,); rgb ``mi.Color3f`` (R*S,); background
     ``mi.Color3f`` of width 1 or R.
     """
+    acc, depth, opacity, w = accumulate(sigma, (rgb[0], rgb[1], rgb[2]), t, delta, per_ray)
+    return Composited(rgb=mi.Color3f(*acc) + (1.0 - opacity) * background, depth=depth, opacity=opacity,
+                      weights=w)
+
+
+def accumulate(sigma, values, t, delta, per_ray: int):
+    """(tuple of per-ray sums sum_i w_i c_i, one per channel of ``values``; depth; opacity;
+    the weights w_i) of samples laid out ray-major (``per_ray`` each): the dense
+    counterpart of ``accumulate_packed``. values: a tuple of ``mi.Float`` (R*S,)."""
     w = weights(sigma, delta, per_ray)
-    opacity = dr.block_sum(w, per_ray)
-    color = mi.Color3f(*accumulate(w, (rgb[0], rgb[1], rgb[2]), per_ray))
-    depth = dr.block_sum(w * t, per_ray)
-    return Composited(rgb=color + (1.0 - opacity) * background, depth=depth, opacity=opacity, weights=w)
-
-
-def accumulate(w, values, per_ray: int) -> tuple:
-    """Per-ray sums sum_i w_i c_i of each channel c of ``values`` (samples ray-major)."""
-    return tuple(dr.block_sum(w * c, per_ray) for c in values)
+    acc = tuple(dr.block_sum(w * c, per_ray) for c in values)
+    return acc, dr.block_sum(w * t, per_ray), dr.block_sum(w, per_ray), w
 
 
 # ---------------------------------------------------------------------- packed samples

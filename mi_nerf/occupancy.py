@@ -108,13 +108,8 @@ class OccupancyGrid:
             corner_seen |= (z > 0) & (px >= 0) & (px <= width) & (py >= 0) & (py <= height)
             if alpha is not None:
                 carved |= _shows_background(px, py, z, np.asarray(alpha[k]) >= BACKGROUND_ALPHA, g)
-        c = corner_seen.reshape(g + 1, g + 1, g + 1)  # indexed (x, y, z)
-        cell = np.zeros((g, g, g), bool)
-        for dx in (0, 1):
-            for dy in (0, 1):
-                for dz in (0, 1):
-                    cell |= c[dx:dx + g, dy:dy + g, dz:dz + g]
-        cell &= ~carved
+        # A cell is seen when one of its corners is (indexed (x, y, z)).
+        cell = _over_corners(corner_seen.reshape(g + 1, g + 1, g + 1), np.logical_or) & ~carved
         seen = np.ascontiguousarray(cell.transpose(2, 1, 0)).reshape(-1)  # flat index (z * g + y) * g + x
         self.seen = mi.Bool(seen)
         self.estimate = dr.select(self.seen, self.estimate, 0.0)
@@ -208,6 +203,13 @@ class OccupancyGrid:
         return grid
 
 
+def _over_corners(a, op):
+    """``op`` (a binary NumPy ufunc) over the 8 corners of every cell of a (g+1)^3 lattice
+    of values: (g, g, g), one axis at a time."""
+    a = op(a[:-1], a[1:])
+    a = op(a[:, :-1], a[:, 1:])
+    return op(a[:, :, :-1], a[:, :, 1:])
+
 
 def _shows_background(px, py, z, foreground, g: int):
     """(g, g, g) bool indexed (x, y, z): cells whose projected corners (px, py, depth z of
@@ -218,17 +220,11 @@ def _shows_background(px, py, z, foreground, g: int):
     sat = np.zeros((h + 1, w + 1), np.int32)
     sat[1:, 1:] = np.cumsum(np.cumsum(foreground, 0, dtype=np.int32), 1, dtype=np.int32)
     shape = (g + 1, g + 1, g + 1)
-
-    def over_corners(a, op):  # op over each cell's 8 corners, one axis at a time
-        a = op(a[:-1], a[1:])
-        a = op(a[:, :-1], a[:, 1:])
-        return op(a[:, :, :-1], a[:, :, 1:])
-
     px, py = px.astype(np.float32).reshape(shape), py.astype(np.float32).reshape(shape)
-    front = over_corners(z.reshape(shape), np.minimum) > 0
+    front = _over_corners(z.reshape(shape), np.minimum) > 0
     with np.errstate(invalid="ignore"):
-        lo_x, hi_x = over_corners(px, np.minimum), over_corners(px, np.maximum)
-        lo_y, hi_y = over_corners(py, np.minimum), over_corners(py, np.maximum)
+        lo_x, hi_x = _over_corners(px, np.minimum), _over_corners(px, np.maximum)
+        lo_y, hi_y = _over_corners(py, np.minimum), _over_corners(py, np.maximum)
         inside = front & (lo_x >= 0) & (hi_x <= w) & (lo_y >= 0) & (hi_y <= h)
     # Pixel columns floor(lo_x) .. ceil(hi_x) - 1 (and rows alike) cover the rectangle.
     x0 = np.floor(lo_x[inside]).astype(np.int64)

@@ -85,19 +85,28 @@ def shade_packed(field, x, direction, s, background, stop_transmittance=STOP_TRA
     """The field at every packed sample (positions x; padding counts as empty), composited
     per ray (unit directions ``direction`` (R,)): training's forward pass (with gradients,
     where the field has them)."""
+    sigma, values = _sample_values(field, x, lambda: dr.gather(mi.Vector3f, direction, s.ray))
+    acc, depth, opacity = compositing.accumulate_packed(dr.select(s.valid, sigma, 0.0), values, s,
+                                                        stop_transmittance)
+    return compositing.Composited(rgb=_ray_color(field, acc, opacity, direction, background), depth=depth,
+                                  opacity=opacity, weights=None)
+
+
+def _sample_values(field, x, sample_directions):
+    """(sigma, the values a ray composites) at positions x: a deferred field's ``channels``,
+    or the rgb of the others at the directions ``sample_directions()``."""
     if getattr(field, "deferred", False):
         sigma, out = field.geometry(x)
-        return _shade_deferred(field, dr.select(s.valid, sigma, 0.0), field.channels(out), s, direction,
-                               background, stop_transmittance)
-    sigma, rgb = field(x, dr.gather(mi.Vector3f, direction, s.ray))
-    return compositing.composite_packed(dr.select(s.valid, sigma, 0.0), rgb, s, background, stop_transmittance)
+        return sigma, field.channels(out)
+    sigma, rgb = field(x, sample_directions())
+    return sigma, (rgb[0], rgb[1], rgb[2])
 
 
-def _shade_deferred(field, sigma, channels, s, direction, background, stop) -> compositing.Composited:
-    """Deferred shading of packed samples: composite ``channels``, then shade each ray."""
-    acc, depth, opacity = compositing.accumulate_packed(sigma, channels, s, stop)
-    rgb = field.shade(acc, opacity, direction) + (1.0 - opacity) * background
-    return compositing.Composited(rgb=rgb, depth=depth, opacity=opacity, weights=None)
+def _ray_color(field, acc, opacity, direction, background):
+    """The rays' rgb from their composited values: shaded once per ray (deferred) or the
+    composited colour, over the background."""
+    rgb = field.shade(acc, opacity, direction) if getattr(field, "deferred", False) else mi.Color3f(*acc)
+    return rgb + (1.0 - opacity) * background
 
 
 def marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_seed=None, jitter_offset=0,
@@ -127,23 +136,14 @@ def _render_dense(field, origin, direction, near, far, samples, background, jitt
     jitter = None if jitter_seed is None else sampler.uniform_jitter(n_rays * samples, jitter_seed, jitter_offset)
     s = sampler.stratified(n_rays, samples, near, far, jitter)
     x, d = sample_points(origin, direction, s)
-    if getattr(field, "deferred", False):
-        sigma, features = field.geometry(x)
-    else:
-        sigma, rgb = field(x, d)
+    sigma, values = _sample_values(field, x, lambda: d)
     if t_max is not None:
         sigma = dr.select(s.t < dr.gather(mi.Float, t_max, s.ray), sigma, 0.0)
-    if getattr(field, "deferred", False):
-        w = compositing.weights(sigma, s.delta, samples)
-        opacity = dr.block_sum(w, samples)
-        acc = compositing.accumulate(w, field.channels(features), samples)
-        out = compositing.Composited(rgb=field.shade(acc, opacity, direction) + (1.0 - opacity) * background,
-                                     depth=dr.block_sum(w * s.t, samples), opacity=opacity, weights=w)
-        out.evaluated = out.generated = n_rays * samples
-        out.colored = n_rays
-        return out
-    out = compositing.composite(sigma, rgb, s.t, s.delta, samples, background)
-    out.evaluated = out.generated = out.colored = n_rays * samples
+    acc, depth, opacity, w = compositing.accumulate(sigma, values, s.t, s.delta, samples)
+    out = compositing.Composited(rgb=_ray_color(field, acc, opacity, direction, background), depth=depth,
+                                 opacity=opacity, weights=w)
+    out.evaluated = out.generated = n_rays * samples
+    out.colored = n_rays if getattr(field, "deferred", False) else n_rays * samples
     return out
 
 
