@@ -228,7 +228,13 @@ class HashField(Field):
         return dict(self.options)
 
     def geometry(self, x):
-        """(sigma (M,), geometry features: the density MLP's outputs (1 + geo_features, M))."""
+        """(sigma (M,), the density MLP's 1 + n_channels outputs: a tensor (F, M), or a list
+        of F ``mi.Float``; read them with ``mlp.row``).
+
+        Without gradients (nothing in the evaluation tracks them) the density MLP runs per
+        sample in the encoding's kernel (``mlp.per_sample``), not as tensor products, and
+        gives a list: its rows are computed together where they are evaluated together
+        (a tensor would evaluate them one kernel each)."""
         p = self.params
         u = (mi.Vector3f(x) + self.bound) * (0.5 / self.bound)
         inside = dr.all((u >= 0.0) & (u <= 1.0))
@@ -236,11 +242,15 @@ class HashField(Field):
         # put back what was there (inside a frozen function, dropping the last reference to
         # an outside array would free it, which cannot be recorded).
         table, self.grid.data = self.grid.data, p["grid"].array
-        features = self.grid(dr.clip(u, 0.0, 1.0))
+        features = list(self.grid(dr.clip(u, 0.0, 1.0)))
         self.grid.data = table
-        h = mlp.relu(mlp.dense(p, "density0", mlp.stack(list(features))))
-        out = mlp.dense(p, "density1", h)
-        sigma = dr.select(inside, dr.exp(dr.minimum(mlp.row(out, 0), 15.0)), 0.0)
+        if _differentiated(p, x):
+            out = mlp.dense(p, "density1", mlp.relu(mlp.dense(p, "density0", mlp.stack(features))))
+            log_density = mlp.row(out, 0)
+        else:  # rendering, the density pre-pass, grid updates: encoding and MLP in one kernel
+            out = mlp.per_sample(p, ["density0", "density1"], features)
+            log_density = out[0]
+        sigma = dr.select(inside, dr.exp(dr.minimum(log_density, 15.0)), 0.0)
         return sigma, out
 
     def density(self, x):
@@ -267,7 +277,8 @@ class HashField(Field):
     def color(self, out, d):
         """rgb (M,) from ``geometry``'s features and unit directions ``mi.Vector3f``
         (per-sample shading)."""
-        return self._color_mlp(out[1:], d, offset=False)
+        features = mlp.stack(out[1:]) if isinstance(out, list) else out[1:]
+        return self._color_mlp(features, d, offset=False)
 
     def channels(self, out) -> tuple:
         """The values a ray composites (deferred shading): ``n_channels`` ``mi.Float`` per
@@ -293,6 +304,11 @@ class HashField(Field):
         if offset:
             c = 2.0 * c - 1.0
         return mi.Color3f(mlp.row(c, 0), mlp.row(c, 1), mlp.row(c, 2))
+
+
+def _differentiated(params: dict, x) -> bool:
+    """Whether an evaluation takes part in AD (a parameter or the positions track gradients)."""
+    return dr.grad_enabled(x) or any(dr.grad_enabled(v) for v in params.values())
 
 
 SHADINGS = ("deferred", "sample")

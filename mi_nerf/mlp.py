@@ -15,6 +15,7 @@ ran the 32-64-16 MLP at 0.76 M samples/s and 8x256 layers at ~24 GFLOP/s.
 from __future__ import annotations
 
 import drjit as dr
+import drjit.nn as nn
 import mitsuba as mi
 import numpy as np
 
@@ -29,9 +30,9 @@ def stack(features: list) -> "mi.TensorXf":
     return mi.TensorXf(dr.concat(rows), shape=(len(features), m))
 
 
-def row(x: "mi.TensorXf", k: int) -> "mi.Float":
-    """Feature ``k`` of a tensor (F, M) as a ``mi.Float`` of width M."""
-    return x[k].array
+def row(x, k: int) -> "mi.Float":
+    """Feature ``k`` of a tensor (F, M), or of a list of F ``mi.Float``, as a ``mi.Float`` (M,)."""
+    return x[k] if isinstance(x, (list, tuple)) else x[k].array
 
 
 def init_dense(rng: np.random.Generator, fan_in: int, fan_out: int, scale: float = 1.0):
@@ -64,3 +65,25 @@ def relu(x):
 
 def sigmoid(x):
     return dr.rcp(1.0 + dr.exp(-x))
+
+
+
+def per_sample(params: dict, names: list, x: list) -> list:
+    """Layers ``names`` (a ReLU between two, none after the last) on F_in ``mi.Float`` x of
+    width M, evaluated sample by sample with Dr.Jit's cooperative vectors
+    (``drjit.nn.matvec``): F_out ``mi.Float`` (M,), for evaluations without gradients.
+
+    The activations stay in registers, so the network runs in the kernel that computes x
+    (the hash encoding) and writes only its outputs. Measured on the 2-core CPU, the hash
+    field's 32-64-8 density network with its encoding: 0.25 s per million samples against
+    0.54 s as two tensor products, whose (64, M) activations go through memory and whose
+    product Dr.Jit launches in tiles of 4 096 columns; 3.9 against 8.1 ms for 16 384
+    samples (docs/benchmarks.md). With gradients the tensor products are faster (the
+    module docstring): use ``dense`` there.
+    """
+    h = nn.CoopVec(*x)
+    for i, name in enumerate(names):
+        if i:
+            h = dr.maximum(h, 0.0)
+        h = nn.matvec(nn.view(params[f"{name}.weight"]), h, nn.view(params[f"{name}.bias"].array))
+    return list(h)

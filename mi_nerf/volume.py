@@ -194,13 +194,14 @@ def _in_waves(s: march.PackedSamples, waves: int, stop: float, sigma, evaluate, 
         src, valid, count = march.padded_indices(mask)
         if count:
             evaluate(src, valid)
+            dr.eval(sigma, buffers)  # together: one kernel evaluates the field for all of them
             evaluated += count
         lo = hi
         if lo < longest:
             with dr.suspend_grad():  # which rays go on is a decision, not a differentiable value
                 prefix = replace(s, count=dr.minimum(s.count, dr.opaque(mi.UInt32, hi)))
                 alive = compositing.accumulate_packed(dr.detach(sigma), (), prefix)[2] < 1.0 - stop
-                dr.eval(alive, sigma, buffers)
+                dr.eval(alive)
     return evaluated
 
 

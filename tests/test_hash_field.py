@@ -8,7 +8,7 @@ import pytest
 
 from conftest import SMALL
 import conftest
-from mi_nerf import field, frozen, train, volume
+from mi_nerf import field, frozen, mlp, train, volume
 
 TINY_HASH = dict(conftest.TINY_HASH, geo_features=7, sh_degree=2)
 
@@ -78,12 +78,52 @@ def test_deferred_shading_is_diffuse_plus_opacity_times_a_residual(rng):
     x = mi.Point3f(rng.uniform(-1, 1, (3, m)).astype(np.float32))
     sigma, out = f.geometry(x)
     channels = f.channels(out)
-    raw = out.numpy()
+    raw = np.array([np.array(mlp.row(out, k)) for k in range(1 + f.n_channels)])
     for k, c in enumerate(channels):
         np.testing.assert_allclose(np.array(c), 1 / (1 + np.exp(-raw[1 + k])), rtol=1e-5)
     s2, rgb = f(x, d)
     np.testing.assert_array_equal(np.array(s2), np.array(sigma))
     np.testing.assert_allclose(np.array(rgb), np.array(f.shade(channels, 1.0, d)), atol=1e-6)
+
+
+@pytest.mark.parametrize("shading", ["sample", "deferred"])
+def test_geometry_without_gradients_matches_the_tensor_products(rng, shading):
+    """Without gradients the density MLP runs per sample (cooperative vectors); its outputs
+    equal a float64 numpy evaluation of the network on the same encoding, and the tensor
+    products that run when the parameters track gradients."""
+    f = field.HashField(**TINY_HASH, shading=shading, seed=4)
+    m = 300
+    x = mi.Point3f(rng.uniform(-1.4, 1.4, (3, m)).astype(np.float32))
+    sigma, out = f.geometry(x)
+    assert isinstance(out, list) and len(out) == 1 + f.n_channels
+    u = (mi.Vector3f(x) + f.bound) * (0.5 / f.bound)
+    enc = np.array([np.array(v) for v in f.grid(u)], np.float64)
+    p = {k: v.numpy().astype(np.float64) for k, v in f.params.items()}
+    h = np.maximum(p["density0.weight"] @ enc + p["density0.bias"], 0.0)
+    ref = p["density1.weight"] @ h + p["density1.bias"]
+    got = np.array([np.array(v) for v in out])
+    np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.array(sigma), np.exp(np.minimum(ref[0], 15.0)), rtol=1e-4)
+    dr.enable_grad(f.params["density0.weight"])
+    sigma_t, out_t = f.geometry(x)
+    assert isinstance(out_t, mi.TensorXf)
+    np.testing.assert_allclose(out_t.numpy(), got, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.array(sigma_t), np.array(sigma), rtol=1e-5)
+
+
+def test_per_sample_layers_match_numpy(rng):
+    """``mlp.per_sample``: layers with a ReLU between them, against float64 numpy."""
+    sizes = [5, 9, 7, 3]
+    params, ref = {}, rng.normal(size=(sizes[0], 40))
+    x = [mi.Float(v) for v in ref.astype(np.float32)]
+    for i, (a, b) in enumerate(zip(sizes, sizes[1:])):
+        w, bias = rng.normal(size=(b, a)), rng.normal(size=(b, 1))
+        params[f"l{i}.weight"], params[f"l{i}.bias"] = mi.TensorXf(w.astype(np.float32)), mi.TensorXf(
+            bias.astype(np.float32))
+        ref = (np.maximum(ref, 0.0) if i else ref)
+        ref = w @ ref + bias
+    out = mlp.per_sample(params, ["l0", "l1", "l2"], x)
+    np.testing.assert_allclose(np.array([np.array(v) for v in out]), ref, rtol=1e-4, atol=1e-4)
 
 
 def test_checkpoints_from_before_deferred_shading_load_as_per_sample(tmp_path):
