@@ -277,8 +277,7 @@ class HashField(Field):
     def color(self, out, d):
         """rgb (M,) from ``geometry``'s features and unit directions ``mi.Vector3f``
         (per-sample shading)."""
-        features = mlp.stack(out[1:]) if isinstance(out, list) else out[1:]
-        return self._color_mlp(features, d, offset=False)
+        return self._color_mlp(out[1:], d, offset=False)
 
     def channels(self, out) -> tuple:
         """The values a ray composites (deferred shading): ``n_channels`` ``mi.Float`` per
@@ -289,21 +288,31 @@ class HashField(Field):
         """Deferred shading: the rgb of rays (before their background) from their composited
         ``channels`` ``acc`` (a tuple of ``mi.Float`` (R,)), opacity (R,) and unit
         directions d (R,): C_d + O r, with r the colour MLP's view-dependent residual."""
-        residual = self._color_mlp(mlp.stack(list(acc)), d, offset=True)
+        residual = self._color_mlp(acc, d, offset=True)
         return mi.Color3f(acc[0], acc[1], acc[2]) + opacity * residual
 
     def _color_mlp(self, inputs, d, offset: bool):
-        """The colour MLP on ``inputs`` (F, M) and SH(d): rgb in (0, 1), or in (-1, 1) with
-        ``offset`` (a residual)."""
+        """The colour MLP on ``inputs`` (a list of F ``mi.Float`` (M,) or a tensor (F, M)) and
+        SH(d): rgb in (0, 1), or in (-1, 1) with ``offset`` (a residual). Per sample without
+        gradients, as ``geometry``."""
         p = self.params
-        sh = mlp.stack(encoding.spherical_harmonics(d, self.sh_degree))
-        h = mlp.relu(mlp.dense(p, "color0", inputs, dir=sh))
-        for i in range(1, self.color_layers):
-            h = mlp.relu(mlp.dense(p, f"color{i}", h))
-        c = mlp.sigmoid(mlp.dense(p, f"color{self.color_layers}", h))
+        sh = encoding.spherical_harmonics(d, self.sh_degree)
+        names = [f"color{i}" for i in range(self.color_layers + 1)]
+        if _differentiated(p, d) or dr.grad_enabled(inputs):
+            inputs = inputs if isinstance(inputs, mi.TensorXf) else mlp.stack(list(inputs))
+            h = mlp.relu(mlp.dense(p, names[0], inputs, dir=mlp.stack(sh)))
+            for name in names[1:-1]:
+                h = mlp.relu(mlp.dense(p, name, h))
+            z = mlp.dense(p, names[-1], h)
+            z = [mlp.row(z, k) for k in range(3)]
+        else:
+            rows = list(inputs) if isinstance(inputs, (list, tuple)) else [mlp.row(inputs, k) for k in
+                                                                           range(inputs.shape[0])]
+            z = mlp.per_sample(p, names, rows, dir=sh)
+        c = [mlp.sigmoid(v) for v in z]
         if offset:
-            c = 2.0 * c - 1.0
-        return mi.Color3f(mlp.row(c, 0), mlp.row(c, 1), mlp.row(c, 2))
+            c = [2.0 * v - 1.0 for v in c]
+        return mi.Color3f(*c)
 
 
 def _differentiated(params: dict, x) -> bool:

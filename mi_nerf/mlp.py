@@ -68,10 +68,11 @@ def sigmoid(x):
 
 
 
-def per_sample(params: dict, names: list, x: list) -> list:
+def per_sample(params: dict, names: list, x: list, **inputs) -> list:
     """Layers ``names`` (a ReLU between two, none after the last) on F_in ``mi.Float`` x of
     width M, evaluated sample by sample with Dr.Jit's cooperative vectors
     (``drjit.nn.matvec``): F_out ``mi.Float`` (M,), for evaluations without gradients.
+    Extra inputs ``y=list`` of the first layer have their own weights, as in ``dense``.
 
     The activations stay in registers, so the network runs in the kernel that computes x
     (the hash encoding) and writes only its outputs. Measured on the 2-core CPU, the hash
@@ -81,9 +82,15 @@ def per_sample(params: dict, names: list, x: list) -> list:
     samples (docs/benchmarks.md). With gradients the tensor products are faster (the
     module docstring): use ``dense`` there.
     """
+    def view(name):
+        return nn.view(params[name])
+
     h = nn.CoopVec(*x)
     for i, name in enumerate(names):
         if i:
             h = dr.maximum(h, 0.0)
-        h = nn.matvec(nn.view(params[f"{name}.weight"]), h, nn.view(params[f"{name}.bias"].array))
+        h = nn.matvec(view(f"{name}.weight"), h, nn.view(params[f"{name}.bias"].array))
+        if i == 0:
+            for suffix, y in inputs.items():
+                h = h + nn.matvec(view(f"{name}.weight_{suffix}"), nn.CoopVec(*y))
     return list(h)

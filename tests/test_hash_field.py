@@ -104,11 +104,15 @@ def test_geometry_without_gradients_matches_the_tensor_products(rng, shading):
     got = np.array([np.array(v) for v in out])
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.array(sigma), np.exp(np.minimum(ref[0], 15.0)), rtol=1e-4)
-    dr.enable_grad(f.params["density0.weight"])
+    d = dr.normalize(mi.Vector3f(rng.normal(size=(3, m)).astype(np.float32)))
+    rgb = np.array(f(x, d)[1])
+    for k in f.params:  # the colour network too
+        dr.enable_grad(f.params[k])
     sigma_t, out_t = f.geometry(x)
     assert isinstance(out_t, mi.TensorXf)
     np.testing.assert_allclose(out_t.numpy(), got, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.array(sigma_t), np.array(sigma), rtol=1e-5)
+    np.testing.assert_allclose(np.array(f(x, d)[1]), rgb, atol=1e-5)
 
 
 def test_per_sample_layers_match_numpy(rng):
