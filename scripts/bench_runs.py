@@ -1,13 +1,14 @@
-"""Training step time of per-sample against deferred shading, on checkpoints of each.
+"""Training step time of several runs' configurations, on their checkpoints, side by side.
 
-    .venv/bin/python scripts/bench_shading.py RUN_SAMPLE RUN_DEFERRED DATA [--steps 256]
+    .venv/bin/python scripts/bench_runs.py RUN [RUN ...] DATA [--steps 256]
 
-Resumes both runs (trained with ``shading=sample`` and ``shading=deferred``, e.g. 2-minute lego
-runs) on DATA's training split, warms each up for 60 steps (kernels compiled, frozen functions
-recorded), then times ``--steps`` steps of each, taking turns in blocks of 32 (this VM's speed
-drifts from minute to minute). Prints the share of CPU time stolen meanwhile and a markdown
-table: median and mean milliseconds per step, kernel milliseconds per step (Dr.Jit's kernel
-history; of them in tensor products), and rays and evaluated samples per step.
+Resumes every run (e.g. 2-minute lego runs with different field options) on DATA's training
+split, warms each up for 60 steps (kernels compiled, frozen functions recorded), then times
+``--steps`` steps of each, taking turns in blocks of 32 (this VM's speed drifts from minute to
+minute, and taking turns spreads the drift over all of them alike). Prints the share of CPU
+time stolen meanwhile and a markdown table: median and mean milliseconds per step, kernel
+milliseconds per step (Dr.Jit's kernel history; of them in tensor products), and rays and
+evaluated samples per step.
 """
 import argparse
 import time
@@ -19,8 +20,7 @@ import mi_nerf  # noqa: F401
 from mi_nerf import checkpoint, data, rundir, train
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-p.add_argument("sample_run")
-p.add_argument("deferred_run")
+p.add_argument("runs", nargs="+", metavar="RUN")
 p.add_argument("data")
 p.add_argument("--steps", type=int, default=256)
 args = p.parse_args()
@@ -34,7 +34,8 @@ def trainer(run):
     t = train.Trainer(config, split, fld, opt, grid, samples_per_ray=25.0)
     for k in range(meta["step"], meta["step"] + 60):
         t.step(k, 0.5)
-    return [t, meta["step"] + 60, fld.config().get("shading", "sample")]
+    options = ", ".join(f"{k}={v}" for k, v in config.field_options.items()) or "defaults"
+    return [t, meta["step"] + 60, f"{run} ({options})"]
 
 
 def cpu_ticks():
@@ -42,7 +43,7 @@ def cpu_ticks():
     return v[0] + v[1] + v[2], v[7]
 
 
-runs = [trainer(args.sample_run), trainer(args.deferred_run)]
+runs = [trainer(run) for run in args.runs]
 stats = [dict(ms=[], kernel=0.0, gemm=0.0, rays=0, evaluated=0) for _ in runs]
 busy0, stolen0 = cpu_ticks()
 for block in range(max(1, args.steps // 32)):
@@ -64,9 +65,9 @@ for block in range(max(1, args.steps // 32)):
         run[1] += 32
 busy1, stolen1 = cpu_ticks()
 print(f"\nsteal: {100 * (stolen1 - stolen0) / max(1, busy1 - busy0 + stolen1 - stolen0):.0f}% of the CPU time")
-print("\n| shading | median ms/step | mean ms/step | kernel ms/step (products) | rays / evaluated samples per step |")
+print("\n| run | median ms/step | mean ms/step | kernel ms/step (products) | rays / evaluated samples per step |")
 print("|---|---|---|---|---|")
-for (_, _, shading), st in zip(runs, stats):
+for (_, _, label), st in zip(runs, stats):
     ms, n = np.array(st["ms"]), len(st["ms"])
-    print(f"| {shading} | {np.median(ms):.1f} | {ms.mean():.1f} | {st['kernel'] / n:.1f} ({st['gemm'] / n:.1f}) | "
+    print(f"| {label} | {np.median(ms):.1f} | {ms.mean():.1f} | {st['kernel'] / n:.1f} ({st['gemm'] / n:.1f}) | "
           f"{st['rays'] / n:.0f} / {st['evaluated'] / n:.0f} |")
