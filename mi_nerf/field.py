@@ -299,16 +299,13 @@ class HashField(Field):
         sh = encoding.spherical_harmonics(d, self.sh_degree)
         names = [f"color{i}" for i in range(self.color_layers + 1)]
         if _differentiated(p, d) or dr.grad_enabled(inputs):
-            inputs = inputs if isinstance(inputs, mi.TensorXf) else mlp.stack(list(inputs))
-            h = mlp.relu(mlp.dense(p, names[0], inputs, dir=mlp.stack(sh)))
+            x = inputs if isinstance(inputs, mi.TensorXf) else mlp.stack(list(inputs))
+            h = mlp.relu(mlp.dense(p, names[0], x, dir=mlp.stack(sh)))
             for name in names[1:-1]:
                 h = mlp.relu(mlp.dense(p, name, h))
-            z = mlp.dense(p, names[-1], h)
-            z = [mlp.row(z, k) for k in range(3)]
+            z = mlp.rows(mlp.dense(p, names[-1], h))
         else:
-            rows = list(inputs) if isinstance(inputs, (list, tuple)) else [mlp.row(inputs, k) for k in
-                                                                           range(inputs.shape[0])]
-            z = mlp.per_sample(p, names, rows, dir=sh)
+            z = mlp.per_sample(p, names, mlp.rows(inputs), dir=sh)
         c = [mlp.sigmoid(v) for v in z]
         if offset:
             c = [2.0 * v - 1.0 for v in c]

@@ -11,6 +11,11 @@ layers at ~110 GFLOP/s in this layout and ~130 GFLOP/s transposed, but the trans
 layout needs a scatter to build inputs and a gather per output, which made a 32-64-16
 MLP 1.6x slower (2.6 against 1.6 M samples/s). The cooperative vectors of ``drjit.nn``
 ran the 32-64-16 MLP at 0.76 M samples/s and 8x256 layers at ~24 GFLOP/s.
+
+Without gradients it is the other way round for the hash field's small networks:
+``per_sample`` evaluates them with cooperative vectors, sample by sample inside the kernel
+that computes their input, twice as fast as the tensor products (rows as lists of
+``mi.Float``; ``rows`` and ``row`` read either form).
 """
 from __future__ import annotations
 
@@ -33,6 +38,11 @@ def stack(features: list) -> "mi.TensorXf":
 def row(x, k: int) -> "mi.Float":
     """Feature ``k`` of a tensor (F, M), or of a list of F ``mi.Float``, as a ``mi.Float`` (M,)."""
     return x[k] if isinstance(x, (list, tuple)) else x[k].array
+
+
+def rows(x) -> list:
+    """The F features of a tensor (F, M), or of a list of F ``mi.Float``, as a list."""
+    return list(x) if isinstance(x, (list, tuple)) else [x[k].array for k in range(x.shape[0])]
 
 
 def init_dense(rng: np.random.Generator, fan_in: int, fan_out: int, scale: float = 1.0):
@@ -65,7 +75,6 @@ def relu(x):
 
 def sigmoid(x):
     return dr.rcp(1.0 + dr.exp(-x))
-
 
 
 def per_sample(params: dict, names: list, x: list, **inputs) -> list:
