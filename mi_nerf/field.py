@@ -231,10 +231,10 @@ class HashField(Field):
         """(sigma (M,), the density MLP's 1 + n_channels outputs: a tensor (F, M), or a list
         of F ``mi.Float``; read them with ``mlp.row``).
 
-        Without gradients (nothing in the evaluation tracks them) the density MLP runs per
-        sample in the encoding's kernel (``mlp.per_sample``), not as tensor products, and
-        gives a list: its rows are computed together where they are evaluated together
-        (a tensor would evaluate them one kernel each)."""
+        Without gradients (nothing in the evaluation tracks them; LLVM backend) the density
+        MLP runs per sample in the encoding's kernel (``mlp.per_sample``), not as tensor
+        products, and gives a list: its rows are computed together where they are evaluated
+        together (a tensor would evaluate them one kernel each)."""
         p = self.params
         u = (mi.Vector3f(x) + self.bound) * (0.5 / self.bound)
         inside = dr.all((u >= 0.0) & (u <= 1.0))
@@ -244,12 +244,12 @@ class HashField(Field):
         table, self.grid.data = self.grid.data, p["grid"].array
         features = list(self.grid(dr.clip(u, 0.0, 1.0)))
         self.grid.data = table
-        if _differentiated(p, x):
-            out = mlp.dense(p, "density1", mlp.relu(mlp.dense(p, "density0", mlp.stack(features))))
-            log_density = mlp.row(out, 0)
-        else:  # rendering, the density pre-pass, grid updates: encoding and MLP in one kernel
+        if _per_sample(p, x):  # rendering, the density pre-pass, grid updates: one kernel
             out = mlp.per_sample(p, ["density0", "density1"], features)
             log_density = out[0]
+        else:
+            out = mlp.dense(p, "density1", mlp.relu(mlp.dense(p, "density0", mlp.stack(features))))
+            log_density = mlp.row(out, 0)
         sigma = dr.select(inside, dr.exp(dr.minimum(log_density, 15.0)), 0.0)
         return sigma, out
 
@@ -298,23 +298,28 @@ class HashField(Field):
         p = self.params
         sh = encoding.spherical_harmonics(d, self.sh_degree)
         names = [f"color{i}" for i in range(self.color_layers + 1)]
-        if _differentiated(p, d) or dr.grad_enabled(inputs):
+        if _per_sample(p, d, inputs):
+            z = mlp.per_sample(p, names, mlp.rows(inputs), dir=sh)
+        else:
             x = inputs if isinstance(inputs, mi.TensorXf) else mlp.stack(list(inputs))
             h = mlp.relu(mlp.dense(p, names[0], x, dir=mlp.stack(sh)))
             for name in names[1:-1]:
                 h = mlp.relu(mlp.dense(p, name, h))
             z = mlp.rows(mlp.dense(p, names[-1], h))
-        else:
-            z = mlp.per_sample(p, names, mlp.rows(inputs), dir=sh)
         c = [mlp.sigmoid(v) for v in z]
         if offset:
             c = [2.0 * v - 1.0 for v in c]
         return mi.Color3f(*c)
 
 
-def _differentiated(params: dict, x) -> bool:
-    """Whether an evaluation takes part in AD (a parameter or the positions track gradients)."""
-    return dr.grad_enabled(x) or any(dr.grad_enabled(v) for v in params.values())
+def _per_sample(params: dict, *inputs) -> bool:
+    """Whether to evaluate a network sample by sample (``mlp.per_sample``): when nothing in
+    the evaluation tracks gradients (no parameter, no input), on the LLVM backend, where it
+    was measured twice as fast as tensor products. (On CUDA, cooperative vectors go through
+    OptiX and are fastest in half precision; not measured here, so the products stay.)"""
+    if dr.backend_v(mi.Float) != dr.JitBackend.LLVM:
+        return False
+    return not (dr.grad_enabled(inputs) or any(dr.grad_enabled(v) for v in params.values()))
 
 
 SHADINGS = ("deferred", "sample")
