@@ -132,19 +132,28 @@ def pareto(points: list) -> list:
     return sorted(keep, key=lambda i: points[i][0])
 
 
+def plot_psnr_vs_time(rows: list, path: Path, title: str = "PSNR against training time") -> None:
+    """Test PSNR against training time, one curve per ``row["config"]`` (rows with numeric
+    ``train_seconds`` and ``psnr``), into ``path``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for n in dict.fromkeys(r["config"] for r in rows):
+        rs = [r for r in rows if r["config"] == n]
+        ax.plot([r["train_seconds"] for r in rs], [r["psnr"] for r in rs], marker="o", label=n)
+    ax.set(xscale="log", xlabel="training time (s)", ylabel="test PSNR (dB)", title=title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save_figure(fig, path)
+
+
 def plot(out: Path, rows: list) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     names = list(dict.fromkeys(r["config"] for r in rows))
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for n in names:
-        rs = [r for r in rows if r["config"] == n]
-        ax.plot([r["train_seconds"] for r in rs], [r["psnr"] for r in rs], marker="o", label=n)
-    ax.set(xscale="log", xlabel="training time (s)", ylabel="test PSNR (dB)", title="PSNR against training time")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    save_figure(fig, out / "psnr_vs_time.png")
+    plot_psnr_vs_time(rows, out / "psnr_vs_time.png")
 
     last = [[r for r in rows if r["config"] == n][-1] for n in names]
     pts = [(r["render_seconds"], r["psnr"]) for r in last]

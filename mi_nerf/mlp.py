@@ -91,15 +91,12 @@ def per_sample(params: dict, names: list, x: list, **inputs) -> list:
     samples (docs/benchmarks.md). With gradients the tensor products are faster (the
     module docstring): use ``dense`` there.
     """
-    def view(name):
-        return nn.view(params[name])
-
     h = nn.CoopVec(*x)
     for i, name in enumerate(names):
         if i:
             h = dr.maximum(h, 0.0)
-        h = nn.matvec(view(f"{name}.weight"), h, nn.view(params[f"{name}.bias"].array))
+        h = nn.matvec(nn.view(params[f"{name}.weight"]), h, nn.view(params[f"{name}.bias"].array))
         if i == 0:
             for suffix, y in inputs.items():
-                h = h + nn.matvec(view(f"{name}.weight_{suffix}"), nn.CoopVec(*y))
+                h = h + nn.matvec(nn.view(params[f"{name}.weight_{suffix}"]), nn.CoopVec(*y))
     return list(h)

@@ -236,7 +236,7 @@ def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: fl
         shows = s.valid & (compositing.packed_weights(sigma, s, stop) > MIN_WEIGHT)
         src, valid, colored = march.padded_indices(shows)
         if colored:
-            features = mlp.stack([dr.gather(mi.Float, buf, src) for buf in geo])
+            features = [dr.gather(mi.Float, buf, src) for buf in geo]  # rows, as geometry gives them
             _scatter(rgb, field.color(features, dr.gather(mi.Vector3f, d, src)), src, valid)
     return sigma, rgb, evaluated, colored
 

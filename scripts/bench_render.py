@@ -5,8 +5,8 @@
 Renders, after one warm-up frame each (kernels compiled): the first test view of DATA at
 400x400 and 800x800, and the demo's 36-frame turntable at 200x200; prints a markdown table
 of seconds per frame (the turntable: in all) and samples per ray (generated: placed along the
-rays; evaluated: field evaluations; coloured: colour network evaluations, per ray for deferred shading; the dense
-path before generates S per ray), and the PSNR of the 400x400
+rays; evaluated: field evaluations; coloured: colour network evaluations, per ray for
+deferred shading; the dense path before generates S per ray), and the PSNR of the 400x400
 frame against the ground truth.
 
 ``--before COMMIT`` renders the same checkpoint with ``mi_nerf/volume.py`` as it was at that
