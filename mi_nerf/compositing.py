@@ -123,23 +123,42 @@ def stop_counts(sigma, samples, stop: float) -> "mi.UInt32":
         return count
 
 
+def _front_to_back(sigma, values, t, delta, offset, count, stop, state=None):
+    """The compositing loop: (optical depth sum_i tau_i, per-channel sums sum_i w_i c_i,
+    sum_i w_i t_i) per ray over its samples offset .. offset + count - 1, while T > stop,
+    going on from ``state`` (those three, of the ray's samples before these) or from 0."""
+    n = dr.width(offset)
+
+    def body(j, tau_sum, acc, depth):
+        idx = offset + j
+        _, _, tau_sum, w, t_i = _sample(sigma, t, delta, idx, tau_sum)
+        acc = tuple(a + w * dr.gather(mi.Float, c, idx) for a, c in zip(acc, values))
+        return j + 1, tau_sum, acc, depth + w * t_i
+
+    if state is None:
+        zeros = lambda: dr.zeros(mi.Float, n)  # noqa: E731
+        state = zeros(), tuple(zeros() for _ in values), zeros()
+    _, tau_sum, acc, depth = dr.while_loop(
+        (dr.zeros(mi.UInt32, n), *state),
+        lambda j, tau_sum, acc, depth: (j < count) & (dr.exp(-tau_sum) > stop), body, label="composite")
+    return tau_sum, acc, depth
+
+
+def continue_packed(sigma, values, samples, stop: float, state):
+    """``accumulate_packed``'s loop over the next packed samples of the rays, going on from
+    ``state`` = (optical depth, tuple of channel sums, depth sum) per ray of the samples
+    before them (rendering, a few samples at a time); the new state. Not differentiated."""
+    with dr.suspend_grad():
+        return _front_to_back(sigma, tuple(values), samples.t, samples.delta, samples.offset, samples.count,
+                              stop, state)
+
+
 class _PackedAccumulate(dr.CustomOp):
     """(sum_i w_i c_i for each channel c, sum_i w_i t_i, 1 - T) per ray of packed samples."""
 
     def eval(self, sigma, values, t, delta, offset, count, stop):
         self.inputs = sigma, values, t, delta, offset, count, stop
-        n = dr.width(offset)
-
-        def body(j, tau_sum, acc, depth):
-            idx = offset + j
-            _, _, tau_sum, w, t_i = _sample(sigma, t, delta, idx, tau_sum)
-            acc = tuple(a + w * dr.gather(mi.Float, c, idx) for a, c in zip(acc, values))
-            return j + 1, tau_sum, acc, depth + w * t_i
-
-        zeros = lambda: dr.zeros(mi.Float, n)  # noqa: E731
-        _, tau_sum, acc, depth = dr.while_loop(
-            (dr.zeros(mi.UInt32, n), zeros(), tuple(zeros() for _ in values), zeros()),
-            lambda j, tau_sum, acc, depth: (j < count) & (dr.exp(-tau_sum) > stop), body, label="composite")
+        tau_sum, acc, depth = _front_to_back(sigma, values, t, delta, offset, count, stop)
         self.outputs = acc, depth, 1.0 - dr.exp(-tau_sum)
         return self.outputs
 

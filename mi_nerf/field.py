@@ -206,7 +206,7 @@ class HashField(Field):
         # Per-sample outputs of the density MLP after the log-density: the features, and
         # for deferred shading first the diffuse colour.
         self.n_channels = geo_features + (3 if self.deferred else 0)
-        self._frozen_density = None
+        self._frozen_fns = {}
         self.grid = encoding.hash_grid(levels, features, log2_table, base_resolution, max_resolution, seed)
         self.params["grid"] = mi.TensorXf(self.grid.data)
         rng = np.random.default_rng(seed)
@@ -256,17 +256,31 @@ class HashField(Field):
     def density(self, x):
         """sigma (M,) without gradients (the occupancy grid, training's pre-pass, export),
         skipping the colour network; a frozen function (``frozen.FrozenFunction``)."""
-        if self._frozen_density is None:
-            self._frozen_density = FrozenFunction(self._density)
+        return self._frozen("density", x)
+
+    def sampled(self, x):
+        """(sigma (M,), the ``channels`` a ray composites) without gradients (rendering's
+        waves, deferred shading); a frozen function: tracing the encoding costs ~5 ms a call
+        whatever the number of samples, and a frame evaluates a dozen waves."""
+        return self._frozen("sampled", x)
+
+    def _frozen(self, name, x):
+        if name not in self._frozen_fns:
+            self._frozen_fns[name] = FrozenFunction(getattr(self, "_" + name))
         # Detached: parameters that take part in AD would be recorded with their AD graph.
         params = {k: dr.detach(v) for k, v in self.params.items()}
         x = dr.detach(mi.Point3f(x))
         dr.eval(x)  # (an unevaluated input would be evaluated while recording)
-        return self._frozen_density(params, x)
+        return self._frozen_fns[name](params, x)
 
     def _density(self, params, x):
         with dr.suspend_grad(), self.using(params):
             return self.geometry(x)[0]
+
+    def _sampled(self, params, x):
+        with dr.suspend_grad(), self.using(params):
+            sigma, out = self.geometry(x)
+            return sigma, self.channels(out)
 
     def __call__(self, x, d):
         sigma, out = self.geometry(x)

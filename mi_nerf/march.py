@@ -84,41 +84,31 @@ def box_interval(origin, direction, bound: float):
     return dr.max(lo), dr.min(hi)
 
 
-def march(grid, origin, direction, near: float, far: float, steps: int, jitter_seed=None,
-          jitter_offset=0, t_max=None) -> PackedSamples:
-    """Packed samples of R rays (``mi.Point3f`` / unit ``mi.Vector3f``) through ``grid``.
-
-    Args:
-        grid: an ``occupancy.OccupancyGrid``.
-        near, far: the sampling range (scene units); steps: S, bins over [near, far].
-        jitter_seed: None for bin centres, else an int or opaque ``mi.UInt32`` seed.
-        jitter_offset: index of ray 0's first sample in the jitter stream.
-        t_max: None, or ``mi.Float`` (R,): each ray keeps only samples at t < t_max (the
-            first surface of a scene in front of the field's content).
-    """
-    n_rays = dr.width(origin)
-    o, d = mi.Point3f(origin), mi.Vector3f(direction)
+def bins(grid, origin, direction, near: float, far: float, steps: int, t_max=None):
+    """(first, last) ``mi.UInt32`` (R,): each ray's bins [first, last) that may meet the
+    grid's box (and lie in front of ``t_max``); first == last for a ray that misses it."""
     dt = (far - near) / steps
-    t_in, t_out = box_interval(o, d, grid.bound)
+    t_in, t_out = box_interval(mi.Point3f(origin), mi.Vector3f(direction), grid.bound)
     if t_max is not None:
         t_out = dr.minimum(t_out, t_max)
     lo = dr.clip(dr.floor((t_in - near) / dt), 0.0, float(steps))
     hi = dr.clip(dr.ceil((t_out - near) / dt), 0.0, float(steps))
     first = mi.UInt32(lo)
-    last = dr.select(t_in <= t_out, mi.UInt32(dr.maximum(hi, lo)), first)  # exclusive
-    ray_id = dr.arange(mi.UInt32, n_rays)
+    return first, dr.select(t_in <= t_out, mi.UInt32(dr.maximum(hi, lo)), first)
+
+
+def _stepper(grid, o, d, ray_id, near: float, far: float, steps: int, jitter_seed, jitter_offset, t_max):
+    """step(k) -> (is the sample of bin k kept, its distance t, the next bin to look at),
+    for rays ``o``, ``d`` (R,) whose indices in the jitter stream are ``ray_id``."""
+    dt = (far - near) / steps
     g = grid.resolution
     cell_size = 2.0 * grid.bound / g
     inv_d = dr.rcp(d)
     occupied = grid.occupied
 
-    def position(k):
-        u = 0.5 if jitter_seed is None else jitter(jitter_seed, jitter_offset + ray_id * steps + k)
-        return near + (mi.Float(k) + u) * dt
-
     def step(k):
-        """(is the sample of bin k kept, its distance t, the next bin to look at)."""
-        t = position(k)
+        u = 0.5 if jitter_seed is None else jitter(jitter_seed, jitter_offset + ray_id * steps + k)
+        t = near + (mi.Float(k) + u) * dt
         x = o + d * t
         u = (x + grid.bound) * (1.0 / cell_size)
         inside = dr.all((u >= 0.0) & (u < g))
@@ -134,6 +124,28 @@ def march(grid, origin, direction, near: float, far: float, steps: int, jitter_s
         jump = mi.UInt32(dr.clip(dr.floor((t_exit - near) / dt - _EXIT_MARGIN), 0.0, float(steps)))
         nxt = dr.select(keep | ~inside, k + 1, dr.maximum(jump, k + 1))
         return keep, t, nxt
+
+    return step
+
+
+def march(grid, origin, direction, near: float, far: float, steps: int, jitter_seed=None,
+          jitter_offset=0, t_max=None) -> PackedSamples:
+    """Packed samples of R rays (``mi.Point3f`` / unit ``mi.Vector3f``) through ``grid``.
+
+    Args:
+        grid: an ``occupancy.OccupancyGrid``.
+        near, far: the sampling range (scene units); steps: S, bins over [near, far].
+        jitter_seed: None for bin centres, else an int or opaque ``mi.UInt32`` seed.
+        jitter_offset: index of ray 0's first sample in the jitter stream.
+        t_max: None, or ``mi.Float`` (R,): each ray keeps only samples at t < t_max (the
+            first surface of a scene in front of the field's content).
+    """
+    n_rays = dr.width(origin)
+    dt = (far - near) / steps
+    first, last = bins(grid, origin, direction, near, far, steps, t_max)
+    ray_id = dr.arange(mi.UInt32, n_rays)
+    step = _stepper(grid, mi.Point3f(origin), mi.Vector3f(direction), ray_id, near, far, steps, jitter_seed,
+                    jitter_offset, t_max)
 
     def count_body(k, n):
         keep, _, nxt = step(k)
@@ -161,6 +173,43 @@ def march(grid, origin, direction, near: float, far: float, steps: int, jitter_s
         delta = dr.select(valid, mi.Float(dt), 0.0)
         dr.eval(t, ray, delta, valid)
     return PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=total)
+
+
+def advance(grid, origin, direction, ray_id, k, last, near: float, far: float, steps: int, width: int,
+            jitter_seed=None, jitter_offset=0, t_max=None):
+    """The next (up to) ``width`` kept samples of R rays, marched on from bin ``k``: the
+    samples ``march`` would keep, a few at a time (rendering, which stops a ray once it is
+    opaque and so never marches behind that point).
+
+    Args: origin, direction (R,) of the rays, ``ray_id`` ``mi.UInt32`` (R,) their indices
+    among the rays ``march`` would be given (the jitter stream's); k, last ``mi.UInt32``
+    (R,): the next bin to look at and the end (``bins``); t_max None or (R,); the rest as
+    ``march``.
+    Returns: (samples ``PackedSamples``: ray r's at r * width + 0 .. count[r] - 1, in
+    padded slots of ``width``; the next bin of each ray (``last`` once it has no more)).
+    """
+    n_rays = dr.width(ray_id)
+    step = _stepper(grid, mi.Point3f(origin), mi.Vector3f(direction), ray_id, near, far, steps, jitter_seed,
+                    jitter_offset, t_max)
+    size = n_rays * width
+    with dr.suspend_grad():
+        t = dr.zeros(mi.Float, size)
+        offset = dr.arange(mi.UInt32, n_rays) * width
+
+        def body(k, n):
+            keep, t_k, nxt = step(k)
+            dr.scatter(t, t_k, offset + n, keep)
+            return nxt, dr.select(keep, n + 1, n)
+
+        k, count = dr.while_loop((mi.UInt32(k), dr.zeros(mi.UInt32, n_rays)),
+                                 lambda k, n: (k < last) & (n < width), body, label="march_advance")
+        slot = dr.arange(mi.UInt32, size)
+        ray = slot // width
+        valid = slot - ray * width < dr.gather(mi.UInt32, count, ray)
+        delta = dr.select(valid, mi.Float((far - near) / steps), 0.0)
+        dr.eval(t, k, count, delta)
+        total = int(dr.sum(count)[0]) if n_rays else 0
+    return PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=total), k
 
 
 def truncate(s: PackedSamples, sigma, stop: float) -> PackedSamples:

@@ -33,6 +33,7 @@ from . import compositing, march, mlp, sampler
 STOP_TRANSMITTANCE = 1e-4
 MIN_WEIGHT = 1e-4
 FIRST_WAVE = 16
+STREAM_WIDTHS = (8, 8, 16, 32, 64)
 
 
 def render_rays(field, origin, direction, near: float, far: float, samples: int,
@@ -60,7 +61,12 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
     if grid is None:
         return _render_dense(field, origin, direction, near, far, samples, background, jitter_seed,
                              jitter_offset, t_max)
-    if waves > 1:
+    if waves > 1 and getattr(field, "deferred", False) and not _tracks_gradients(field, origin, direction):
+        out, evaluated, colored = _deferred_streamed(field, grid, origin, direction, near, far, samples,
+                                                     background, jitter_seed, jitter_offset, stop_transmittance,
+                                                     t_max)
+        generated = evaluated  # every sample placed is evaluated
+    elif waves > 1:
         s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
         generated = s.total
         x, d = sample_points(origin, direction, s)
@@ -79,6 +85,10 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
         colored = dr.width(origin) if getattr(field, "deferred", False) else s.total
     out.evaluated, out.generated, out.colored = evaluated, generated, colored
     return out
+
+
+def _tracks_gradients(field, *inputs) -> bool:
+    return dr.grad_enabled(inputs) or any(dr.grad_enabled(v) for v in field.params.values())
 
 
 def shade_packed(field, x, direction, s, background, stop_transmittance=STOP_TRANSMITTANCE) -> compositing.Composited:
@@ -257,8 +267,14 @@ def _deferred_in_waves(field, x, direction, s: march.PackedSamples, waves: int, 
 
     evaluated = _in_waves(s, waves, stop, sigma, evaluate, channels)
     acc, depth, opacity = compositing.accumulate_packed(sigma, tuple(channels), s, stop)
+    rgb, shaded = _shade_rays(field, acc, opacity, direction, background)
+    return compositing.Composited(rgb=rgb, depth=depth, opacity=opacity, weights=None), evaluated, shaded
+
+
+def _shade_rays(field, acc, opacity, direction, background):
+    """(rgb, rays shaded) of a deferred field's composited rays: the colour network for
+    every ray with content (the others show the background alone)."""
     rgb = (1.0 - opacity) * background
-    # Rays with nothing in front of the background skip the colour network.
     src, valid, shaded = march.padded_indices(dr.detach(opacity) > 0.0)
     if shaded:
         rgb_k = field.shade(tuple(dr.gather(mi.Float, a, src) for a in acc), dr.gather(mi.Float, opacity, src),
@@ -266,4 +282,64 @@ def _deferred_in_waves(field, x, direction, s: march.PackedSamples, waves: int, 
         lit = dr.zeros(mi.Color3f, dr.width(opacity))
         _scatter(lit, rgb_k, src, valid)
         rgb += lit
-    return compositing.Composited(rgb=rgb, depth=depth, opacity=opacity, weights=None), evaluated, shaded
+    return rgb, shaded
+
+
+def _wave_width(wave: int) -> int:
+    """Samples per ray of streamed wave ``wave`` (0, 1, ...): ``STREAM_WIDTHS``, the last
+    one repeated."""
+    return STREAM_WIDTHS[min(wave, len(STREAM_WIDTHS) - 1)]
+
+
+def _deferred_streamed(field, grid, origin, direction, near, far, samples, background, jitter_seed,
+                       jitter_offset, stop, t_max):
+    """(composited rays, evaluations, rays shaded) of a deferred field, marched and
+    evaluated a few samples at a time (rendering: nothing tracks gradients).
+
+    Each wave marches the rays still going on to their next ``_wave_width`` kept samples
+    (``march.advance``), evaluates the geometry there, and carries each ray's compositing
+    state on (``compositing.continue_packed``); rays that became opaque or left the grid
+    drop out. The samples, their order and the arithmetic are those of ``march.march`` and
+    ``compositing.accumulate_packed``, so the image is the one ``_deferred_in_waves``
+    renders, but no sample behind a ray's stopping point is placed or evaluated (the
+    Instant-NGP renderer's compacted marching)."""
+    n_rays = dr.width(origin)
+    zeros = lambda n: dr.zeros(mi.Float, n)  # noqa: E731
+    n_ch = field.n_channels
+    tau_out, acc_out, depth_out = zeros(n_rays), [zeros(n_rays) for _ in range(n_ch)], zeros(n_rays)
+    first, last = march.bins(grid, origin, direction, near, far, samples, t_max)
+    alive = dr.compress(first < last)
+    n_first = dr.width(alive)
+    k, last = dr.gather(mi.UInt32, first, alive), dr.gather(mi.UInt32, last, alive)
+    state = (zeros(n_first), tuple(zeros(n_first) for _ in range(n_ch)), zeros(n_first))
+    evaluated = wave = 0
+    with dr.suspend_grad():
+        while dr.width(alive):
+            o, d = dr.gather(mi.Point3f, origin, alive), dr.gather(mi.Vector3f, direction, alive)
+            t_end = None if t_max is None else dr.gather(mi.Float, t_max, alive)
+            s, k = march.advance(grid, o, d, alive, k, last, near, far, samples,
+                                 _wave_width(wave), jitter_seed, jitter_offset, t_end)
+            sigma, channels = zeros(dr.width(s.t)), [zeros(dr.width(s.t)) for _ in range(n_ch)]
+            src, valid, count = march.padded_indices(s.valid)
+            if count:
+                ray = dr.gather(mi.UInt32, s.ray, src)
+                x = dr.gather(mi.Point3f, o, ray) + dr.gather(mi.Vector3f, d, ray) * dr.gather(mi.Float, s.t, src)
+                sig_k, values = field.sampled(x)
+                for buf, v in zip(channels, values):
+                    _scatter(buf, v, src, valid)
+                _scatter(sigma, sig_k, src, valid)
+                dr.eval(sigma, channels)
+                evaluated += count
+            state = compositing.continue_packed(sigma, channels, s, stop, state)
+            tau, acc, depth = state
+            for out, v in zip([tau_out, *acc_out, depth_out], [tau, *acc, depth]):
+                dr.scatter(out, v, alive)
+            keep = dr.compress((k < last) & (dr.exp(-tau) > stop))
+            alive, k, last = (dr.gather(mi.UInt32, a, keep) for a in (alive, k, last))
+            state = (dr.gather(mi.Float, tau, keep), tuple(dr.gather(mi.Float, a, keep) for a in acc),
+                     dr.gather(mi.Float, depth, keep))
+            dr.eval(alive, k, last, state, tau_out, acc_out, depth_out)
+            wave += 1
+    opacity = 1.0 - dr.exp(-tau_out)
+    rgb, shaded = _shade_rays(field, acc_out, opacity, direction, background)
+    return compositing.Composited(rgb=rgb, depth=depth_out, opacity=opacity, weights=None), evaluated, shaded

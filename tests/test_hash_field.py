@@ -180,7 +180,7 @@ def test_frozen_density_equals_the_traced_one(rng, monkeypatch):
     f.set_params({"grid": f.params["grid"] * 3.0 + 0.01})
     x = mi.Point3f(rng.uniform(-1.0, 1.0, (3, 1024)).astype(np.float32))
     np.testing.assert_array_equal(np.array(f.density(x)), np.array(f._density(f.params, x)))
-    assert f._frozen_density.frozen.n_recordings == 3  # widths 1024, 1280, 3000
+    assert f._frozen_fns["density"].frozen.n_recordings == 3  # widths 1024, 1280, 3000
 
 
 def test_frozen_records_a_width_once_it_recurs(monkeypatch):

@@ -235,8 +235,52 @@ def test_hash_field_renders_in_waves_as_the_dense_path(rng, shift, shading):
         assert waved.colored == (waved.evaluated if shading == "sample" else hit)
     else:
         assert np.array(dense.opacity)[np.array(dense.opacity) > 0].mean() > 0.99
-        assert waved.evaluated < waved.generated  # terminated
-        assert waved.colored < waved.evaluated if shading == "sample" else waved.colored == hit
+        placed = march.march(grid, o, d, 2.0, 6.0, 128).total
+        if shading == "sample":  # every sample is placed, the opaque rays' last ones not evaluated
+            assert waved.evaluated < waved.generated == placed
+            assert waved.colored < waved.evaluated
+        else:  # streamed: the samples behind the stopping points are never placed
+            assert waved.evaluated == waved.generated < placed / 2
+            assert waved.colored == hit
+
+
+@pytest.mark.parametrize("jittered", [False, True])
+def test_streamed_rendering_is_the_waves_rendering(rng, jittered, monkeypatch):
+    """Without gradients a deferred field is marched and evaluated a few samples at a time
+    (``volume._deferred_streamed``): the same samples, in the same order, composited by the
+    same loop as the waves over the whole march (``volume._deferred_in_waves``, the path
+    with gradients), so the same image, from fewer samples placed; also with a carved grid,
+    scene surfaces cutting the rays (t_max), and one wave width for many waves."""
+    from conftest import TINY_HASH
+    from mi_nerf import field
+    f = field.HashField(**TINY_HASH)
+    b = f.params["density1.bias"].numpy().copy()
+    b[0] += 2.5  # opaque: rays stop
+    f.set_params({"density1.bias": b})
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    cells = np.ones(G ** 3, bool)
+    cells[rng.random(G ** 3) < 0.4] = False
+    grid.occupied = mi.Bool(cells)
+    o, d = random_rays(rng, 400)
+    t_max = mi.Float(np.where(rng.random(400) < 0.3, rng.uniform(3.0, 5.0, 400), np.inf).astype(np.float32))
+    bg = mi.Color3f(0.2, 0.3, 0.4)
+    seed = mi.UInt32(7) if jittered else None
+    args = (f, o, d, 2.0, 6.0, 128, bg, seed, 0)
+    for widths in (volume.STREAM_WIDTHS, (2,)):
+        monkeypatch.setattr(volume, "STREAM_WIDTHS", widths)
+        streamed, evaluated, shaded = volume._deferred_streamed(f, grid, o, d, 2.0, 6.0, 128, bg, seed, 0, 1e-4, t_max)
+        s = march.march(grid, o, d, 2.0, 6.0, 128, seed, 0, t_max)
+        x, _ = volume.sample_points(o, d, s)
+        waved, evaluated_waves, shaded_waves = volume._deferred_in_waves(f, x, d, s, 4, 1e-4, bg)
+        for name in ("rgb", "opacity", "depth"):
+            np.testing.assert_allclose(np.array(getattr(streamed, name)), np.array(getattr(waved, name)),
+                                       atol=1e-6, rtol=1e-6, err_msg=name)
+        assert shaded == shaded_waves > 0
+        assert 0 < evaluated < 0.75 * s.total and np.mean(np.array(waved.opacity)) > 0.3
+    # render_rays takes this path without gradients, the waves with them.
+    out = volume.render_rays(*args, grid=grid, t_max=t_max)
+    assert out.evaluated == out.generated == evaluated
+    np.testing.assert_array_equal(np.array(out.rgb), np.array(streamed.rgb))
 
 
 @pytest.mark.parametrize("shading", ["sample", "deferred"])
