@@ -10,9 +10,12 @@ ray, so that memory and work follow the content of the scene, not the ray count.
 Each ray is marched in a loop (``dr.while_loop``, one lane per ray) from the first bin
 that meets the box to the last: at a bin, the sample's cell is looked up; an empty cell
 is left at once, jumping to the first bin that may lie beyond it (the exit distance of
-the cell along the ray, the DDA step of Instant-NGP and nerfacc). Rays that miss the box
-cost a box intersection. Two marches run: one counts the kept samples of every ray (their
-exclusive prefix sum, exact in integers, gives the offsets), the second writes them.
+the cell along the ray, the DDA step of Instant-NGP and nerfacc), and an empty cell of
+an empty block of 4^3 cells leaves the block (on lego: 37 instead of 97 such steps per
+ray across the box). Rays that miss the box cost a box intersection. ``march`` marches
+twice: once to count the kept samples of every ray (their exclusive prefix sum, exact in
+integers, gives the offsets), then to write them. Rendering instead ``advance``s the rays
+a few kept samples at a time, and stops marching a ray once it is opaque.
 
 Jitter: sample k of ray r is jittered by element ``jitter_offset + r * S + k`` of
 the stream of ``sampler.jitter``, so that with a full grid the marched samples are
@@ -31,6 +34,9 @@ from .sampler import jitter
 # A jump to a cell's exit stops this many bins short of it, so that rounding in the exit
 # distance can never skip a sample of the next cell (it only costs a look-up).
 _EXIT_MARGIN = 1e-3
+# Cells per side of the occupancy blocks the march leaps over when empty
+# (``OccupancyGrid.blocks``).
+BLOCK = 4
 
 
 def bucket(n: int) -> int:
@@ -105,6 +111,8 @@ def _stepper(grid, o, d, ray_id, near: float, far: float, steps: int, jitter_see
     cell_size = 2.0 * grid.bound / g
     inv_d = dr.rcp(d)
     occupied = grid.occupied
+    b, n_b = BLOCK, -(-g // BLOCK)
+    blocks = grid.blocks(b)
 
     def step(k):
         u = 0.5 if jitter_seed is None else jitter(jitter_seed, jitter_offset + ray_id * steps + k)
@@ -115,10 +123,15 @@ def _stepper(grid, o, d, ray_id, near: float, far: float, steps: int, jitter_see
         c = dr.clip(mi.Vector3i(dr.floor(u)), 0, g - 1)
         index = mi.UInt32((c.z * g + c.y) * g + c.x)
         keep = inside & dr.gather(mi.Bool, occupied, index, inside)
+        # An empty cell in an empty block: leave the block, not just the cell.
+        cb = c // b
+        leap = inside & ~keep & ~dr.gather(mi.Bool, blocks, mi.UInt32((cb.z * n_b + cb.y) * n_b + cb.x),
+                                           inside & ~keep)
         if t_max is not None:
             keep &= t < t_max
-        # Exit of the cell holding x: the nearest of its three far faces along the ray.
-        face = (mi.Vector3f(c) + dr.select(d > 0.0, 1.0, 0.0)) * cell_size - grid.bound
+        # Exit of the cell (or block) holding x: the nearest of its three far faces.
+        lo, span = dr.select(leap, cb * b, c), dr.select(leap, b, 1)
+        face = mi.Vector3f(lo + dr.select(d > 0.0, span, 0)) * cell_size - grid.bound
         t_face = dr.select(d == 0.0, dr.inf, (face - o) * inv_d)
         t_exit = dr.min(t_face)
         jump = mi.UInt32(dr.clip(dr.floor((t_exit - near) / dt - _EXIT_MARGIN), 0.0, float(steps)))

@@ -117,6 +117,22 @@ class OccupancyGrid:
         dr.eval(self.seen, self.estimate, self.occupied)
         return int(seen.sum())
 
+    def blocks(self, size: int):
+        """``mi.Bool`` per block of size^3 cells (ceil(G / size)^3 blocks, flat index as the
+        cells'): does it hold an occupied cell. The march leaps over empty blocks whole
+        (Instant-NGP's coarser occupancy levels): a ray that crosses the box through empty
+        space visits ~4x fewer places. Recomputed when ``occupied`` changed."""
+        key = (self.occupied.index, size)
+        if getattr(self, "_blocks", (None, None))[0] != key:
+            g, n = self.resolution, -(-self.resolution // size)
+            idx = dr.arange(mi.UInt32, g ** 3)
+            x, y, z = idx % g // size, idx // g % g // size, idx // (g * g) // size
+            blocks = dr.zeros(mi.UInt32, n ** 3)
+            dr.scatter_reduce(dr.ReduceOp.Max, blocks, mi.UInt32(self.occupied), (z * n + y) * n + x)
+            self._blocks = key, blocks > 0
+            dr.eval(self._blocks[1])
+        return self._blocks[1]
+
     def cell_points(self, seed: int):
         """One uniformly random point in every cell (``mi.Point3f`` of width G^3)."""
         g, n = self.resolution, self.resolution ** 3

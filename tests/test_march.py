@@ -163,6 +163,50 @@ def test_full_grid_march_is_the_dense_path(rng, jitter):
         assert np.all(np.isin(mine, dense_t[r])) and np.all(np.diff(mine) > 0)
 
 
+@pytest.mark.parametrize("jitter", [None, 3])
+def test_march_keeps_exactly_the_samples_in_occupied_cells(rng, jitter):
+    """A sparse grid (empty 4^3 blocks, which the march leaps over, beside single occupied
+    cells): the marched samples are the dense samples whose cell is occupied, no more, no
+    fewer, in order; ``advance`` a few at a time places the same ones."""
+    cells = np.zeros((G, G, G), bool)  # indexed z, y, x
+    cells[5:11, 6:10, 4:12] = True
+    cells[rng.random((G, G, G)) < 0.01] = True
+    cells[0, 0, 0] = cells[15, 15, 15] = cells[3, 12, 7] = True
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    grid.occupied = mi.Bool(cells.reshape(-1))
+    assert 0.2 < 1.0 - np.mean(np.array(grid.blocks(march.BLOCK))) < 0.9  # some empty blocks
+    held, grid.occupied = grid.occupied, dr.full(mi.Bool, False, G ** 3)
+    assert not np.any(np.array(grid.blocks(march.BLOCK)))  # blocks follow the cells
+    grid.occupied = held
+    n = 400
+    o, d = random_rays(rng, n)
+    seed = None if jitter is None else mi.UInt32(jitter)
+    s = march.march(grid, o, d, 2.0, 6.0, 128, seed)
+    dense = volume.sampler.stratified(n, 128, 2.0, 6.0,
+                                      None if jitter is None else volume.sampler.uniform_jitter(n * 128, seed))
+    x, _ = volume.sample_points(o, d, dense)
+    keep = np.array(grid.lookup(x)).reshape(n, 128)
+    dense_t = np.array(dense.t).reshape(n, 128)
+    t, count, offset = np.array(s.t), np.array(s.count), np.array(s.offset)
+    np.testing.assert_array_equal(count, keep.sum(1))
+    assert 0 < s.total < 0.5 * np.sum(np.array(march.bins(grid, o, d, 2.0, 6.0, 128)[1] -
+                                               march.bins(grid, o, d, 2.0, 6.0, 128)[0]))
+    for r in range(n):
+        np.testing.assert_array_equal(t[offset[r]:offset[r] + count[r]], dense_t[r][keep[r]])
+    # advance: 3 kept samples at a time, from where the last call stopped.
+    first, last = march.bins(grid, o, d, 2.0, 6.0, 128)
+    k, got = first, [[] for _ in range(n)]
+    for _ in range(200):
+        w, k = march.advance(grid, o, d, dr.arange(mi.UInt32, n), k, last, 2.0, 6.0, 128, 3, seed)
+        wt, wc = np.array(w.t).reshape(n, 3), np.array(w.count)
+        for r in range(n):
+            got[r] += list(wt[r, :wc[r]])
+        if not np.any(np.array(k) < np.array(last)):
+            break
+    for r in range(n):
+        np.testing.assert_array_equal(np.array(got[r], np.float32), dense_t[r][keep[r]])
+
+
 def test_rays_that_miss_the_box_place_no_sample():
     grid = occupancy.OccupancyGrid(BOUND, G)
     o = mi.Point3f(np.array([[0, 0, 5], [5, 5, 0], [-4, 2, 2], [0, 0, 5]], np.float32).T)
