@@ -23,9 +23,11 @@ Plugin parameters (XML or ``mi.load_dict``):
     jitter       boolean  jitter pixel positions and samples with the render seed, as in
                           training (false: pixel centres and bin centres, deterministic)
     seed         integer  initialisation seed of a fresh field (0)
-    chunk        integer  bins per pass (rays x samples), to bound memory (2^18 for classic,
-                          2^24 for hash: its march keeps only the samples in occupied cells,
-                          ~26 of 256 bins on lego; larger passes launch fewer kernels)
+    chunk        integer  bins per pass (rays x samples), to bound memory (2^18 for classic;
+                          for hash 2^26, and 2^24 in passes with gradients: its march
+                          keeps only the samples in occupied cells, ~26 of 256 bins on
+                          lego, and rendering holds only a few per ray at a time; larger
+                          passes launch fewer kernels)
     aovs         string   comma-separated extra channels: ``depth``, ``opacity``
     occupancy    boolean  march through the checkpoint's occupancy grid, where it has
                           one (true): no sample in empty cells, early termination
@@ -112,8 +114,8 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         bad = [a for a in self.aovs if a not in _AOVS]
         if bad:
             raise InputError(f"nerf integrator: unknown aovs {', '.join(bad)}; available: {', '.join(_AOVS)}")
-        self.chunk = int(chunk) if chunk is not None else (1 << 24 if self.field.kind == "hash" else 1 << 18)
-        if self.chunk < 1:
+        self.chunk = None if chunk is None else int(chunk)
+        if self.chunk is not None and self.chunk < 1:
             raise InputError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
         self.grid = grid if bool(props.get("occupancy", True)) else None
         self.placement = Placement(props.get("to_world", None)) if "to_world" in props else None
@@ -257,6 +259,14 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             return linear_to_srgb(mi.Color3f(env.eval(si)))
         return mi.Color3f(self.background)
 
+    def _chunk(self, gradients: bool) -> int:
+        """Bins per pass: the ``chunk`` parameter, or its default (the docstring)."""
+        if self.chunk is not None:
+            return self.chunk
+        if self.field.kind != "hash":
+            return 1 << 18
+        return 1 << 24 if gradients else 1 << 26
+
     def trace(self, scene, ray, seed=0, adjoint=None, behind=None, copies: int = 1):
         """Render all rays in chunks of ``chunk`` samples: (linear radiance, depth, opacity).
 
@@ -272,7 +282,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         o, d = dr.gather(mi.Point3f, ray.o, first), dr.gather(mi.Vector3f, ray.d, first)
         rays = self._field_rays(o, d, None if behind is None else dr.gather(mi.Float, behind[0], first))
         steps = rays.pop("steps")
-        per_chunk = max(1, self.chunk // steps)
+        per_chunk = max(1, self._chunk(adjoint is not None) // steps)
         seed = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF)
         outs = None if adjoint else [dr.zeros(mi.Color3f, n), dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)]
         self.generated = self.evaluated = self.colored = 0
