@@ -13,13 +13,18 @@ agree exactly, and elsewhere up to the densities of the culled samples.
 A field with deferred shading (``field.deferred``) is composited in two parts: its
 per-sample ``channels`` along each ray like colours, then ``field.shade`` once per ray.
 
-Early termination (with a grid): with ``waves`` > 1 the field is evaluated in waves
-along the rays (each ray's first 16 samples, the next 32, 64, ...), and rays whose
-transmittance fell below ``stop_transmittance`` after a wave evaluate no more
-(rendering). With ``waves`` = 1 (training) the densities of all samples are evaluated
-first, without gradients, and the full field only in front of the point where each ray
-becomes opaque (``march.truncate``): two field evaluations per step keep the number of
-distinct array sizes, and so of kernel compilations, small.
+Early termination (with a grid): with ``waves`` > 1 (rendering) rays stop once their
+transmittance falls below ``stop_transmittance``. A deferred field without gradients is
+then *streamed*: each wave marches the rays still going on to their next few kept samples
+(4 while most rays go on, up to 64 for the few long ones), evaluates them and carries
+each ray's compositing state on, so that nothing behind a ray's stopping point is placed
+or evaluated (on lego: 8.9 samples per ray, where the march places 24). Otherwise the
+whole march is placed, and evaluated in waves along the rays (each ray's first 16
+samples, the next 32, 64, ...) that skip the rays already opaque. With ``waves`` = 1
+(training) the densities of all samples are evaluated first, without gradients, and the
+full field only in front of the point where each ray becomes opaque (``march.truncate``):
+two field evaluations per step keep the number of distinct array sizes, and so of kernel
+compilations, small.
 """
 from __future__ import annotations
 
@@ -33,7 +38,9 @@ from . import compositing, march, mlp, sampler
 STOP_TRANSMITTANCE = 1e-4
 MIN_WEIGHT = 1e-4
 FIRST_WAVE = 16
-STREAM_WIDTHS = (8, 8, 16, 32, 64)
+# Samples per ray of the streamed waves, the last repeated (measured on lego 400x400: from
+# 4 to 8 samples in the first waves the frame time is the same within 5%).
+STREAM_WIDTHS = (4, 4, 4, 4, 8, 16, 32, 64)
 
 
 def render_rays(field, origin, direction, near: float, far: float, samples: int,
