@@ -2,8 +2,11 @@
 
     .venv/bin/python scripts/bench_render.py RUN DATA [--before COMMIT]
 
-Renders, after one warm-up frame each (kernels compiled): the first test view of DATA at
-400x400 and 800x800, and the demo's 36-frame turntable at 200x200; prints a markdown table
+Renders, after two warm-up frames each (kernels compiled; the field's evaluation at those
+sizes recorded as a frozen function, ``HashField.sampled``): the first test view of DATA at
+400x400 and 800x800 (the median of three frames), and the demo's 36-frame turntable at
+200x200 after one warm-up frame (its views differ, so their sizes mostly do: traced as a
+new view would be); prints a markdown table
 of seconds per frame (the turntable: in all) and samples per ray (generated: placed along the
 rays; evaluated: field evaluations; coloured: colour network evaluations, per ray for
 deferred shading; the dense path before generates S per ray), and the PSNR of the 400x400
@@ -66,7 +69,7 @@ def timed(scene, poses):
 rows = []
 for res in (400, 800):
     scene = evaluate.nerf_scene(ckpt, truth.poses[0], res, res, truth.camera_angle_x)
-    timed(scene, truth.poses[:1])  # warm-up: compiles the kernels
+    timed(scene, [truth.poses[0]] * 2)  # warm-up: compiles the kernels, records at these sizes
     s, per_ray, img = timed(scene, [truth.poses[0]] * 3)
     psnr = ""
     if res == truth.width:

@@ -81,9 +81,12 @@ def test_empty_field_is_background_and_evaluates_nothing(rng):
     grid.update(f.density)
     assert grid.occupied_fraction() == 0.0
     o, d = random_rays(rng, 100)
-    out = volume.render_rays(f, o, d, 2.0, 6.0, 64, mi.Color3f(0.25, 0.5, 0.75), grid=grid)
-    assert out.evaluated == 0
-    np.testing.assert_array_equal(np.array(out.rgb).T, np.broadcast_to([0.25, 0.5, 0.75], (100, 3)))
+    # The waves over the whole march (a field without deferred shading), and the streamed
+    # rendering of a deferred hash field through the same empty grid.
+    for fld in (f, field.HashField(**TINY_HASH)):
+        out = volume.render_rays(fld, o, d, 2.0, 6.0, 64, mi.Color3f(0.25, 0.5, 0.75), grid=grid)
+        assert out.evaluated == out.generated == out.colored == 0
+        np.testing.assert_array_equal(np.array(out.rgb).T, np.broadcast_to([0.25, 0.5, 0.75], (100, 3)))
 
 
 def test_rays_outside_the_box_evaluate_nothing():
