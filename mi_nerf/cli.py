@@ -186,6 +186,9 @@ def _train_parser(sub) -> None:
     t.add_argument("--lr-end", type=_positive_float,
                    help="learning rate at the end of the budget relative to --lr, decayed exponentially "
                         f"(default: 1, constant, for classic; {c.lr_end} for hash)")
+    t.add_argument("--distortion", type=float,
+                   help="weight of Mip-NeRF 360's distortion loss, which concentrates each ray's weights "
+                        f"(hash, with the occupancy grid; default: {c.distortion}, off)")
     t.add_argument("--random-background", action=argparse.BooleanOptionalAction,
                    help="train over a random colour per ray where images have alpha (default: on for hash)")
     t.add_argument("--epochs", type=_positive_float, help="passes over all training pixels")

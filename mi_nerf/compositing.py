@@ -31,6 +31,7 @@ class Composited:
     evaluated: int = 0     # field evaluations it took (set by volume.render_rays)
     generated: int = 0     # samples placed along the rays
     colored: int = 0       # of the evaluations, those that included the colour network
+    distortion: "mi.Float" = None  # (R,) Mip-NeRF 360's distortion of the weights, where asked
 
 
 def weights(sigma, delta, per_ray: int) -> "mi.Float":
@@ -123,25 +124,30 @@ def stop_counts(sigma, samples, stop: float) -> "mi.UInt32":
         return count
 
 
-def _front_to_back(sigma, values, t, delta, offset, count, stop, state=None):
+def _front_to_back(sigma, values, t, delta, offset, count, stop, state=None, distortion=False):
     """The compositing loop: (optical depth sum_i tau_i, per-channel sums sum_i w_i c_i,
     sum_i w_i t_i) per ray over its samples offset .. offset + count - 1, while T > stop,
-    going on from ``state`` (those three, of the ray's samples before these) or from 0."""
+    going on from ``state`` (those three, of the ray's samples before these) or from 0.
+    With ``distortion``, also (sum_i w_i, the distortion defined below)."""
     n = dr.width(offset)
+    zeros = lambda: dr.zeros(mi.Float, n)  # noqa: E731
 
-    def body(j, tau_sum, acc, depth):
+    def body(j, tau_sum, acc, depth, *more):
         idx = offset + j
         _, _, tau_sum, w, t_i = _sample(sigma, t, delta, idx, tau_sum)
         acc = tuple(a + w * dr.gather(mi.Float, c, idx) for a, c in zip(acc, values))
-        return j + 1, tau_sum, acc, depth + w * t_i
+        if distortion:  # the pairs (i, j < i) twice, and the sample with itself
+            w_sum, dist = more
+            dist = dist + w * (2.0 * (t_i * w_sum - depth) + w * dr.gather(mi.Float, delta, idx) * (1.0 / 3.0))
+            more = w_sum + w, dist
+        return j + 1, tau_sum, acc, depth + w * t_i, *more
 
     if state is None:
-        zeros = lambda: dr.zeros(mi.Float, n)  # noqa: E731
         state = zeros(), tuple(zeros() for _ in values), zeros()
-    _, tau_sum, acc, depth = dr.while_loop(
-        (dr.zeros(mi.UInt32, n), *state),
-        lambda j, tau_sum, acc, depth: (j < count) & (dr.exp(-tau_sum) > stop), body, label="composite")
-    return tau_sum, acc, depth
+    out = dr.while_loop((dr.zeros(mi.UInt32, n), *state, *((zeros(), zeros()) if distortion else ())),
+                        lambda j, tau_sum, *rest: (j < count) & (dr.exp(-tau_sum) > stop), body,
+                        label="composite")
+    return out[1:]
 
 
 def continue_packed(sigma, values, samples, stop: float, state):
@@ -154,40 +160,56 @@ def continue_packed(sigma, values, samples, stop: float, state):
 
 
 class _PackedAccumulate(dr.CustomOp):
-    """(sum_i w_i c_i for each channel c, sum_i w_i t_i, 1 - T) per ray of packed samples."""
+    """(sum_i w_i c_i for each channel c, sum_i w_i t_i, 1 - T[, distortion]) per ray of
+    packed samples."""
 
-    def eval(self, sigma, values, t, delta, offset, count, stop):
-        self.inputs = sigma, values, t, delta, offset, count, stop
-        tau_sum, acc, depth = _front_to_back(sigma, values, t, delta, offset, count, stop)
+    def eval(self, sigma, values, t, delta, offset, count, stop, distortion):
+        self.inputs = sigma, values, t, delta, offset, count, stop, distortion
+        out = _front_to_back(sigma, values, t, delta, offset, count, stop, distortion=distortion)
+        tau_sum, acc, depth = out[:3]
         self.outputs = acc, depth, 1.0 - dr.exp(-tau_sum)
+        if distortion:
+            self.w_sum = out[3]
+            self.outputs += (out[4],)
         return self.outputs
 
     def backward(self):
-        sigma, values, t, delta, offset, count, stop = self.inputs
-        g_acc, g_depth, g_opacity = self.grad_out()
-        acc, depth, opacity = self.outputs
+        sigma, values, t, delta, offset, count, stop, distortion = self.inputs
+        g_acc, g_depth, g_opacity, *g_dist = self.grad_out()
+        acc, depth, opacity, *dist = self.outputs
+        # S = sum_i w_i v_i: the outputs are linear in the weights, the distortion quadratic.
         total = g_depth * depth + g_opacity * opacity
         for g, a in zip(g_acc, acc):
             total += g * a
+        if distortion:
+            g_dist, w_total = g_dist[0], self.w_sum
+            total += 2.0 * g_dist * dist[0]
         d_sigma = dr.zeros(mi.Float, dr.width(sigma))
         d_values = tuple(dr.zeros(mi.Float, dr.width(sigma)) for _ in values)
         n = dr.width(offset)
 
-        def body(j, tau_sum, partial):
+        def body(j, tau_sum, partial, *before):
             idx = offset + j
             s, tau, tau_sum, w, t_i = _sample(sigma, t, delta, idx, tau_sum)
             v = g_depth * t_i + g_opacity
             for g, c, d_c in zip(g_acc, values, d_values):
                 v += g * dr.gather(mi.Float, c, idx)
                 dr.scatter(d_c, g * w, idx)
+            if distortion:
+                # dL/dw_i = 2 sum_k w_k |t_i - t_k| + 2/3 w_i delta_i, from the sums before i
+                # and the totals (sum_k w_k t_k is the depth)
+                w_before, wt_before = before
+                d_dist = 2.0 * (2.0 * (t_i * w_before - wt_before) + depth - t_i * w_total)
+                v += g_dist * (d_dist + w * dr.gather(mi.Float, delta, idx) * (2.0 / 3.0))
+                before = w_before + w, wt_before + w * t_i
             partial = partial + w * v
             d_tau = dr.exp(-tau_sum) * v - (total - partial)
             unclamped = (s >= 0.0) & (s <= MAX_DENSITY)
             dr.scatter(d_sigma, dr.select(unclamped, d_tau * dr.gather(mi.Float, delta, idx), 0.0), idx)
-            return j + 1, tau_sum, partial
+            return j + 1, tau_sum, partial, *before
 
-        dr.while_loop((dr.zeros(mi.UInt32, n), dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)),
-                      lambda j, tau_sum, partial: (j < count) & (dr.exp(-tau_sum) > stop), body,
+        dr.while_loop((dr.zeros(mi.UInt32, n), *(dr.zeros(mi.Float, n) for _ in range(4 if distortion else 2))),
+                      lambda j, tau_sum, *rest: (j < count) & (dr.exp(-tau_sum) > stop), body,
                       label="composite_backward")
         self.set_grad_in("sigma", d_sigma)
         self.set_grad_in("values", d_values)
@@ -196,16 +218,29 @@ class _PackedAccumulate(dr.CustomOp):
         return "composite_packed"
 
 
-def accumulate_packed(sigma, values, samples, stop: float = 0.0):
-    """(tuple of per-ray sums sum_i w_i c_i, one per channel of ``values``; depth; opacity)
-    of packed samples (``march.PackedSamples``), front to back, stopping where the
-    transmittance falls below ``stop`` (0: never).
+def accumulate_packed(sigma, values, samples, stop: float = 0.0, distortion: bool = False):
+    """(tuple of per-ray sums sum_i w_i c_i, one per channel of ``values``; depth; opacity
+    [; distortion]) of packed samples (``march.PackedSamples``), front to back, stopping
+    where the transmittance falls below ``stop`` (0: never).
 
     Args: sigma ``mi.Float`` per packed sample; values: a tuple of K ``mi.Float`` per
-    packed sample (K may be 0: opacity and depth alone). Differentiable in sigma and values.
+    packed sample (K may be 0: opacity and depth alone); distortion: also return each ray's
+    distortion (Mip-NeRF 360's, defined below). Differentiable in sigma and values.
     """
     return dr.custom(_PackedAccumulate, sigma, tuple(values), samples.t, samples.delta, samples.offset,
-                     samples.count, stop)
+                     samples.count, stop, distortion)
+
+
+# Mip-NeRF 360's distortion of a ray's weights (Barron et al. 2022, eq. 15), with each
+# sample the interval of width delta_i around t_i (in scene units):
+#
+#     L = sum_{i,j} w_i w_j |t_i - t_j| + 1/3 sum_i w_i^2 delta_i
+#
+# small when the weight is concentrated in a few nearby samples (a sharp surface), large
+# when it is spread along the ray (a haze, floaters). With the samples in order along the
+# ray, sum_{i,j} = 2 sum_i w_i (t_i W_<i - sum_{j<i} w_j t_j): one pass, O(samples). Its
+# gradient joins the compositing gradient above: v_i gains dL/dw_i, and S gains
+# sum_i w_i dL/dw_i = 2 L (L is quadratic in the weights).
 
 
 def composite_packed(sigma, rgb, samples, background, stop: float = 0.0) -> Composited:

@@ -71,6 +71,8 @@ class TrainConfig:
                                      # None: 1 for classic (constant), 0.3 for hash
     random_background: bool | None = None  # train over random colours where images have
                                      # alpha; None: on for hash, off for classic
+    distortion: float = 0.0          # weight of Mip-NeRF 360's distortion loss per ray (with a
+                                     # grid): concentrates each ray's weights (0: off)
     epochs: float | None = None      # passes over all training pixels
     iters: int | None = None
     minutes: float | None = None     # wall-clock budget of this invocation
@@ -129,6 +131,10 @@ class TrainConfig:
             raise InputError(f"lr must be positive (got {self.lr})")
         if not 0 < self.lr_end <= 1:
             raise InputError(f"lr_end must be in (0, 1] (got {self.lr_end})")
+        if not self.distortion >= 0:
+            raise InputError(f"distortion must be >= 0 (got {self.distortion})")
+        if self.distortion and not self.occupancy:
+            raise InputError("distortion needs the occupancy grid (its samples are composited ray by ray)")
         if not (self.near >= 0 and self.far > self.near):
             raise InputError(f"need 0 <= near < far (got near={self.near}, far={self.far})")
         if not self.bound > 0:
@@ -274,7 +280,7 @@ class Trainer:
         if grid is None:
             out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
                                      jitter_seed=seed)
-            loss = _mse_backward(out.rgb, target)
+            loss = _loss_backward(out.rgb, target)
             evaluated = generated = out.generated
         else:
             s, generated = volume.marched_to_stop(field, grid, o, d, config.near, config.far, config.samples,
@@ -298,9 +304,10 @@ class Trainer:
         replayed, it launches the recorded kernels of the field, compositing and the
         backward pass without tracing them again."""
         s = march.PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=0)
+        weight = self.config.distortion
         with self.field.using(params):
-            out = volume.shade_packed(self.field, x, d, s, background)
-        return _mse_backward(out.rgb, target)
+            out = volume.shade_packed(self.field, x, d, s, background, distortion=weight > 0)
+        return _loss_backward(out.rgb, target, out.distortion, weight)
 
     def save(self, path, step: int) -> None:
         """Write the checkpoint (field, Adam's state, grid, render settings), atomically."""
@@ -309,16 +316,21 @@ class Trainer:
                         render=self.config.render_settings())
 
 
-def _mse_backward(rgb, target):
-    """The mean squared error (``mi.Float`` of width 1), evaluated, and its backward pass."""
+def _loss_backward(rgb, target, distortion=None, weight: float = 0.0):
+    """The mean squared error (``mi.Float`` of width 1), evaluated, and the backward pass of
+    it plus ``weight`` times the rays' mean ``distortion`` (where given). The MSE alone is
+    returned: what the log's loss and PSNR report."""
     # (A sum over a known count: dr.mean's element count cannot be recorded when frozen.)
-    loss = dr.sum(dr.square(rgb - target), axis=None) * (1.0 / (3 * dr.width(rgb)))
+    mse = dr.sum(dr.square(rgb - target), axis=None) * (1.0 / (3 * dr.width(rgb)))
+    loss = mse
+    if distortion is not None and weight:
+        loss = mse + dr.sum(distortion, axis=None) * (weight / dr.width(rgb))
     # Evaluate the forward pass first: traced together with the backward pass, its
     # values are recomputed inside each backward kernel (measured 4x slower).
-    dr.eval(loss)
+    dr.eval(loss, mse)
     # (A batch can miss every occupied cell; then there is no gradient this step.)
     dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-    return loss
+    return dr.detach(mse)
 
 
 def plot_loss(run: Path, rows: list) -> None:

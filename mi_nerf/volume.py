@@ -98,15 +98,16 @@ def _tracks_gradients(field, *inputs) -> bool:
     return dr.grad_enabled(inputs) or any(dr.grad_enabled(v) for v in field.params.values())
 
 
-def shade_packed(field, x, direction, s, background, stop_transmittance=STOP_TRANSMITTANCE) -> compositing.Composited:
+def shade_packed(field, x, direction, s, background, stop_transmittance=STOP_TRANSMITTANCE,
+                 distortion: bool = False) -> compositing.Composited:
     """The field at every packed sample (positions x; padding counts as empty), composited
     per ray (unit directions ``direction`` (R,)): training's forward pass (with gradients,
-    where the field has them)."""
+    where the field has them); with ``distortion``, each ray's distortion too."""
     sigma, values = _sample_values(field, x, lambda: dr.gather(mi.Vector3f, direction, s.ray))
-    acc, depth, opacity = compositing.accumulate_packed(dr.select(s.valid, sigma, 0.0), values, s,
-                                                        stop_transmittance)
+    acc, depth, opacity, *dist = compositing.accumulate_packed(dr.select(s.valid, sigma, 0.0), values, s,
+                                                               stop_transmittance, distortion)
     return compositing.Composited(rgb=_ray_color(field, acc, opacity, direction, background), depth=depth,
-                                  opacity=opacity, weights=None)
+                                  opacity=opacity, weights=None, distortion=dist[0] if dist else None)
 
 
 def _sample_values(field, x, sample_directions):

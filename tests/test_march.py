@@ -105,6 +105,73 @@ def test_accumulated_channels_match_float64_and_finite_differences(rng, k):
         np.testing.assert_allclose(np.array(dr.grad(v_dr[c])), fd, rtol=1e-3, atol=1e-4)
 
 
+def numpy_distortion(counts, sigma, t, delta):
+    """Float64 Mip-NeRF 360 distortion per ray, by its definition (the double sum)."""
+    out, start = [], 0
+    for c in counts:
+        sl = slice(start, start + c)
+        tau = sigma[sl] * delta[sl]
+        w = np.exp(-np.concatenate([[0.0], np.cumsum(tau)[:-1]])) * (1 - np.exp(-tau))
+        ts = t[sl]
+        out.append(np.sum(w[:, None] * w[None, :] * np.abs(ts[:, None] - ts[None, :]))
+                   + np.sum(w ** 2 * delta[sl]) / 3.0)
+        start += c
+    return np.array(out)
+
+
+@pytest.mark.parametrize("stop", [0.0, 1e-2])
+def test_distortion_matches_float64_and_finite_differences(rng, stop):
+    """Each ray's distortion equals the double sum in float64, and the gradient of a loss
+    mixing it with the composited outputs equals central differences (also where rays
+    stop early: what lies behind the stop counts for neither)."""
+    counts = [7, 0, 12, 1, 30]
+    n = sum(counts)
+    sigma = rng.exponential(6.0, n)
+    delta = rng.uniform(0.02, 0.08, n)
+    t = np.concatenate([2.0 + np.cumsum(delta[sum(counts[:r]):sum(counts[:r + 1])]) for r in range(len(counts))])
+    values = rng.random((2, n))
+    g_acc, g_d, g_o, g_dist = (rng.normal(size=(2, len(counts))), rng.normal(size=len(counts)),
+                               rng.normal(size=len(counts)), rng.uniform(0.5, 2.0, len(counts)))
+
+    def kept(sig):  # how many samples of each ray the loop visits before T <= stop
+        out, start = [], 0
+        for c in counts:
+            tau = np.cumsum(np.concatenate([[0.0], sig[start:start + c] * delta[start:start + c]]))[:-1]
+            out.append(int(np.sum(np.exp(-tau) > stop)) if stop > 0 else c)
+            start += c
+        return out
+
+    k = kept(sigma)
+    sel = np.concatenate([np.arange(sum(counts[:r]), sum(counts[:r]) + k[r]) for r in range(len(counts))]).astype(int)
+
+    def loss64(sig):
+        sub = (k, sig[sel], t[sel], delta[sel])
+        acc = np.array([reference(k, sig[sel], np.repeat(v[sel][:, None], 3, 1), t[sel], delta[sel],
+                                  np.zeros(3))[0][:, 0] for v in values])
+        _, depth, opacity = reference(*sub[:2], np.zeros((len(sel), 3)), *sub[2:], np.zeros(3))
+        return (np.sum(acc * g_acc) + np.sum(depth * g_d) + np.sum(opacity * g_o)
+                + np.sum(numpy_distortion(*sub) * g_dist))
+
+    s_dr = mi.Float(sigma)
+    dr.enable_grad(s_dr)
+    acc, depth, opacity, dist = compositing.accumulate_packed(s_dr, tuple(mi.Float(v) for v in values),
+                                                              packed(counts, t, delta), stop, distortion=True)
+    np.testing.assert_allclose(np.array(dist), numpy_distortion(k, sigma[sel], t[sel], delta[sel]), rtol=1e-5, atol=1e-6)
+    one = sum(counts[:3])  # ray 3 has one sample: w^2 delta / 3; ray 1 none
+    w = 1 - np.exp(-sigma[one] * delta[one])
+    assert np.array(dist)[1] == 0.0 and np.array(dist)[3] == pytest.approx(w * w * delta[one] / 3, rel=1e-5)
+    assert (sum(k) < n) == (stop > 0)  # the stop cuts the long rays
+    loss = dr.sum(depth * mi.Float(g_d)) + dr.sum(opacity * mi.Float(g_o)) + dr.sum(dist * mi.Float(g_dist))
+    for a, g in zip(acc, g_acc):
+        loss += dr.sum(a * mi.Float(g))
+    dr.backward(loss)
+    eps = 1e-6
+    fd = [(loss64(sigma + eps * e) - loss64(sigma - eps * e)) / (2 * eps) for e in np.eye(n)]
+    np.testing.assert_allclose(np.array(dr.grad(s_dr)), fd, rtol=1e-3, atol=1e-4)
+    # Without distortion the op returns the three outputs, as before.
+    assert len(compositing.accumulate_packed(mi.Float(sigma), (), packed(counts, t, delta))) == 3
+
+
 def test_packed_gradients_match_finite_differences(rng):
     counts = [5, 0, 12, 1]
     n = sum(counts)
