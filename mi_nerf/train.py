@@ -47,6 +47,12 @@ DEFAULT_LR_END = {"classic": 1.0, "hash": 0.3}
 # Bins per ray over [near, far]: the report's 192 for classic; for hash the step count of
 # the grid march (only the samples in occupied cells exist).
 DEFAULT_SAMPLES = {"classic": 192, "hash": 256}
+# Weight of the distortion loss: off for classic (the report's loss); for hash, on lego at
+# equal steps 0.005 kept the PSNR and cut the samples evaluated per ray by 40% (0.01: -0.2 dB),
+# docs/benchmarks.md.
+DEFAULT_DISTORTION = {"classic": 0.0, "hash": 0.005}
+# Settings that runs saved before they existed were trained with.
+LEGACY_SETTINGS = {"distortion": 0.0}
 MIN_RAYS, MAX_RAYS = 256, 16384
 
 
@@ -71,8 +77,9 @@ class TrainConfig:
                                      # None: 1 for classic (constant), 0.3 for hash
     random_background: bool | None = None  # train over random colours where images have
                                      # alpha; None: on for hash, off for classic
-    distortion: float = 0.0          # weight of Mip-NeRF 360's distortion loss per ray (with a
-                                     # grid): concentrates each ray's weights (0: off)
+    distortion: float | None = None  # weight of Mip-NeRF 360's distortion loss per ray (with a
+                                     # grid): concentrates each ray's weights; None: 0.005 for
+                                     # hash, 0 (off) for classic
     epochs: float | None = None      # passes over all training pixels
     iters: int | None = None
     minutes: float | None = None     # wall-clock budget of this invocation
@@ -108,6 +115,8 @@ class TrainConfig:
             self.random_background = hash_field
         if self.occupancy is None:
             self.occupancy = hash_field
+        if self.distortion is None:
+            self.distortion = DEFAULT_DISTORTION[self.field] if self.occupancy else 0.0
         if self.batch_samples is None and hash_field:
             self.batch_samples = 1 << 15
         self.background = tuple(self.background)
@@ -119,7 +128,8 @@ class TrainConfig:
         unknown = sorted(set(values) - known)
         if unknown:
             raise InputError(f"{source}: unknown training setting(s) {', '.join(unknown)}")
-        return cls(**values)
+        # Runs saved before a setting existed were trained without it (resumed, they go on so).
+        return cls(**{**LEGACY_SETTINGS, **values})
 
     def check(self) -> None:
         for name in ("samples", "batch", "checkpoint_every", "grid_resolution", "grid_every"):

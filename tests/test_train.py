@@ -1,6 +1,7 @@
 """Training and evaluation end to end on a tiny Mitsuba-rendered dataset."""
 import csv
 import json
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -85,6 +86,21 @@ def test_bad_configuration(tiny_dataset, tmp_path):
         train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(batch=0), progress=False)
     with pytest.raises(ValueError, match="near < far"):
         train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(near=3, far=1), progress=False)
+    assert not (tmp_path / "r").exists()
+
+
+def test_distortion_settings(tiny_dataset, tmp_path):
+    """On for hash (with its grid), off for classic (the report's loss) and without a grid;
+    a run saved before the setting existed resumes without it; bad weights are refused."""
+    assert train.TrainConfig(field="hash").distortion == 0.005
+    assert train.TrainConfig(field="hash", occupancy=False).distortion == 0.0
+    assert train.TrainConfig(field="classic").distortion == 0.0
+    old = {k: v for k, v in asdict(train.TrainConfig(field="hash")).items() if k != "distortion"}
+    assert train.TrainConfig.from_dict(old, "config.json").distortion == 0.0
+    for bad, match in ((dict(distortion=-1.0), "distortion must be >= 0"),
+                       (dict(distortion=0.01, occupancy=False), "distortion needs the occupancy grid")):
+        with pytest.raises(ValueError, match=match):
+            train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(**bad), progress=False)
     assert not (tmp_path / "r").exists()
 
 
