@@ -188,7 +188,7 @@ def _train_parser(sub) -> None:
                         f"(default: 1, constant, for classic; {c.lr_end} for hash)")
     t.add_argument("--distortion", type=float,
                    help="weight of Mip-NeRF 360's distortion loss, which concentrates each ray's weights "
-                        "(with the occupancy grid; default: 0.005 for hash, 0 (off) for classic)")
+                        "(with the occupancy grid; default: 0.002 for hash, 0 (off) for classic)")
     t.add_argument("--random-background", action=argparse.BooleanOptionalAction,
                    help="train over a random colour per ray where images have alpha (default: on for hash)")
     t.add_argument("--epochs", type=_positive_float, help="passes over all training pixels")

@@ -47,10 +47,10 @@ DEFAULT_LR_END = {"classic": 1.0, "hash": 0.3}
 # Bins per ray over [near, far]: the report's 192 for classic; for hash the step count of
 # the grid march (only the samples in occupied cells exist).
 DEFAULT_SAMPLES = {"classic": 192, "hash": 256}
-# Weight of the distortion loss: off for classic (the report's loss); for hash, on lego at
-# equal steps 0.005 kept the PSNR and cut the samples evaluated per ray by 40% (0.01: -0.2 dB),
-# docs/benchmarks.md.
-DEFAULT_DISTORTION = {"classic": 0.0, "hash": 0.005}
+# Weight of the distortion loss: off for classic (the report's loss). For hash, measured at
+# equal steps (docs/benchmarks.md): 0.002 keeps lego's PSNR and costs ship 0.3 dB, for ~25%
+# shorter steps on both (fewer samples per ray); 0.005 costs ship 0.8 dB.
+DEFAULT_DISTORTION = {"classic": 0.0, "hash": 0.002}
 # Settings that runs saved before they existed were trained with.
 LEGACY_SETTINGS = {"distortion": 0.0}
 MIN_RAYS, MAX_RAYS = 256, 16384
@@ -78,7 +78,7 @@ class TrainConfig:
     random_background: bool | None = None  # train over random colours where images have
                                      # alpha; None: on for hash, off for classic
     distortion: float | None = None  # weight of Mip-NeRF 360's distortion loss per ray (with a
-                                     # grid): concentrates each ray's weights; None: 0.005 for
+                                     # grid): concentrates each ray's weights; None: 0.002 for
                                      # hash, 0 (off) for classic
     epochs: float | None = None      # passes over all training pixels
     iters: int | None = None

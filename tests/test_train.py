@@ -92,7 +92,7 @@ def test_bad_configuration(tiny_dataset, tmp_path):
 def test_distortion_settings(tiny_dataset, tmp_path):
     """On for hash (with its grid), off for classic (the report's loss) and without a grid;
     a run saved before the setting existed resumes without it; bad weights are refused."""
-    assert train.TrainConfig(field="hash").distortion == 0.005
+    assert train.TrainConfig(field="hash").distortion == 0.002
     assert train.TrainConfig(field="hash", occupancy=False).distortion == 0.0
     assert train.TrainConfig(field="classic").distortion == 0.0
     old = {k: v for k, v in asdict(train.TrainConfig(field="hash")).items() if k != "distortion"}
