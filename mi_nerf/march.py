@@ -199,7 +199,7 @@ def advance(grid, origin, direction, ray_id, k, last, near: float, far: float, s
     (R,): the next bin to look at and the end (``bins``); t_max None or (R,); the rest as
     ``march``.
     Returns: (samples ``PackedSamples``: ray r's at r * width + 0 .. count[r] - 1, in
-    padded slots of ``width``; the next bin of each ray (``last`` once it has no more)).
+    padded slots of ``width``; the next bin of each ray, >= ``last`` once it has no more).
     """
     n_rays = dr.width(ray_id)
     step = _stepper(grid, mi.Point3f(origin), mi.Vector3f(direction), ray_id, near, far, steps, jitter_seed,

@@ -95,6 +95,7 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
 
 
 def _tracks_gradients(field, *inputs) -> bool:
+    """Whether an evaluation of ``field`` at ``inputs`` would record an AD graph."""
     return dr.grad_enabled(inputs) or any(dr.grad_enabled(v) for v in field.params.values())
 
 
