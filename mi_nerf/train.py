@@ -47,9 +47,11 @@ DEFAULT_LR_END = {"classic": 1.0, "hash": 0.3}
 # Bins per ray over [near, far]: the report's 192 for classic; for hash the step count of
 # the grid march (only the samples in occupied cells exist).
 DEFAULT_SAMPLES = {"classic": 192, "hash": 256}
-# Weight of the distortion loss: off for classic (the report's loss). For hash, measured at
-# equal steps (docs/benchmarks.md): 0.002 keeps lego's PSNR and costs ship 0.3 dB, for ~25%
-# shorter steps on both (fewer samples per ray); 0.005 costs ship 0.8 dB.
+# Weight of the distortion loss (per scene unit): off for classic (the report's loss). For
+# hash, measured at equal steps (docs/benchmarks.md): 0.002 keeps lego's PSNR and costs ship
+# 0.3 dB, for ~23% shorter steps on both (fewer samples per ray), about even on ship at equal
+# time; 0.005 costs ship 0.8 dB. A 10-minute lego run gained nothing (27.97 dB in 15 444
+# steps, against 28.16 dB in 13 144 without it).
 DEFAULT_DISTORTION = {"classic": 0.0, "hash": 0.002}
 # Settings that runs saved before they existed were trained with.
 LEGACY_SETTINGS = {"distortion": 0.0}
