@@ -189,6 +189,9 @@ def _train_parser(sub) -> None:
     t.add_argument("--distortion", type=float,
                    help="weight of Mip-NeRF 360's distortion loss, which concentrates each ray's weights "
                         "(with the occupancy grid; default: 0.002 for hash, 0 (off) for classic)")
+    t.add_argument("--distortion-from", type=float,
+                   help="the fraction of the budget from which the distortion loss applies "
+                        f"(default: {c.distortion_from})")
     t.add_argument("--random-background", action=argparse.BooleanOptionalAction,
                    help="train over a random colour per ray where images have alpha (default: on for hash)")
     t.add_argument("--epochs", type=_positive_float, help="passes over all training pixels")

@@ -48,13 +48,13 @@ DEFAULT_LR_END = {"classic": 1.0, "hash": 0.3}
 # the grid march (only the samples in occupied cells exist).
 DEFAULT_SAMPLES = {"classic": 192, "hash": 256}
 # Weight of the distortion loss (per scene unit): off for classic (the report's loss). For
-# hash, measured at equal steps (docs/benchmarks.md): 0.002 keeps lego's PSNR and costs ship
-# 0.3 dB, for ~23% shorter steps on both (fewer samples per ray), about even on ship at equal
-# time; 0.005 costs ship 0.8 dB. A 10-minute lego run gained nothing (27.97 dB in 15 444
-# steps, against 28.16 dB in 13 144 without it).
+# hash, measured at equal steps (docs/benchmarks.md): from the start, 0.002 kept lego's PSNR
+# and cost ship 0.3 dB for ~23% shorter steps (fewer samples per ray; 0.005 cost ship 0.8 dB);
+# from half-way through the budget (``distortion_from``) it costs neither anything, and the
+# steps of the second half are the shorter ones.
 DEFAULT_DISTORTION = {"classic": 0.0, "hash": 0.002}
 # Settings that runs saved before they existed were trained with.
-LEGACY_SETTINGS = {"distortion": 0.0}
+LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0}
 MIN_RAYS, MAX_RAYS = 256, 16384
 
 
@@ -82,6 +82,7 @@ class TrainConfig:
     distortion: float | None = None  # weight of Mip-NeRF 360's distortion loss per ray (with a
                                      # grid): concentrates each ray's weights; None: 0.002 for
                                      # hash, 0 (off) for classic
+    distortion_from: float = 0.5     # the fraction of the budget from which it applies
     epochs: float | None = None      # passes over all training pixels
     iters: int | None = None
     minutes: float | None = None     # wall-clock budget of this invocation
@@ -145,6 +146,8 @@ class TrainConfig:
             raise InputError(f"lr_end must be in (0, 1] (got {self.lr_end})")
         if not self.distortion >= 0:
             raise InputError(f"distortion must be >= 0 (got {self.distortion})")
+        if not 0 <= self.distortion_from <= 1:
+            raise InputError(f"distortion_from must be in [0, 1] (got {self.distortion_from})")
         if self.distortion and not self.occupancy:
             raise InputError("distortion needs the occupancy grid (its samples are composited ray by ray)")
         if not (self.near >= 0 and self.far > self.near):
@@ -177,6 +180,13 @@ class TrainConfig:
             return make_field(self.field, **options)
         except TypeError as e:  # an unknown field option
             raise InputError(f"field option: {e}") from None
+
+
+def distortion_weight(config: TrainConfig, progress: float) -> float:
+    """The distortion loss's weight at ``progress`` in [0, 1] of the budget: 0 before
+    ``distortion_from`` (on ship, applied from the start it cost 0.3 dB at 2 000 steps, from
+    half-way nothing; the field still ends as sharp), ``distortion`` after."""
+    return config.distortion if progress >= config.distortion_from else 0.0
 
 
 def learning_rate(config: TrainConfig, progress: float) -> float:
@@ -277,7 +287,9 @@ class Trainer:
                            split.alpha if config.grid_carve else None)
         self.grid = grid
         self.samples_per_ray = samples_per_ray  # of the last step: sizes the next one
-        self._packed_loss = FrozenFunction(self._packed_loss_fn)
+        # One frozen loss per distortion weight (a recording holds its weight as a constant).
+        self._packed_loss = {0.0: FrozenFunction(self._plain_loss_fn),
+                             config.distortion: FrozenFunction(self._distorted_loss_fn)}
 
     def step(self, step: int, progress: float) -> StepResult:
         """Step number ``step`` at ``progress`` (in [0, 1]) of the budget."""
@@ -299,7 +311,7 @@ class Trainer:
                                                   jitter_seed=seed)
             x, _ = volume.sample_points(o, d, s)
             dr.eval(x, d)
-            loss = self._packed_loss(field.params, x, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count,
+            loss = self._packed_loss[distortion_weight(config, progress)](field.params, x, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count,
                                      target, background)
             evaluated = s.total
         loss_value = float(loss.numpy().reshape(-1)[0])
@@ -310,13 +322,19 @@ class Trainer:
         self.samples_per_ray = generated / rays
         return StepResult(loss_value, rays, evaluated, generated, lr)
 
-    def _packed_loss_fn(self, params, x, d, t, delta, ray, valid, offset, count, target, background):
-        """The loss of the rays (unit directions d) of packed samples (positions x), and its
-        gradient accumulated into ``params``; frozen (``frozen.FrozenFunction``) in ``__init__``:
+    def _plain_loss_fn(self, params, *arrays):
+        return self._packed_loss_fn(0.0, params, *arrays)
+
+    def _distorted_loss_fn(self, params, *arrays):
+        return self._packed_loss_fn(self.config.distortion, params, *arrays)
+
+    def _packed_loss_fn(self, weight, params, x, d, t, delta, ray, valid, offset, count, target, background):
+        """The loss of the rays (unit directions d) of packed samples (positions x), with the
+        distortion loss at ``weight``, and its gradient accumulated into ``params``; frozen
+        (``frozen.FrozenFunction``, one per weight) in ``__init__``:
         replayed, it launches the recorded kernels of the field, compositing and the
         backward pass without tracing them again."""
         s = march.PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=0)
-        weight = self.config.distortion
         with self.field.using(params):
             out = volume.shade_packed(self.field, x, d, s, background, distortion=weight > 0)
         return _loss_backward(out.rgb, target, out.distortion, weight)

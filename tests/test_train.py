@@ -90,14 +90,20 @@ def test_bad_configuration(tiny_dataset, tmp_path):
 
 
 def test_distortion_settings(tiny_dataset, tmp_path):
-    """On for hash (with its grid), off for classic (the report's loss) and without a grid;
-    a run saved before the setting existed resumes without it; bad weights are refused."""
+    """On for hash (with its grid) from half-way through the budget, off for classic (the
+    report's loss) and without a grid; a run saved before the setting existed resumes
+    without it; bad settings are refused."""
     assert train.TrainConfig(field="hash").distortion == 0.002
     assert train.TrainConfig(field="hash", occupancy=False).distortion == 0.0
     assert train.TrainConfig(field="classic").distortion == 0.0
-    old = {k: v for k, v in asdict(train.TrainConfig(field="hash")).items() if k != "distortion"}
+    old = {k: v for k, v in asdict(train.TrainConfig(field="hash")).items() if not k.startswith("distortion")}
     assert train.TrainConfig.from_dict(old, "config.json").distortion == 0.0
+    # From half-way through the budget (a resumed run switches where its progress says).
+    c = train.TrainConfig(field="hash")
+    assert c.distortion_from == 0.5
+    assert [train.distortion_weight(c, p) for p in (0.0, 0.49, 0.5, 1.0)] == [0.0, 0.0, 0.002, 0.002]
     for bad, match in ((dict(distortion=-1.0), "distortion must be >= 0"),
+                       (dict(distortion_from=1.5), "distortion_from must be in"),
                        (dict(distortion=0.01, occupancy=False), "distortion needs the occupancy grid")):
         with pytest.raises(ValueError, match=match):
             train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(**bad), progress=False)
