@@ -199,9 +199,9 @@ def test_frozen_records_a_width_once_it_recurs(monkeypatch):
 
 @pytest.mark.parametrize("shading", ["sample", "deferred"])
 def test_frozen_training_steps_equal_traced_ones(tiny_dataset, monkeypatch, shading):
-    """A training step replays a recording of the field, compositing and backward pass:
-    losses and parameters after several steps (of changing sample counts) match a run that
-    traces every step."""
+    """A training step replays a recording of the field, compositing and backward pass
+    (without and then with the distortion loss): losses and parameters after several steps
+    (of changing sample counts) match a run that traces every step."""
     monkeypatch.setattr(frozen.FrozenFunction, "RECORD_AFTER", 0)
     cfg = train.TrainConfig(field="hash", field_options=TINY_HASH | {"shading": shading}, samples=32, batch=256, batch_samples=2048,
                             grid_resolution=16, grid_warmup=2, grid_every=2)
@@ -210,9 +210,9 @@ def test_frozen_training_steps_equal_traced_ones(tiny_dataset, monkeypatch, shad
     def run(traced):
         t = train.Trainer(cfg, split)
         if traced:
-            t._packed_loss = t._packed_loss_fn
-        rows = [t.step(k, k / 12) for k in range(12)]
-        assert traced or t._packed_loss.frozen.n_recordings >= 3
+            t._packed_loss = {0.0: t._plain_loss_fn, cfg.distortion: t._distorted_loss_fn}
+        rows = [t.step(k, k / 12) for k in range(12)]  # the distortion loss from step 6
+        assert traced or all(f.frozen.n_recordings >= 2 for f in t._packed_loss.values())
         return [r.loss for r in rows], [r.evaluated for r in rows], {k: t.opt[k].numpy() for k in t.field.params}
 
     loss_a, evaluated, params_a = run(traced=True)
