@@ -7,6 +7,7 @@ not depend on the size: ~5 ms a call for the hash field, a fifth of a training s
 from __future__ import annotations
 
 import collections
+import gc
 
 import drjit as dr
 
@@ -33,4 +34,13 @@ class FrozenFunction:
         self.calls[key] += 1
         if self.calls[key] <= self.RECORD_AFTER:
             return self.fn(params, *arrays)
-        return self.frozen(params, *arrays)
+        # No garbage collection inside: one that frees the arrays of unrelated objects (say, a
+        # finished Trainer's reference cycles) while a call is recorded makes Dr.Jit abort the
+        # process ("Fatal Python error: Aborted" during a recording, seen in the test suite).
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            return self.frozen(params, *arrays)
+        finally:
+            if enabled:
+                gc.enable()
