@@ -88,12 +88,15 @@ def run_bench(data_dir, out, configs=None, points=DEFAULT_POINTS, budget_s: floa
         done = 0.0
         dr.flush_malloc_cache()  # so that one configuration's peak memory is not the previous one's cache
         for point in points:
-            # One learning-rate schedule over the whole budget, evaluated at each point.
-            config = train.TrainConfig(**CONFIGS[name], minutes=(point - done) / 60.0, checkpoint_every=10 ** 9,
-                                       schedule_minutes=max(points) / 60.0)
-            with PeakMemory() as mem:
-                summary = train.train(data_dir, run, config, resume=done > 0, progress=progress, split=split)
-            done = summary["seconds"]
+            # One learning-rate schedule over the whole budget, evaluated at each point. (A
+            # segment's last step can run past the next point, e.g. compiling a new kernel:
+            # that point scores the field as it is.)
+            if point > done:
+                config = train.TrainConfig(**CONFIGS[name], minutes=(point - done) / 60.0,
+                                           checkpoint_every=10 ** 9, schedule_minutes=max(points) / 60.0)
+                with PeakMemory() as mem:
+                    summary = train.train(data_dir, run, config, resume=done > 0, progress=progress, split=split)
+                done = summary["seconds"]
             recent = rundir.read_log(run)[-20:]
             m = evaluate.evaluate(run, data_dir, views=views, res=eval_res, progress=progress)
             rows.append({
