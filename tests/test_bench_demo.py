@@ -13,6 +13,26 @@ def test_pareto_front():
     assert bench.pareto(pts) == [3, 0, 1]
 
 
+def test_bench_scores_a_point_the_last_step_ran_past(tiny_dataset, tmp_path, monkeypatch):
+    """A training segment whose last step ends after the next time point: that point is
+    scored as the field is, without training a negative time."""
+    calls = []
+
+    def fake_train(data_dir, run, config, **kwargs):
+        calls.append(config.minutes * 60.0)
+        return {"seconds": 2.5, "steps": 7}  # the segment for point 1 s ran to 2.5 s
+
+    monkeypatch.setattr(bench, "CONFIGS", {"hash": dict(field="hash")})
+    monkeypatch.setattr(bench.train, "train", fake_train)
+    monkeypatch.setattr(bench.rundir, "read_log", lambda run: [{"rays_per_s": "1", "samples_per_s": "2"}])
+    monkeypatch.setattr(bench.evaluate, "evaluate", lambda *a, **k: {
+        "samples_per_ray": 1.0, "psnr": 20.0, "ssim": 0.5, "seconds_per_view_after_first": 0.1, "views": 1})
+    monkeypatch.setattr(bench, "write_outputs", lambda out, rows: None)
+    rows = bench.run_bench(tiny_dataset, tmp_path / "b", points=(1, 2, 4), views=1, eval_res=16, progress=False)
+    assert calls == pytest.approx([1.0, 1.5])  # 0 -> 1 s, (2 s passed), 2.5 -> 4 s
+    assert [r["train_seconds"] for r in rows] == [2.5, 2.5, 2.5]
+
+
 def test_bench_writes_table_and_plots(tiny_dataset, tmp_path, monkeypatch):
     small = {"hash": dict(field="hash", samples=16, batch=128, grid_resolution=16,
                           field_options=TINY_HASH),
