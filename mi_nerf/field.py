@@ -333,7 +333,12 @@ def _per_sample(params: dict, *inputs) -> bool:
     OptiX and are fastest in half precision; not measured here, so the products stay.)"""
     if dr.backend_v(mi.Float) != dr.JitBackend.LLVM:
         return False
-    return not (dr.grad_enabled(inputs) or any(dr.grad_enabled(v) for v in params.values()))
+    return not tracks_gradients(params, *inputs)
+
+
+def tracks_gradients(params: dict, *inputs) -> bool:
+    """Whether an evaluation with ``params`` at ``inputs`` would record an AD graph."""
+    return dr.grad_enabled(inputs) or any(dr.grad_enabled(v) for v in params.values())
 
 
 SHADINGS = ("deferred", "sample")

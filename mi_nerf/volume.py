@@ -34,6 +34,7 @@ import drjit as dr
 import mitsuba as mi
 
 from . import compositing, march, mlp, sampler
+from .field import tracks_gradients
 
 STOP_TRANSMITTANCE = 1e-4
 MIN_WEIGHT = 1e-4
@@ -68,7 +69,7 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
     if grid is None:
         return _render_dense(field, origin, direction, near, far, samples, background, jitter_seed,
                              jitter_offset, t_max)
-    if waves > 1 and getattr(field, "deferred", False) and not _tracks_gradients(field, origin, direction):
+    if waves > 1 and getattr(field, "deferred", False) and not tracks_gradients(field.params, origin, direction):
         out, evaluated, colored = _deferred_streamed(field, grid, origin, direction, near, far, samples,
                                                      background, jitter_seed, jitter_offset, stop_transmittance,
                                                      t_max)
@@ -92,11 +93,6 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
         colored = dr.width(origin) if getattr(field, "deferred", False) else s.total
     out.evaluated, out.generated, out.colored = evaluated, generated, colored
     return out
-
-
-def _tracks_gradients(field, *inputs) -> bool:
-    """Whether an evaluation of ``field`` at ``inputs`` would record an AD graph."""
-    return dr.grad_enabled(inputs) or any(dr.grad_enabled(v) for v in field.params.values())
 
 
 def shade_packed(field, x, direction, s, background, stop_transmittance=STOP_TRANSMITTANCE,
