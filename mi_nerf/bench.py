@@ -69,6 +69,20 @@ def rss_mb() -> float:
     return 0.0
 
 
+def cpu_ticks() -> tuple:
+    """(busy, stolen) clock ticks of this machine so far (/proc/stat): the share of CPU
+    time a hypervisor stole from a timed stretch is stolen / (busy + stolen) of their
+    differences (``steal_percent``)."""
+    with open("/proc/stat") as f:
+        v = [int(x) for x in f.readline().split()[1:]]
+    return v[0] + v[1] + v[2], v[7]
+
+
+def steal_percent(before: tuple, after: tuple) -> float:
+    busy, stolen = after[0] - before[0], after[1] - before[1]
+    return 100.0 * stolen / max(1, busy + stolen)
+
+
 def run_bench(data_dir, out, configs=None, points=DEFAULT_POINTS, budget_s: float | None = None,
               views: int = 3, eval_res: int = 100, progress: bool = True) -> list:
     out = Path(out)

@@ -192,6 +192,9 @@ def _train_parser(sub) -> None:
     t.add_argument("--distortion-from", type=float,
                    help="the fraction of the budget from which the distortion loss applies "
                         f"(default: {c.distortion_from})")
+    t.add_argument("--stop-transmittance", type=float,
+                   help="with the grid, samples behind the point where a ray's transmittance falls below this "
+                        f"get no gradient (default: {c.stop_transmittance})")
     t.add_argument("--random-background", action=argparse.BooleanOptionalAction,
                    help="train over a random colour per ray where images have alpha (default: on for hash)")
     t.add_argument("--epochs", type=_positive_float, help="passes over all training pixels")

@@ -167,7 +167,8 @@ class HashField(Field):
     """A hash-grid field in the manner of Instant-NGP, sized for a CPU.
 
     x in the box [-bound, bound]^3 -> multiresolution hash encoding (``levels`` x
-    ``features`` values) -> density MLP (one hidden ReLU layer of ``hidden``) -> log-density
+    ``features`` values; training sets ``max_resolution`` to what its images resolve,
+    ``train.finest_resolution``) -> density MLP (one hidden ReLU layer of ``hidden``) -> log-density
     and more outputs; sigma = exp(log-density) (clamped at e^15), zero outside the box.
 
     How colour is made (``shading``):
@@ -184,8 +185,8 @@ class HashField(Field):
     """
     kind = "hash"
 
-    def __init__(self, levels: int = 16, features: int = 2, log2_table: int = 17, base_resolution: int = 16,
-                 max_resolution: int = 1024, hidden: int = 64, geo_features: int | None = None,
+    def __init__(self, levels: int = 12, features: int = 2, log2_table: int = 17, base_resolution: int = 16,
+                 max_resolution: int = 1024, hidden: int = 32, geo_features: int | None = None,
                  color_hidden: int = 64, color_layers: int = 2, sh_degree: int = 3, bound: float = 1.5,
                  shading: str = "deferred", seed: int = 0):
         super().__init__()

@@ -53,8 +53,14 @@ DEFAULT_SAMPLES = {"classic": 192, "hash": 256}
 # from half-way through the budget (``distortion_from``) it costs neither anything, and the
 # steps of the second half are the shorter ones.
 DEFAULT_DISTORTION = {"classic": 0.0, "hash": 0.002}
+# Transmittance below which a ray's samples get no gradient (with a grid). For hash,
+# measured at equal steps (docs/benchmarks.md): 1e-2 instead of 1e-4 evaluates ~28% fewer
+# samples with gradients (a quarter of them lay behind T = 1e-2, where the gradient is
+# scaled by T), for ~19% shorter steps; lego's PSNR per step was unchanged, ship's 0.26 dB
+# lower; at 2 minutes both gained. Rendering still stops at 1e-4.
+DEFAULT_STOP = {"classic": 1e-4, "hash": 1e-2}
 # Settings that runs saved before they existed were trained with.
-LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0}
+LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "stop_transmittance": 1e-4}
 MIN_RAYS, MAX_RAYS = 256, 16384
 
 
@@ -83,6 +89,9 @@ class TrainConfig:
                                      # grid): concentrates each ray's weights; None: 0.002 for
                                      # hash, 0 (off) for classic
     distortion_from: float = 0.5     # the fraction of the budget from which it applies
+    stop_transmittance: float | None = None  # (with a grid) samples behind the point where a
+                                     # ray's transmittance falls below this get no gradient;
+                                     # None: 1e-2 for hash, 1e-4 for classic
     epochs: float | None = None      # passes over all training pixels
     iters: int | None = None
     minutes: float | None = None     # wall-clock budget of this invocation
@@ -120,6 +129,8 @@ class TrainConfig:
             self.occupancy = hash_field
         if self.distortion is None:
             self.distortion = DEFAULT_DISTORTION[self.field] if self.occupancy else 0.0
+        if self.stop_transmittance is None:
+            self.stop_transmittance = DEFAULT_STOP[self.field]
         if self.batch_samples is None and hash_field:
             self.batch_samples = 1 << 15
         self.background = tuple(self.background)
@@ -142,6 +153,8 @@ class TrainConfig:
             raise InputError(f"batch_samples must be at least 1 (got {self.batch_samples})")
         if not self.lr > 0:
             raise InputError(f"lr must be positive (got {self.lr})")
+        if not 0 <= self.stop_transmittance < 1:
+            raise InputError(f"stop_transmittance must be in [0, 1) (got {self.stop_transmittance})")
         if not 0 < self.lr_end <= 1:
             raise InputError(f"lr_end must be in (0, 1] (got {self.lr_end})")
         if not self.distortion >= 0:
@@ -169,7 +182,12 @@ class TrainConfig:
         return OccupancyGrid(self.bound, self.grid_resolution, self.grid_threshold, self.grid_decay,
                              self.grid_empty_check)
 
-    def new_field(self):
+    def new_field(self, split: data.Split | None = None):
+        """A fresh field. For hash, the finest resolution of its encoding, unless given,
+        is the one ``split``'s pixels resolve (``finest_resolution``), and is recorded in
+        ``field_options`` (the run's config.json then says what it was trained with)."""
+        if self.field == "hash" and split is not None and "max_resolution" not in self.field_options:
+            self.field_options = {**self.field_options, "max_resolution": finest_resolution(split, self.bound)}
         options = dict(self.field_options)
         if self.field == "classic":
             options.setdefault("encoding", self.encoding)
@@ -187,6 +205,20 @@ def distortion_weight(config: TrainConfig, progress: float) -> float:
     ``distortion_from`` (on ship, applied from the start it cost 0.3 dB at 2 000 steps, from
     half-way nothing; the field still ends as sharp), ``distortion`` after."""
     return config.distortion if progress >= config.distortion_from else 0.0
+
+
+def finest_resolution(split: data.Split, bound: float) -> int:
+    """Grid cells per axis of the box [-bound, bound]^3 whose size is the footprint of a
+    training pixel at the box centre (the cameras' median distance to it / the focal length
+    in pixels), rounded to the nearest power of two: 512 for the 100 views of lego at
+    400x400 (417), 1024 at 800x800, 256 at 200x200.
+
+    Finer levels than the pixels resolve cost gathers, scatters and Adam traffic and teach
+    little: on lego at 400x400, 16 levels up to 512 against 1024 were even at equal steps,
+    and 12 levels up to 512 made steps 17% shorter at equal PSNR (docs/benchmarks.md)."""
+    distance = float(np.median(np.linalg.norm(split.poses[:, :3, 3], axis=1)))
+    cells = 2.0 * bound * split.focal / max(distance, 1e-6)
+    return int(2 ** round(math.log2(min(max(cells, 16.0), 4096.0))))
 
 
 def learning_rate(config: TrainConfig, progress: float) -> float:
@@ -275,7 +307,7 @@ class Trainer:
                  samples_per_ray: float = math.nan):
         self.config = config
         self.batches = RayBatches(split, config.seed, config.random_background)
-        self.field = field if field is not None else config.new_field()
+        self.field = field if field is not None else config.new_field(split)
         if optimizer is None:
             optimizer = new_optimizer(config)
             checkpoint.attach(optimizer, self.field)
@@ -308,7 +340,7 @@ class Trainer:
             evaluated = generated = out.generated
         else:
             s, generated = volume.marched_to_stop(field, grid, o, d, config.near, config.far, config.samples,
-                                                  jitter_seed=seed)
+                                                  jitter_seed=seed, stop_transmittance=config.stop_transmittance)
             x, _ = volume.sample_points(o, d, s)
             dr.eval(x, d)
             loss = self._packed_loss[distortion_weight(config, progress)](field.params, x, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count,
@@ -336,7 +368,8 @@ class Trainer:
         backward pass without tracing them again."""
         s = march.PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=0)
         with self.field.using(params):
-            out = volume.shade_packed(self.field, x, d, s, background, distortion=weight > 0)
+            out = volume.shade_packed(self.field, x, d, s, background, self.config.stop_transmittance,
+                                      distortion=weight > 0)
         return _loss_backward(out.rgb, target, out.distortion, weight)
 
     def save(self, path, step: int) -> None:

@@ -18,6 +18,7 @@ import numpy as np
 
 import mi_nerf  # noqa: F401
 from mi_nerf import checkpoint, data, rundir, train
+from mi_nerf.bench import cpu_ticks, steal_percent
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("runs", nargs="+", metavar="RUN")
@@ -38,14 +39,10 @@ def trainer(run):
     return [t, meta["step"] + 60, f"{run} ({options})"]
 
 
-def cpu_ticks():
-    v = [int(x) for x in open("/proc/stat").readline().split()[1:]]
-    return v[0] + v[1] + v[2], v[7]
-
 
 runs = [trainer(run) for run in args.runs]
 stats = [dict(ms=[], kernel=0.0, gemm=0.0, rays=0, evaluated=0) for _ in runs]
-busy0, stolen0 = cpu_ticks()
+ticks0 = cpu_ticks()
 for block in range(max(1, args.steps // 32)):
     for (t, k, _), st in zip(runs, stats):
         dr.sync_thread()
@@ -63,8 +60,8 @@ for block in range(max(1, args.steps // 32)):
         st["gemm"] += sum(h["execution_time"] for h in history if "BatchedGemm" in str(h["type"]))
     for run in runs:
         run[1] += 32
-busy1, stolen1 = cpu_ticks()
-print(f"\nsteal: {100 * (stolen1 - stolen0) / max(1, busy1 - busy0 + stolen1 - stolen0):.0f}% of the CPU time")
+ticks1 = cpu_ticks()
+print(f"\nsteal: {steal_percent(ticks0, ticks1):.0f}% of the CPU time")
 print("\n| run | median ms/step | mean ms/step | kernel ms/step (products) | rays / evaluated samples per step |")
 print("|---|---|---|---|---|")
 for (_, _, label), st in zip(runs, stats):

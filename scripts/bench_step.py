@@ -26,6 +26,7 @@ import numpy as np
 
 import mi_nerf  # noqa: F401
 from mi_nerf import checkpoint, data, frozen, rundir, train, volume
+from mi_nerf.bench import cpu_ticks, steal_percent
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("run")
@@ -56,11 +57,6 @@ def trainer(replay: bool, two_waves: bool, partial: bool):
     return train.Trainer(config, split, fld, opt, grid, samples_per_ray=25.0), meta["step"]
 
 
-def cpu_ticks():
-    """(busy, stolen) clock ticks of this machine so far (/proc/stat)."""
-    v = [int(x) for x in open("/proc/stat").readline().split()[1:]]
-    return v[0] + v[1] + v[2], v[7]
-
 
 configs = (("traced", (False, False, False)), ("+ frozen", (True, False, False)),
            ("+ pre-pass in two waves", (True, True, False)),
@@ -75,7 +71,7 @@ for label, flags in configs:   # build and warm up each (compiles kernels, recor
 # minute, and interleaving spreads the drift over all of them alike.
 times = {label: [] for label, _ in configs}
 kernels = {label: 0.0 for label, _ in configs}
-busy0, stolen0 = cpu_ticks()
+ticks0 = cpu_ticks()
 for block in range(max(1, args.steps // 32)):
     for label, _ in configs:
         t, k, flags = trainers[label]
@@ -90,9 +86,9 @@ for block in range(max(1, args.steps // 32)):
         kernels[label] += sum(h["execution_time"] for h in dr.kernel_history())
         dr.set_flag(dr.JitFlag.KernelHistory, False)
         trainers[label][1] = k + 32
-busy1, stolen1 = cpu_ticks()
+ticks1 = cpu_ticks()
 
-print(f"\nsteal: {100 * (stolen1 - stolen0) / max(1, busy1 - busy0 + stolen1 - stolen0):.0f}% of the CPU time")
+print(f"\nsteal: {steal_percent(ticks0, ticks1):.0f}% of the CPU time")
 print("\n| configuration | median ms/step | mean ms/step | kernel ms/step |\n|---|---|---|---|")
 for label, _ in configs:
     ms = 1e3 * np.array(times[label])

@@ -215,3 +215,55 @@ def test_bound_sizes_the_field_and_its_grid(tmp_path):
     # Within 1.5 the field can only fake the sphere with density inside the box, which the
     # other views contradict.
     assert opacity[3.0] > 0.8 and opacity[1.5] < 0.6
+
+
+def test_stop_transmittance_settings(tiny_dataset, tmp_path, monkeypatch):
+    """Hash trains with gradients in front of T = 1e-2, classic (with a grid) of T = 1e-4; a
+    run saved before the setting existed resumes with 1e-4; the step passes it to the
+    pre-pass and to the loss's compositing; bad values are refused."""
+    from mi_nerf import data, volume
+    assert train.TrainConfig(field="hash").stop_transmittance == 1e-2
+    assert train.TrainConfig(field="classic").stop_transmittance == 1e-4
+    old = {k: v for k, v in asdict(train.TrainConfig(field="hash")).items() if k != "stop_transmittance"}
+    assert train.TrainConfig.from_dict(old, "config.json").stop_transmittance == 1e-4
+    seen = []
+    for name in ("marched_to_stop", "shade_packed"):
+        real = getattr(volume, name)
+
+        def spy(*args, _real=real, _name=name, **kwargs):
+            seen.append((_name, kwargs.get("stop_transmittance", args[5] if _name == "shade_packed" else None)))
+            return _real(*args, **kwargs)
+        monkeypatch.setattr(volume, name, spy)
+    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, grid_resolution=8,
+                            stop_transmittance=0.25)
+    trainer = train.Trainer(cfg, data.load_split(tiny_dataset, "train"))
+    trainer.step(0, 0.0)
+    assert seen == [("marched_to_stop", 0.25), ("shade_packed", 0.25)]
+    for bad in (-0.1, 1.0):
+        with pytest.raises(ValueError, match="stop_transmittance must be in"):
+            train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(stop_transmittance=bad), progress=False)
+    assert not (tmp_path / "r").exists()
+
+
+def test_finest_resolution_follows_the_pixels(tiny_dataset, tmp_path):
+    """The hash field's finest level resolves a training pixel at the box centre: 2 * bound *
+    focal / distance cells, to the nearest power of two; a new run records it, and an
+    explicit one is kept."""
+    from mi_nerf import cameras, data
+    angle = 0.6911112070083618  # lego's camera_angle_x
+    pose = np.eye(4)
+    pose[:3, 3] = (0.0, -4.0, 0.0)
+    for width, expected in ((200, 256), (400, 512), (800, 1024)):
+        split = data.Split(images=np.zeros((1, 1, width, 3), np.float32), alpha=np.ones((1, 1, width), np.float32),
+                           poses=pose[None], camera_angle_x=angle, files=["x"])
+        cells = 3.0 * cameras.focal_length(width, angle) / 4.0  # 417 at 400 wide
+        assert train.finest_resolution(split, 1.5) == expected == 2 ** round(np.log2(cells))
+    tiny = data.load_split(tiny_dataset, "train")
+    options = {k: v for k, v in TINY_HASH.items() if k != "max_resolution"}
+    for given, expected in (({}, train.finest_resolution(tiny, 1.5)), ({"max_resolution": 24}, 24)):
+        cfg = train.TrainConfig(field="hash", field_options=options | given, samples=32, grid_resolution=8,
+                                iters=2, checkpoint_every=10 ** 6)
+        train.train(tiny_dataset, tmp_path / f"r{len(given)}", cfg, progress=False, split=tiny)
+        saved = rundir.read_config(tmp_path / f"r{len(given)}")["field_options"]
+        meta, _ = checkpoint.read(tmp_path / f"r{len(given)}" / "checkpoint.npz")
+        assert saved["max_resolution"] == meta["config"]["max_resolution"] == expected

@@ -1,0 +1,73 @@
+"""Train hash-field configurations side by side, each for the same budget of its own step
+time, and score them: a comparison at equal training time that this VM's drifting speed
+cannot bias.
+
+    .venv/bin/python scripts/race.py DATA OUT --minutes 2 \\
+        "before=stop_transmittance=1e-4,levels=16,max_resolution=1024,hidden=64" "now="
+
+Each argument NAME=SETTINGS is a configuration: the defaults with SETTINGS, comma-separated
+KEY=VALUE pairs of ``TrainConfig`` settings or of hash-field options. The configurations
+take turns in blocks of ``--block`` steps; each one's learning-rate schedule and distortion
+loss run over its own elapsed step time (as ``--minutes`` does), and it stops when that
+reaches the budget. A minute in which the hypervisor steals CPU time slows them alike.
+Then every field is saved under OUT/NAME and scored on ``--views`` test views at the
+images' size. Prints the share of CPU time stolen meanwhile and a markdown table.
+"""
+import argparse
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import mi_nerf  # noqa: F401
+from mi_nerf import data, evaluate, rundir, train
+from mi_nerf.bench import cpu_ticks, steal_percent
+
+p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+p.add_argument("data")
+p.add_argument("out")
+p.add_argument("configs", nargs="+", metavar="NAME=SETTINGS")
+p.add_argument("--minutes", type=float, default=2.0)
+p.add_argument("--block", type=int, default=32)
+p.add_argument("--views", type=int, default=10)
+args = p.parse_args()
+
+FIELD_OPTIONS = {"levels", "features", "log2_table", "base_resolution", "max_resolution", "hidden",
+                 "geo_features", "color_hidden", "color_layers", "sh_degree", "shading"}
+
+
+def parse(text):
+    name, _, settings = text.partition("=")
+    given, options = {}, {}
+    for pair in filter(None, settings.split(",")):
+        key, _, value = pair.partition("=")
+        value = float(value) if any(c in value for c in ".e") else int(value) if value.isdigit() else value
+        (options if key in FIELD_OPTIONS else given)[key] = value
+    return name, train.TrainConfig(field="hash", field_options=options, **given)
+
+
+split = data.load_split(args.data, "train")
+racers = []
+for text in args.configs:
+    name, config = parse(text)
+    racers.append(dict(name=name, config=config, trainer=train.Trainer(config, split), step=0, elapsed=0.0))
+budget = 60.0 * args.minutes
+ticks0 = cpu_ticks()
+while any(r["elapsed"] < budget for r in racers):
+    for r in racers:
+        for _ in range(args.block):
+            if r["elapsed"] >= budget:
+                break
+            t0 = time.perf_counter()
+            r["trainer"].step(r["step"], r["elapsed"] / budget)
+            r["elapsed"] += time.perf_counter() - t0
+            r["step"] += 1
+print(f"steal: {steal_percent(ticks0, cpu_ticks()):.0f}% of the CPU time while training")
+print("\n| config | settings | steps | test PSNR | SSIM |\n|---|---|---|---|---|")
+for r, text in zip(racers, args.configs):
+    run = Path(args.out) / r["name"]
+    run.mkdir(parents=True, exist_ok=True)
+    rundir.write_config(run, asdict(r["config"]))
+    r["trainer"].save(rundir.checkpoint_path(run), r["step"])
+    m = evaluate.evaluate(run, args.data, "test", views=args.views, progress=False)
+    print(f"| {r['name']} | {text.partition('=')[2] or 'the defaults'} | {r['step']} | {m['psnr']:.2f} | "
+          f"{m['ssim']:.3f} |", flush=True)
