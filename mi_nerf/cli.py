@@ -194,7 +194,7 @@ def _train_parser(sub) -> None:
                         f"(default: {c.distortion_from})")
     t.add_argument("--stop-transmittance", type=float,
                    help="with the grid, samples behind the point where a ray's transmittance falls below this "
-                        f"get no gradient (default: {c.stop_transmittance})")
+                        "get no gradient (default: 1e-2 for hash, 1e-4 for classic; rendering stops at 1e-4)")
     t.add_argument("--random-background", action=argparse.BooleanOptionalAction,
                    help="train over a random colour per ray where images have alpha (default: on for hash)")
     t.add_argument("--epochs", type=_positive_float, help="passes over all training pixels")

@@ -128,8 +128,11 @@ if __name__ == "__main__":
     classic = field.ClassicField()
     f, fb = field_rates(classic, 1 << 14)
     print(f"| classic field (8x256, L=10/4), {classic.flops_per_sample() / 1e6:.2f} MFLOP/sample forward | {f / 1e6:.3f} | {fb / 1e6:.3f} |")
-    f, fb = field_rates(field.HashField(), M)
-    print(f"| hash field (16 levels, 2^17, 64 / 64x64 MLPs) | {f / 1e6:.2f} | {fb / 1e6:.2f} |")
+    hashed = field.HashField(max_resolution=512)  # as trained on 400x400 views (train.finest_resolution)
+    o = hashed.options
+    f, fb = field_rates(hashed, M)
+    print(f"| hash field ({o['levels']} levels up to {o['max_resolution']}, 2^{o['log2_table']}, "
+          f"{o['hidden']} / {o['color_hidden']}x{o['color_layers']} MLPs) | {f / 1e6:.2f} | {fb / 1e6:.2f} |")
     print(f"| hash grid alone, default scatter (Local) | | {hash_rate(False) / 1e6:.2f} |")
     print(f"| hash grid alone, Expand scatter (used) | | {hash_rate(True) / 1e6:.2f} |")
     fm, mf, coop = mlp_rates()
