@@ -21,6 +21,7 @@ from pathlib import Path
 import mi_nerf  # noqa: F401
 from mi_nerf import data, evaluate, rundir, train
 from mi_nerf.bench import cpu_ticks, steal_percent
+from mi_nerf.cli import _number as number  # the values of --field-option KEY=VALUE, parsed alike
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("data")
@@ -40,11 +41,13 @@ def parse(text):
     given, options = {}, {}
     for pair in filter(None, settings.split(",")):
         key, _, value = pair.partition("=")
-        value = float(value) if any(c in value for c in ".e") else int(value) if value.isdigit() else value
-        (options if key in FIELD_OPTIONS else given)[key] = value
+        (options if key in FIELD_OPTIONS else given)[key] = number(value)
     return name, train.TrainConfig(field="hash", field_options=options, **given)
 
 
+for text in args.configs:
+    if rundir.holds_run(Path(args.out) / text.partition("=")[0]):
+        raise SystemExit(f"race: {Path(args.out) / text.partition('=')[0]} already holds a run; choose another OUT")
 split = data.load_split(args.data, "train")
 racers = []
 for text in args.configs:
