@@ -14,6 +14,7 @@ Then every field is saved under OUT/NAME and scored on ``--views`` test views at
 images' size. Prints the share of CPU time stolen meanwhile and a markdown table.
 """
 import argparse
+import inspect
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -21,6 +22,7 @@ from pathlib import Path
 import mi_nerf  # noqa: F401
 from mi_nerf import data, evaluate, rundir, train
 from mi_nerf.bench import cpu_ticks, steal_percent
+from mi_nerf.field import HashField
 from mi_nerf.cli import _number as number  # the values of --field-option KEY=VALUE, parsed alike
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -32,8 +34,8 @@ p.add_argument("--block", type=int, default=32)
 p.add_argument("--views", type=int, default=10)
 args = p.parse_args()
 
-FIELD_OPTIONS = {"levels", "features", "log2_table", "base_resolution", "max_resolution", "hidden",
-                 "geo_features", "color_hidden", "color_layers", "sh_degree", "shading"}
+# Keys that are options of the hash field rather than training settings.
+FIELD_OPTIONS = set(inspect.signature(HashField).parameters) - {"bound", "seed"}
 
 
 def parse(text):
