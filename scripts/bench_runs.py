@@ -39,7 +39,6 @@ def trainer(run):
     return [t, meta["step"] + 60, f"{run} ({options})"]
 
 
-
 runs = [trainer(run) for run in args.runs]
 stats = [dict(ms=[], kernel=0.0, gemm=0.0, rays=0, evaluated=0) for _ in runs]
 ticks0 = cpu_ticks()

@@ -57,7 +57,6 @@ def trainer(replay: bool, two_waves: bool, partial: bool):
     return train.Trainer(config, split, fld, opt, grid, samples_per_ray=25.0), meta["step"]
 
 
-
 configs = (("traced", (False, False, False)), ("+ frozen", (True, False, False)),
            ("+ pre-pass in two waves", (True, True, False)),
            ("+ partial occupancy updates (defaults)", (True, True, True)))

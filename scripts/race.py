@@ -39,22 +39,22 @@ FIELD_OPTIONS = set(inspect.signature(HashField).parameters) - {"bound", "seed"}
 
 
 def parse(text):
+    """(name, settings text, ``TrainConfig``) of one NAME=SETTINGS argument."""
     name, _, settings = text.partition("=")
     given, options = {}, {}
     for pair in filter(None, settings.split(",")):
         key, _, value = pair.partition("=")
         (options if key in FIELD_OPTIONS else given)[key] = number(value)
-    return name, train.TrainConfig(field="hash", field_options=options, **given)
+    return name, settings, train.TrainConfig(field="hash", field_options=options, **given)
 
 
-for text in args.configs:
-    if rundir.holds_run(Path(args.out) / text.partition("=")[0]):
-        raise SystemExit(f"race: {Path(args.out) / text.partition('=')[0]} already holds a run; choose another OUT")
+entries = [parse(text) for text in args.configs]
+for name, _, _ in entries:
+    if rundir.holds_run(Path(args.out) / name):
+        raise SystemExit(f"race: {Path(args.out) / name} already holds a run; choose another OUT")
 split = data.load_split(args.data, "train")
-racers = []
-for text in args.configs:
-    name, config = parse(text)
-    racers.append(dict(name=name, config=config, trainer=train.Trainer(config, split), step=0, elapsed=0.0))
+racers = [dict(name=name, settings=settings, config=config, trainer=train.Trainer(config, split), step=0,
+               elapsed=0.0) for name, settings, config in entries]
 budget = 60.0 * args.minutes
 ticks0 = cpu_ticks()
 while any(r["elapsed"] < budget for r in racers):
@@ -68,11 +68,11 @@ while any(r["elapsed"] < budget for r in racers):
             r["step"] += 1
 print(f"steal: {steal_percent(ticks0, cpu_ticks()):.0f}% of the CPU time while training")
 print("\n| config | settings | steps | test PSNR | SSIM |\n|---|---|---|---|---|")
-for r, text in zip(racers, args.configs):
+for r in racers:
     run = Path(args.out) / r["name"]
     run.mkdir(parents=True, exist_ok=True)
     rundir.write_config(run, asdict(r["config"]))
     r["trainer"].save(rundir.checkpoint_path(run), r["step"])
     m = evaluate.evaluate(run, args.data, "test", views=args.views, progress=False)
-    print(f"| {r['name']} | {text.partition('=')[2] or 'the defaults'} | {r['step']} | {m['psnr']:.2f} | "
+    print(f"| {r['name']} | {r['settings'] or 'the defaults'} | {r['step']} | {m['psnr']:.2f} | "
           f"{m['ssim']:.3f} |", flush=True)
