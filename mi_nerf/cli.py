@@ -181,6 +181,9 @@ def _train_parser(sub) -> None:
     t.add_argument("--batch-samples", type=_positive_int,
                    help=f"samples per step; the ray count follows (default: {c.batch_samples} for hash, off for "
                         "classic)")
+    t.add_argument("--batch-growth", type=_positive_float,
+                   help="samples per step at the end of the budget relative to --batch-samples, grown "
+                        "exponentially over it (default: 8 for hash, 1 for classic)")
     t.add_argument("--lr", type=_positive_float,
                    help="Adam learning rate (default: 5e-4 for classic, as in the report; 1e-2 for hash)")
     t.add_argument("--lr-end", type=_positive_float,

@@ -8,11 +8,13 @@ gradient Adam normalises anyway). ``Trainer.step`` is that step; ``train`` runs 
 run folder (``rundir``) with checkpoints, a log and a budget.
 
 How many rays a step draws: ``batch`` for the classic field (the report's 1024). For the
-hash field, whose cost is per sample and whose samples per ray follow the occupancy grid
-(over 100 while the grid is still full, ~25 once it is pruned), the step instead aims at
-``batch_samples`` samples placed (as Instant-NGP keeps its samples per step fixed): the
-ray count follows the samples per ray of the steps before, rounded down to a power of
-two between 256 and 16 384 rays, so that only a few array sizes (and kernels) occur.
+hash field, whose samples per ray follow the occupancy grid (over 100 while the grid is
+still full, ~25 once it is pruned), the step instead aims at a number of samples placed
+(as Instant-NGP keeps its samples per step fixed): ``batch_samples`` at the start of the
+budget, growing exponentially to ``batch_growth`` times that at its end (``batch_samples``:
+early steps are many and cheap, late ones average more rays). The ray count follows the
+samples per ray of the step before, rounded down to a power of two between 256 and 16 384
+rays, so that only a few array sizes (and kernels) occur.
 
 The learning rate decays exponentially over the budget, from ``lr`` to ``lr * lr_end``
 (``learning_rate``); the budget is --iters (or --epochs) steps, or --minutes of training.
@@ -59,8 +61,14 @@ DEFAULT_DISTORTION = {"classic": 0.0, "hash": 0.002}
 # scaled by T), for ~19% shorter steps; lego's PSNR per step was unchanged, ship's 0.26 dB
 # lower; at 2 minutes both gained. Rendering still stops at 1e-4.
 DEFAULT_STOP = {"classic": 1e-4, "hash": 1e-2}
+# Growth of the samples per step over the budget (the classic field keeps the report's 1024
+# rays). For hash, measured side by side at 2 minutes (docs/benchmarks.md): a step costs
+# ~11 ms whatever its size (Adam over the 2.3 M parameters, the hash table's gradient
+# buffers) plus ~11 ms per 1 024 rays, so late steps, where the gradient's noise rather
+# than the step count limits, average more rays for less than the steps they replace.
+DEFAULT_GROWTH = {"classic": 1.0, "hash": 8.0}
 # Settings that runs saved before they existed were trained with.
-LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "stop_transmittance": 1e-4}
+LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "stop_transmittance": 1e-4, "batch_growth": 1.0}
 MIN_RAYS, MAX_RAYS = 256, 16384
 
 
@@ -80,6 +88,8 @@ class TrainConfig:
     batch: int = 1024                # rays per step (classic), rays of the first steps (hash)
     batch_samples: int | None = None  # samples placed per step (hash; the ray count follows);
                                      # None: 2^15 for hash, off (fixed rays) for classic
+    batch_growth: float | None = None  # samples per step at the end of the budget / at the start
+                                     # (grown exponentially with it); None: 8 for hash, 1 for classic
     lr: float | None = None          # None: 5e-4 for classic (the report's), 1e-2 for hash
     lr_end: float | None = None      # lr at the end of the budget / lr (exponential decay);
                                      # None: 1 for classic (constant), 0.3 for hash
@@ -133,6 +143,8 @@ class TrainConfig:
             self.stop_transmittance = DEFAULT_STOP[self.field]
         if self.batch_samples is None and hash_field:
             self.batch_samples = 1 << 15
+        if self.batch_growth is None:
+            self.batch_growth = DEFAULT_GROWTH[self.field]
         self.background = tuple(self.background)
 
     @classmethod
@@ -153,6 +165,8 @@ class TrainConfig:
             raise InputError(f"batch_samples must be at least 1 (got {self.batch_samples})")
         if not self.lr > 0:
             raise InputError(f"lr must be positive (got {self.lr})")
+        if not self.batch_growth > 0:
+            raise InputError(f"batch_growth must be positive (got {self.batch_growth})")
         if not 0 <= self.stop_transmittance < 1:
             raise InputError(f"stop_transmittance must be in [0, 1) (got {self.stop_transmittance})")
         if not 0 < self.lr_end <= 1:
@@ -233,11 +247,19 @@ def new_optimizer(config: TrainConfig):
     return mi.ad.Adam(lr=config.lr)
 
 
-def rays_for(config: TrainConfig, samples_per_ray: float) -> int:
-    """Rays of the next step: ``batch``, or a power of two giving ~``batch_samples`` samples."""
+def batch_samples(config: TrainConfig, progress: float) -> float:
+    """Samples the step at ``progress`` in [0, 1] of the budget aims at:
+    batch_samples * batch_growth^progress (with ``batch_samples``; a large batch late in the
+    budget, as a learning rate decays, averages the gradient's noise)."""
+    return config.batch_samples * config.batch_growth ** min(max(progress, 0.0), 1.0)
+
+
+def rays_for(config: TrainConfig, samples_per_ray: float, progress: float = 0.0) -> int:
+    """Rays of the step at ``progress``: ``batch``, or a power of two giving about
+    ``batch_samples(config, progress)`` samples at ``samples_per_ray``."""
     if config.batch_samples is None or not samples_per_ray > 0:
         return config.batch
-    want = config.batch_samples / samples_per_ray
+    want = batch_samples(config, progress) / samples_per_ray
     return int(min(max(2 ** math.floor(math.log2(max(want, 1.0))), MIN_RAYS), MAX_RAYS))
 
 
@@ -331,7 +353,7 @@ class Trainer:
         field.set_params({k: opt[k] for k in field.params})
         if grid is not None and step >= config.grid_warmup and step % config.grid_every == 0:
             grid.update(field.density, seed=step)
-        rays = rays_for(config, self.samples_per_ray)
+        rays = rays_for(config, self.samples_per_ray, progress)
         o, d, target, seed, background = self.batches.draw(step, rays)
         if grid is None:
             out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,

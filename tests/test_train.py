@@ -267,3 +267,29 @@ def test_finest_resolution_follows_the_pixels(tiny_dataset, tmp_path):
         saved = rundir.read_config(tmp_path / f"r{len(given)}")["field_options"]
         meta, _ = checkpoint.read(tmp_path / f"r{len(given)}" / "checkpoint.npz")
         assert saved["max_resolution"] == meta["config"]["max_resolution"] == expected
+
+
+def test_batch_grows_over_the_budget(tiny_dataset, tmp_path):
+    """Hash steps aim at 2^15 samples at the start of the budget and 8x that at its end
+    (exponentially between), as a power of two of rays; classic keeps the report's rays; a
+    run saved before the setting existed resumes without growth; bad values are refused."""
+    from mi_nerf import data
+    c = train.TrainConfig(field="hash")
+    assert c.batch_growth == 8.0 and train.TrainConfig(field="classic").batch_growth == 1.0
+    assert train.batch_samples(c, 0.0) == 2 ** 15
+    assert train.batch_samples(c, 0.5) == pytest.approx(2 ** 15 * 8 ** 0.5)
+    assert train.batch_samples(c, 1.0) == pytest.approx(2 ** 18)
+    assert train.batch_samples(c, 3.0) == pytest.approx(2 ** 18)  # past the budget: stays at the end
+    # 32 samples per ray: 1 024 rays, then 2^15 * 2.83 / 32 = 2 896 -> 2 048, then 8 192.
+    assert [train.rays_for(c, 32.0, p) for p in (0.0, 0.5, 1.0)] == [1024, 2048, 8192]
+    assert train.rays_for(train.TrainConfig(field="classic"), 10.0, 1.0) == 1024
+    old = {k: v for k, v in asdict(c).items() if k != "batch_growth"}
+    assert train.TrainConfig.from_dict(old, "config.json").batch_growth == 1.0
+    # The step at the end of the budget draws the rays of the end.
+    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, grid_resolution=8,
+                            batch_samples=512, batch_growth=4.0)
+    trainer = train.Trainer(cfg, data.load_split(tiny_dataset, "train"), samples_per_ray=2.0)
+    assert trainer.step(0, 1.0).rays == 1024
+    with pytest.raises(ValueError, match="batch_growth must be positive"):
+        train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(batch_growth=0.0), progress=False)
+    assert not (tmp_path / "r").exists()
