@@ -11,8 +11,8 @@ How many rays a step draws: ``batch`` for the classic field (the report's 1024).
 hash field, whose samples per ray follow the occupancy grid (over 100 while the grid is
 still full, ~25 once it is pruned), the step instead aims at a number of samples placed
 (as Instant-NGP keeps its samples per step fixed): ``batch_samples`` at the start of the
-budget, growing exponentially to ``batch_growth`` times that at its end (``batch_samples``:
-early steps are many and cheap, late ones average more rays). The ray count follows the
+budget, growing exponentially to ``batch_growth`` times that at its end (the function
+``batch_samples``): early steps are many and cheap, late ones average more rays. The ray count follows the
 samples per ray of the step before, rounded down to a power of two between 256 and 16 384
 rays, so that only a few array sizes (and kernels) occur.
 
