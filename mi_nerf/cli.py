@@ -159,7 +159,7 @@ def _train_parser(sub) -> None:
     settings the user tried to change.
     """
     from .field import ENCODINGS, FIELDS
-    from .train import TrainConfig
+    from .train import DEFAULT_GROWTH, DEFAULT_STOP, TrainConfig
     c = TrainConfig()
     t = sub.add_parser("train", help="train a field on a dataset",
                        description="Train a radiance field on DATA/transforms_train.json; write "
@@ -183,7 +183,8 @@ def _train_parser(sub) -> None:
                         "classic)")
     t.add_argument("--batch-growth", type=_positive_float,
                    help="samples per step at the end of the budget relative to --batch-samples, grown "
-                        "exponentially over it (default: 8 for hash, 1 for classic)")
+                        f"exponentially over it (default: {DEFAULT_GROWTH['hash']:g} for hash, "
+                        f"{DEFAULT_GROWTH['classic']:g} for classic)")
     t.add_argument("--lr", type=_positive_float,
                    help="Adam learning rate (default: 5e-4 for classic, as in the report; 1e-2 for hash)")
     t.add_argument("--lr-end", type=_positive_float,
@@ -197,7 +198,8 @@ def _train_parser(sub) -> None:
                         f"(default: {c.distortion_from})")
     t.add_argument("--stop-transmittance", type=float,
                    help="with the grid, samples behind the point where a ray's transmittance falls below this "
-                        "get no gradient (default: 1e-2 for hash, 1e-4 for classic; rendering stops at 1e-4)")
+                        f"get no gradient (default: {DEFAULT_STOP['hash']:g} for hash, {DEFAULT_STOP['classic']:g} "
+                        "for classic; rendering stops at 1e-4)")
     t.add_argument("--random-background", action=argparse.BooleanOptionalAction,
                    help="train over a random colour per ray where images have alpha (default: on for hash)")
     t.add_argument("--epochs", type=_positive_float, help="passes over all training pixels")

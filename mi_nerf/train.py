@@ -12,9 +12,9 @@ hash field, whose samples per ray follow the occupancy grid (over 100 while the 
 still full, ~25 once it is pruned), the step instead aims at a number of samples placed
 (as Instant-NGP keeps its samples per step fixed): ``batch_samples`` at the start of the
 budget, growing exponentially to ``batch_growth`` times that at its end (the function
-``batch_samples``): early steps are many and cheap, late ones average more rays. The ray count follows the
-samples per ray of the step before, rounded down to a power of two between 256 and 16 384
-rays, so that only a few array sizes (and kernels) occur.
+``batch_samples``): early steps are many and cheap, late ones average more rays. The ray
+count follows the samples per ray of the step before, rounded down to a power of two
+between 256 and 16 384 rays, so that only a few array sizes (and kernels) occur.
 
 The learning rate decays exponentially over the budget, from ``lr`` to ``lr * lr_end``
 (``learning_rate``); the budget is --iters (or --epochs) steps, or --minutes of training.
@@ -254,7 +254,7 @@ def batch_samples(config: TrainConfig, progress: float) -> float:
     return config.batch_samples * config.batch_growth ** min(max(progress, 0.0), 1.0)
 
 
-def rays_for(config: TrainConfig, samples_per_ray: float, progress: float = 0.0) -> int:
+def rays_for(config: TrainConfig, samples_per_ray: float, progress: float) -> int:
     """Rays of the step at ``progress``: ``batch``, or a power of two giving about
     ``batch_samples(config, progress)`` samples at ``samples_per_ray``."""
     if config.batch_samples is None or not samples_per_ray > 0:
