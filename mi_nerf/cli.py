@@ -159,7 +159,7 @@ def _train_parser(sub) -> None:
     settings the user tried to change.
     """
     from .field import ENCODINGS, FIELDS
-    from .train import DEFAULT_GROWTH, DEFAULT_STOP, TrainConfig
+    from .train import DEFAULT_GROWTH, DEFAULT_STOP, GROWTH_PER_MINUTE, TrainConfig
     c = TrainConfig()
     t = sub.add_parser("train", help="train a field on a dataset",
                        description="Train a radiance field on DATA/transforms_train.json; write "
@@ -183,7 +183,8 @@ def _train_parser(sub) -> None:
                         "classic)")
     t.add_argument("--batch-growth", type=_positive_float,
                    help="samples per step at the end of the budget relative to --batch-samples, grown "
-                        f"exponentially over it (default: {DEFAULT_GROWTH['hash']:g} for hash, "
+                        f"exponentially over it (default: for hash {DEFAULT_GROWTH['hash']:g}, or "
+                        f"{GROWTH_PER_MINUTE['hash']:g} per minute of a longer --minutes budget; "
                         f"{DEFAULT_GROWTH['classic']:g} for classic)")
     t.add_argument("--lr", type=_positive_float,
                    help="Adam learning rate (default: 5e-4 for classic, as in the report; 1e-2 for hash)")

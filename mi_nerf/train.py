@@ -66,7 +66,11 @@ DEFAULT_STOP = {"classic": 1e-4, "hash": 1e-2}
 # ~11 ms whatever its size (Adam over the 2.3 M parameters, the hash table's gradient
 # buffers) plus ~11 ms per 1 024 rays, so late steps, where the gradient's noise rather
 # than the step count limits, average more rays for less than the steps they replace.
+# Over longer --minutes budgets the hash field grows by GROWTH_PER_MINUTE per minute of the
+# budget (``default_growth``): 8x over 2 minutes (as over budgets of steps), 16x over the
+# demo's 4, 40x over 10, where 40x beat 8x side by side.
 DEFAULT_GROWTH = {"classic": 1.0, "hash": 8.0}
+GROWTH_PER_MINUTE = {"classic": 0.0, "hash": 4.0}
 # Settings that runs saved before they existed were trained with.
 LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "stop_transmittance": 1e-4, "batch_growth": 1.0}
 MIN_RAYS, MAX_RAYS = 256, 16384
@@ -89,7 +93,8 @@ class TrainConfig:
     batch_samples: int | None = None  # samples placed per step (hash; the ray count follows);
                                      # None: 2^15 for hash, off (fixed rays) for classic
     batch_growth: float | None = None  # samples per step at the end of the budget / at the start
-                                     # (grown exponentially with it); None: 8 for hash, 1 for classic
+                                     # (grown exponentially with it); None: for hash 8, or 4 per
+                                     # minute of a longer --minutes budget; 1 for classic
     lr: float | None = None          # None: 5e-4 for classic (the report's), 1e-2 for hash
     lr_end: float | None = None      # lr at the end of the budget / lr (exponential decay);
                                      # None: 1 for classic (constant), 0.3 for hash
@@ -144,7 +149,7 @@ class TrainConfig:
         if self.batch_samples is None and hash_field:
             self.batch_samples = 1 << 15
         if self.batch_growth is None:
-            self.batch_growth = DEFAULT_GROWTH[self.field]
+            self.batch_growth = default_growth(self.field, self.schedule_minutes or self.minutes)
         self.background = tuple(self.background)
 
     @classmethod
@@ -245,6 +250,12 @@ def new_optimizer(config: TrainConfig):
     if config.field == "hash":
         return mi.ad.Adam(lr=config.lr, beta_1=0.9, beta_2=0.99, epsilon=1e-15)
     return mi.ad.Adam(lr=config.lr)
+
+
+def default_growth(field: str, minutes: float | None) -> float:
+    """The default ``batch_growth`` of ``field`` for a budget of ``minutes`` (None: of steps):
+    ``DEFAULT_GROWTH``, or ``GROWTH_PER_MINUTE`` per minute where that is more."""
+    return max(DEFAULT_GROWTH[field], GROWTH_PER_MINUTE[field] * (minutes or 0.0))
 
 
 def batch_samples(config: TrainConfig, progress: float) -> float:

@@ -271,8 +271,9 @@ def test_finest_resolution_follows_the_pixels(tiny_dataset, tmp_path):
 
 def test_batch_grows_over_the_budget(tiny_dataset, tmp_path):
     """Hash steps aim at 2^15 samples at the start of the budget and 8x that at its end
-    (exponentially between), as a power of two of rays; classic keeps the report's rays; a
-    run saved before the setting existed resumes without growth; bad values are refused."""
+    (exponentially between; more over long --minutes budgets), as a power of two of rays;
+    classic keeps the report's rays; a run saved before the setting existed resumes without
+    growth; bad values are refused."""
     from mi_nerf import data
     c = train.TrainConfig(field="hash")
     assert c.batch_growth == 8.0 and train.TrainConfig(field="classic").batch_growth == 1.0
@@ -283,6 +284,14 @@ def test_batch_grows_over_the_budget(tiny_dataset, tmp_path):
     # 32 samples per ray: 1 024 rays, then 2^15 * 2.83 / 32 = 2 896 -> 2 048, then 8 192.
     assert [train.rays_for(c, 32.0, p) for p in (0.0, 0.5, 1.0)] == [1024, 2048, 8192]
     assert train.rays_for(train.TrainConfig(field="classic"), 10.0, 1.0) == 1024
+    # Longer --minutes budgets grow more: 4x per minute, never less than 8x (mi-nerf bench's
+    # budget is its schedule's); classic never grows; a saved run keeps its growth.
+    growth = lambda **budget: train.TrainConfig(field="hash", **budget).batch_growth  # noqa: E731
+    assert [growth(minutes=m) for m in (0.5, 2, 4, 10)] == [8.0, 8.0, 16.0, 40.0]
+    assert growth(minutes=1, schedule_minutes=10) == 40.0
+    assert train.TrainConfig(field="classic", minutes=10).batch_growth == 1.0
+    saved = asdict(train.TrainConfig(field="hash", minutes=10))
+    assert train.TrainConfig.from_dict({**saved, "minutes": 1.0}, "config.json").batch_growth == 40.0
     old = {k: v for k, v in asdict(c).items() if k != "batch_growth"}
     assert train.TrainConfig.from_dict(old, "config.json").batch_growth == 1.0
     # The step at the end of the budget draws the rays of the end.
