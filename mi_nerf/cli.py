@@ -160,6 +160,7 @@ def _train_parser(sub) -> None:
     """
     from .field import ENCODINGS, FIELDS
     from .train import DEFAULT_GROWTH, DEFAULT_STOP, GROWTH_PER_MINUTE, TrainConfig
+    from .volume import STOP_TRANSMITTANCE
     c = TrainConfig()
     t = sub.add_parser("train", help="train a field on a dataset",
                        description="Train a radiance field on DATA/transforms_train.json; write "
@@ -200,7 +201,7 @@ def _train_parser(sub) -> None:
     t.add_argument("--stop-transmittance", type=float,
                    help="with the grid, samples behind the point where a ray's transmittance falls below this "
                         f"get no gradient (default: {DEFAULT_STOP['hash']:g} for hash, {DEFAULT_STOP['classic']:g} "
-                        "for classic; rendering stops at 1e-4)")
+                        f"for classic; rendering stops at {STOP_TRANSMITTANCE:g})")
     t.add_argument("--random-background", action=argparse.BooleanOptionalAction,
                    help="train over a random colour per ray where images have alpha (default: on for hash)")
     t.add_argument("--epochs", type=_positive_float, help="passes over all training pixels")
