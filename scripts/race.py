@@ -5,8 +5,11 @@ cannot bias.
     .venv/bin/python scripts/race.py DATA OUT --minutes 2 \\
         "before=stop_transmittance=1e-4,levels=16,max_resolution=1024,hidden=64" "now="
 
-Each argument NAME=SETTINGS is a configuration: the defaults with SETTINGS, comma-separated
-KEY=VALUE pairs of ``TrainConfig`` settings or of hash-field options. The configurations
+Each argument NAME=SETTINGS is a configuration: the defaults (resolved for the race's
+``--minutes``, as ``mi-nerf train --minutes`` resolves them) with SETTINGS, comma-separated
+KEY=VALUE pairs of ``TrainConfig`` settings, of hash-field options or of the race's own
+options for ablations (``RACE_OPTIONS``: another optimiser, fixed rays per step); values
+true, false and none are Python's. The configurations
 take turns in blocks of ``--block`` steps; each one's learning-rate schedule and distortion
 loss run over its own elapsed step time (as ``--minutes`` does), and it stops when that
 reaches the budget. A minute in which the hypervisor steals CPU time slows them alike.
@@ -19,8 +22,10 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import mitsuba as mi
+
 import mi_nerf  # noqa: F401
-from mi_nerf import data, evaluate, rundir, train
+from mi_nerf import checkpoint, data, evaluate, rundir, train
 from mi_nerf.bench import cpu_ticks, steal_percent
 from mi_nerf.field import HashField
 from mi_nerf.cli import _number as number  # the values of --field-option KEY=VALUE, parsed alike
@@ -36,25 +41,54 @@ args = p.parse_args()
 
 # Keys that are options of the hash field rather than training settings.
 FIELD_OPTIONS = set(inspect.signature(HashField).parameters) - {"bound", "seed"}
+# Keys of the race alone, for ablations of choices that are not settings: ``adam=plain``
+# (Adam's usual beta_2 0.999 and epsilon 1e-8 instead of Instant-NGP's 0.99 and 1e-15),
+# ``weight_decay=W`` (AdamW's decoupled decay of every parameter, Instant-NGP's betas) and
+# ``rays=N`` (N rays per step, not sized by samples).
+RACE_OPTIONS = ("adam", "weight_decay", "rays")
+WORDS = {"true": True, "false": False, "none": None}
+
+
+def value(text):
+    return WORDS[text.lower()] if text.lower() in WORDS else number(text)
 
 
 def parse(text):
-    """(name, settings text, ``TrainConfig``) of one NAME=SETTINGS argument."""
+    """(name, settings text, ``TrainConfig``, race options) of one NAME=SETTINGS argument.
+    The defaults are resolved for the race's budget, as ``--minutes`` resolves them."""
     name, _, settings = text.partition("=")
-    given, options = {}, {}
+    given, options, race = {"minutes": args.minutes}, {}, {}
     for pair in filter(None, settings.split(",")):
-        key, _, value = pair.partition("=")
-        (options if key in FIELD_OPTIONS else given)[key] = number(value)
-    return name, settings, train.TrainConfig(field="hash", field_options=options, **given)
+        key, _, v = pair.partition("=")
+        (race if key in RACE_OPTIONS else options if key in FIELD_OPTIONS else given)[key] = value(v)
+    config = train.TrainConfig(field="hash", field_options=options, **given)
+    if "rays" in race:
+        config.batch, config.batch_samples = int(race["rays"]), None
+    return name, settings, config, race
+
+
+def trainer(config, race, split):
+    """A ``train.Trainer`` of ``config``, with the optimiser the race options ask for."""
+    if "adam" not in race and "weight_decay" not in race:
+        return train.Trainer(config, split)
+    field = config.new_field(split)
+    if "weight_decay" in race:
+        opt = mi.ad.AdamW(lr=config.lr, beta_1=0.9, beta_2=0.99, epsilon=1e-15, weight_decay=race["weight_decay"])
+    elif race["adam"] == "plain":
+        opt = mi.ad.Adam(lr=config.lr)
+    else:
+        raise SystemExit(f"race: adam={race['adam']} is not known (plain)")
+    checkpoint.attach(opt, field)
+    return train.Trainer(config, split, field=field, optimizer=opt)
 
 
 entries = [parse(text) for text in args.configs]
-for name, _, _ in entries:
+for name, *_ in entries:
     if rundir.holds_run(Path(args.out) / name):
         raise SystemExit(f"race: {Path(args.out) / name} already holds a run; choose another OUT")
 split = data.load_split(args.data, "train")
-racers = [dict(name=name, settings=settings, config=config, trainer=train.Trainer(config, split), step=0,
-               elapsed=0.0) for name, settings, config in entries]
+racers = [dict(name=name, settings=settings, config=config, trainer=trainer(config, race, split), step=0,
+               elapsed=0.0) for name, settings, config, race in entries]
 budget = 60.0 * args.minutes
 ticks0 = cpu_ticks()
 while any(r["elapsed"] < budget for r in racers):

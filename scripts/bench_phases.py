@@ -1,0 +1,110 @@
+"""Where a training step of the hash field spends its time, phase by phase.
+
+    .venv/bin/python scripts/bench_phases.py RUN DATA [--rays 1024,4096] [--steps 32]
+
+Resumes the checkpoint of RUN on DATA's training split with the ray count forced and runs the
+phases of ``train.Trainer.step`` (the same calls, in its order) with ``dr.sync_thread()``
+between them: each phase's wall time, its kernel time from Dr.Jit's kernel history and its
+kernel launches. Wall less kernel time is Python: tracing, the frozen functions' bookkeeping,
+launches and the syncs that read sizes back. 40 steps of warm-up come first (kernels compiled,
+frozen functions recorded). Prints the share of CPU time stolen by the hypervisor meanwhile and
+a markdown table per ray count: milliseconds per step.
+"""
+import argparse
+import collections
+import time
+
+import drjit as dr
+
+import mi_nerf  # noqa: F401
+from mi_nerf import checkpoint, data, march, rundir, train, volume
+from mi_nerf.bench import cpu_ticks, steal_percent
+
+p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+p.add_argument("run")
+p.add_argument("data")
+p.add_argument("--rays", default="1024,4096")
+p.add_argument("--steps", type=int, default=32)
+args = p.parse_args()
+
+config = train.load_config(args.run)
+split = data.load_split(args.data, "train", background=config.background, res=config.res)
+
+
+class Phase:
+    """Accumulates the wall and kernel time of a ``with`` block into ``totals[name]``."""
+    def __init__(self, totals, name):
+        self.totals, self.name = totals, name
+
+    def __enter__(self):
+        dr.sync_thread()
+        dr.kernel_history_clear()
+        self.t0 = time.perf_counter()
+
+    def __exit__(self, *exc):
+        dr.sync_thread()
+        wall = time.perf_counter() - self.t0
+        history = dr.kernel_history()
+        total = self.totals[self.name]
+        total[0] += wall
+        total[1] += sum(h["execution_time"] for h in history) / 1e3
+        total[2] += len(history)
+
+
+def step(t: train.Trainer, k: int, rays: int, totals) -> None:
+    """``Trainer.step`` at 90% of the budget with ``rays`` rays, phase by phase."""
+    c, field, opt, grid = t.config, t.field, t.opt, t.grid
+    with Phase(totals, "learning rate, parameters"):
+        opt.set_learning_rate(train.learning_rate(c, 0.9))
+        field.set_params({name: opt[name] for name in field.params})
+    with Phase(totals, "occupancy update (every 16 steps)"):
+        if k % c.grid_every == 0:
+            grid.update(field.density, seed=k)
+    with Phase(totals, "drawing rays"):
+        o, d, target, seed, background = t.batches.draw(k, rays)
+        dr.eval(o, d, target, background)
+    with Phase(totals, "march (count, write)"):
+        s = march.march(grid, o, d, c.near, c.far, c.samples, seed)
+    with Phase(totals, "density pre-pass (two waves)"):
+        x, _ = volume.sample_points(o, d, s)
+        with dr.suspend_grad():
+            sigma = volume._densities_to_stop(field, x, s, c.stop_transmittance)
+            dr.eval(sigma)
+    with Phase(totals, "truncation, repacking"):
+        s = march.truncate(s, sigma, c.stop_transmittance)
+        x, _ = volume.sample_points(o, d, s)
+        dr.eval(x, d)
+    with Phase(totals, "loss and backward pass (frozen)"):
+        loss = t._packed_loss[train.distortion_weight(c, 0.9)](field.params, x, d, s.t, s.delta, s.ray, s.valid,
+                                                                s.offset, s.count, target, background)
+        float(loss.numpy().reshape(-1)[0])
+    with Phase(totals, "Adam"):
+        opt.step()
+        dr.eval(*[opt[name] for name in field.params])
+
+
+results = {}
+ticks0 = cpu_ticks()
+for rays in (int(r) for r in args.rays.split(",")):
+    opt = train.new_optimizer(config)
+    field, meta, grid = checkpoint.load(rundir.checkpoint_path(args.run), kind=config.field, optimizer=opt)
+    t = train.Trainer(config, split, field, opt, grid, samples_per_ray=25.0)
+    k = meta["step"]
+    warm = collections.defaultdict(lambda: [0.0, 0.0, 0])
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    for k in range(k, k + 40):
+        step(t, k, rays, warm)
+    totals = collections.defaultdict(lambda: [0.0, 0.0, 0])
+    for k in range(k + 1, k + 1 + args.steps):
+        step(t, k, rays, totals)
+    dr.set_flag(dr.JitFlag.KernelHistory, False)
+    results[rays] = totals
+print(f"\nsteal: {steal_percent(ticks0, cpu_ticks()):.0f}% of the CPU time")
+for rays, totals in results.items():
+    n = args.steps
+    wall = sum(v[0] for v in totals.values()) * 1e3 / n
+    kern = sum(v[1] for v in totals.values()) * 1e3 / n
+    print(f"\n{rays} rays: {wall:.1f} ms per step, {kern:.1f} ms of it in kernels\n")
+    print("| phase | wall ms | kernel ms | other ms | launches |\n|---|---|---|---|---|")
+    for name, (w, kt, launches) in totals.items():
+        print(f"| {name} | {w * 1e3 / n:.2f} | {kt * 1e3 / n:.2f} | {(w - kt) * 1e3 / n:.2f} | {launches / n:.0f} |")
