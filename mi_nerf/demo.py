@@ -26,6 +26,7 @@ import numpy as np
 from . import cameras, data, evaluate, groundtruth, images, rundir, scenes, train
 from .errors import ExistsError
 
+TRAIN_VIEWS = 100
 EVAL_VIEWS = 8
 TURNTABLE_FRAMES = 36
 
@@ -40,7 +41,7 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
     name = f"{path.stem}-{res}"
     data_dir, run = cache / name, cache / "runs" / f"{name}-hash"
 
-    spec = groundtruth.DatasetSpec(scene=str(path), res=res, train=100, val=0, test=EVAL_VIEWS,
+    spec = groundtruth.DatasetSpec(scene=str(path), res=res, train=TRAIN_VIEWS, val=0, test=EVAL_VIEWS,
                                    spp=128 if res <= 200 else 64)
     print(f"[1/4] dataset {data_dir} ({spec.train} training views at {res}x{res})")
     groundtruth.render_dataset(str(path), data_dir, spec, progress=progress)

@@ -204,9 +204,9 @@ def _vec(v) -> str:
     return ", ".join(f"{float(a):.6g}" for a in v)
 
 
-def _stage(lo, hi, res: int = 400) -> str:
+def _stage(lo, hi) -> str:
     """Floor just under the box [lo, hi] (not on a face of the volume's cube), sky and sun,
-    a camera looking at the box."""
+    a camera looking at the box (a square image of ``$res`` pixels)."""
     centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
     floor = lo[2] - 1e-3 * radius
     eye = centre + radius * np.array([2.2, -1.6, 1.2])
@@ -220,7 +220,7 @@ def _stage(lo, hi, res: int = 400) -> str:
     <float name="fov" value="40"/>
     <transform name="to_world"><lookat origin="{_vec(eye)}" target="{_vec(centre)}" up="0, 0, 1"/></transform>
     <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
-    <film type="hdrfilm"><integer name="width" value="{res}"/><integer name="height" value="{res}"/>
+    <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>
       <string name="pixel_format" value="rgb"/></film>
   </sensor>"""
 
@@ -231,6 +231,7 @@ def mesh_scene_xml(ply_name: str, lo, hi) -> str:
      mi-nerf render THIS.xml out.png -->
 <scene version="3.0.0">
   <default name="spp" value="64"/>
+  <default name="res" value="400"/>
   <integrator type="path"><integer name="max_depth" value="6"/></integrator>
   <shape type="ply">
     <string name="filename" value="{ply_name}"/>
@@ -249,6 +250,7 @@ def volume_scene_xml(vol_name: str, albedo_name: str, lo, hi) -> str:
      floor under a sky and a sun, rendered by volpath. mi-nerf render THIS.xml out.png -->
 <scene version="3.0.0">
   <default name="spp" value="64"/>
+  <default name="res" value="400"/>
   <integrator type="volpath"><integer name="max_depth" value="32"/></integrator>
   <medium type="heterogeneous" id="nerf">
     <volume type="gridvolume" name="sigma_t"><string name="filename" value="{vol_name}"/>

@@ -1,4 +1,5 @@
 import os
+import shutil
 
 os.environ.setdefault("MI_NERF_VARIANT", "llvm_ad_rgb")
 
@@ -13,6 +14,13 @@ SMALL = dict(width=32, depth=3, skip=0, view_width=16, pos_freqs=4, dir_freqs=2)
 # A hash field small enough to compile and train in seconds.
 TINY_HASH = dict(levels=4, features=2, log2_table=12, base_resolution=4, max_resolution=32, hidden=16,
                  color_hidden=16)
+# The same with more channels (7 geometry features, spherical harmonics of degree 2).
+FEATURED_HASH = dict(TINY_HASH, geo_features=7, sh_degree=2)
+# Training of that field in a few seconds: a 16^3 grid and steps of ~4 096 samples. (The
+# default 2^15 samples per step would draw up to 16 384 rays a step, from images of a few
+# thousand pixels, once the grid is pruned.)
+TINY_TRAINING = dict(field="hash", field_options=TINY_HASH, batch=128, batch_samples=4096,
+                     grid_resolution=16, checkpoint_every=10 ** 6)
 
 
 @pytest.fixture(scope="session")
@@ -28,3 +36,11 @@ def tiny_dataset(tmp_path_factory):
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+@pytest.fixture
+def copy(tiny_dataset, tmp_path):
+    """A copy of ``tiny_dataset`` that a test may edit or break."""
+    dst = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, dst)
+    return dst

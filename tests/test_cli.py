@@ -13,18 +13,23 @@ def run(*args):
     return subprocess.run([sys.executable, "-m", "mi_nerf", *args], capture_output=True, text=True)
 
 
-def test_help_lists_commands_and_defaults():
-    r = run("--help")
+def test_help_lists_commands_and_defaults(capsys):
+    r = run("--help")  # the module runs as a program
     assert r.returncode == 0
-    commands = ("dataset", "train", "eval", "render", "bench", "demo")
+    commands = ("dataset", "train", "eval", "render", "export", "bench", "demo")
     for command in commands:
         assert command in r.stdout
-        sub = run(command, "--help")
-        assert sub.returncode == 0 and sub.stdout.startswith(f"usage: mi-nerf {command}"), command
-    r = run("train", "--help")
-    r.stdout = " ".join(r.stdout.split())  # independent of line wrapping
-    assert "--samples" in r.stdout and "192 for classic" in r.stdout and "5e-4 for classic" in r.stdout
-    assert "(default: hash)" in r.stdout and "(default: 1024)" in r.stdout
+
+    def help_of(command):
+        with pytest.raises(SystemExit) as exit_:
+            cli.main([command, "--help"])
+        assert exit_.value.code == 0, command
+        return capsys.readouterr().out
+    for command in commands:
+        assert help_of(command).startswith(f"usage: mi-nerf {command}"), command
+    text = " ".join(help_of("train").split())  # independent of line wrapping
+    assert "--samples" in text and "192 for classic" in text and "5e-4 for classic" in text
+    assert "(default: hash)" in text and "(default: 1024)" in text
 
 
 def test_resume_refuses_settings_it_would_ignore(tiny_dataset, tmp_path, capsys):
@@ -55,11 +60,13 @@ def test_errors_are_one_line_and_exit_2(args, message, capsys):
     assert err.startswith("mi-nerf: error: ") and message in err
 
 
-def test_bad_option_values_are_rejected():
-    r = run("dataset", "lego", "/tmp/x", "--res", "0")
-    assert r.returncode == 2 and "--res: must be at least 1" in r.stderr
-    r = run("--variant", "scalar_rgb", "dataset", "lego", "/tmp/x")
-    assert r.returncode == 2 and "variant 'scalar_rgb' is not supported" in r.stderr
+def test_bad_option_values_are_rejected(capsys, tmp_path):
+    with pytest.raises(SystemExit) as exit_:  # argparse's own error
+        cli.main(["dataset", "lego", str(tmp_path / "x"), "--res", "0"])
+    assert exit_.value.code == 2 and "--res: must be at least 1" in capsys.readouterr().err
+    assert cli.main(["--variant", "scalar_rgb", "dataset", "lego", str(tmp_path / "x")]) == 2
+    assert "variant 'scalar_rgb' is not supported" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
 
 
 def test_render_scene_with_nerf_integrator(tmp_path):

@@ -1,30 +1,12 @@
-"""Volume rendering against closed forms and a float64 numpy reference."""
+"""Compositing (volume rendering quadrature), dense and packed: closed forms, a float64 numpy
+reference, finite differences for the gradients (the distortion loss's too)."""
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 
+from analytic import Slab, numpy_composite, packed
 from mi_nerf import compositing, sampler, volume
-
-
-def numpy_composite(sigma, rgb, t, delta, bg):
-    """Float64 reference: sigma, t, delta (R, S); rgb (R, S, 3)."""
-    tau = sigma * delta
-    trans = np.exp(-np.concatenate([np.zeros((len(tau), 1)), np.cumsum(tau, 1)[:, :-1]], 1))
-    w = trans * (1 - np.exp(-tau))
-    return (w[..., None] * rgb).sum(1) + (1 - w.sum(1))[:, None] * bg, (w * t).sum(1), w.sum(1)
-
-
-class Slab:
-    """Density ``sigma`` for a <= x < b (along any ray), colour constant: a closed-form field."""
-    kind = "slab"
-
-    def __init__(self, sigma, a, b, color=(0.2, 0.5, 0.8)):
-        self.sigma, self.a, self.b, self.color = sigma, a, b, color
-
-    def __call__(self, x, d):
-        inside = (x.x >= self.a) & (x.x < self.b)
-        return dr.select(inside, mi.Float(self.sigma), 0.0), mi.Color3f(self.color) + 0 * x.x
 
 
 def render_slab(sigma, a, b, samples, near=0.0, far=4.0):
@@ -103,3 +85,189 @@ def test_near_almost_far_and_one_sample():
     one = render_slab(2.0, 0.0, 10.0, 1, near=1.0, far=2.0)
     assert one.opacity[0] == pytest.approx(1 - np.exp(-2.0), rel=1e-6)
     assert one.depth[0] == pytest.approx(1.5 * (1 - np.exp(-2.0)), rel=1e-6)
+
+
+@pytest.mark.parametrize("case", ["random", "wall", "long", "extreme", "single"])
+def test_packed_composite_matches_float64(rng, case):
+    counts = {"random": [0, 1, 7, 64, 200, 3], "wall": [64, 64], "long": [4096], "extreme": [40] * 6,
+              "single": [1, 1, 1]}[case]
+    n = sum(counts)
+    sigma = rng.exponential(3.0, n) * (rng.random(n) < 0.4)
+    if case == "wall":
+        sigma[:] = 0.0
+        sigma[20] = sigma[64 + 5] = 1e6
+    if case == "extreme":
+        sigma = np.repeat([0.0, 1e-3, 1.0, 1e3, 1e12, 1e30], 40)
+    if case == "long":
+        sigma *= 0.01  # 4096 samples that stay translucent far along the ray
+    rgb = rng.random((n, 3))
+    delta = rng.uniform(0.001, 0.03, n)
+    t = np.concatenate([2.0 + np.cumsum(delta[s:s + c]) for s, c in zip(np.cumsum([0] + counts[:-1]), counts)])
+    bg = np.array([0.3, 0.6, 0.9])
+    s = packed(counts, t, delta)
+    out = compositing.composite_packed(mi.Float(sigma), mi.Color3f(rgb.T), s, mi.Color3f(bg))
+    # 1e30 is clamped to MAX_DENSITY (1e12): both give exp(-tau) = 0 for these intervals.
+    ref = reference(counts, np.minimum(sigma, compositing.MAX_DENSITY), rgb, t, delta, bg)
+    np.testing.assert_allclose(np.array(out.rgb).T, ref[0], atol=1e-5)
+    np.testing.assert_allclose(np.array(out.opacity), ref[2], atol=1e-5)
+    np.testing.assert_allclose(np.array(out.depth), ref[1], rtol=1e-5, atol=1e-5 * t.max())
+    if case == "wall":
+        np.testing.assert_array_equal(np.array(out.opacity), [1.0, 1.0])  # T exactly 0 behind a wall
+
+
+@pytest.mark.parametrize("k", [0, 1, 7])
+def test_accumulated_channels_match_float64_and_finite_differences(rng, k):
+    """K channels composited at once (deferred shading) equal each composited alone in
+    float64, and their gradients equal central differences of that reference."""
+    counts = [6, 0, 11, 1]
+    n = sum(counts)
+    sigma = rng.exponential(4.0, n)
+    values = rng.random((k, n))
+    delta = np.full(n, 0.05)
+    t = np.concatenate([2.0 + 0.05 * np.arange(c) for c in counts])
+    g_acc, g_o = rng.normal(size=(k, len(counts))), rng.normal(size=len(counts))
+    zero = np.zeros(3)
+
+    def reference64(sig, vals):
+        opacity = reference(counts, sig, np.zeros((n, 3)), t, delta, zero)[2]
+        acc = [reference(counts, sig, np.repeat(v[:, None], 3, 1), t, delta, zero)[0][:, 0] for v in vals]
+        return np.array(acc).reshape(k, len(counts)), opacity
+
+    def loss64(sig, vals):
+        acc, o = reference64(sig, vals)
+        return np.sum(acc * g_acc) + np.sum(o * g_o)
+
+    s_dr, v_dr = mi.Float(sigma), tuple(mi.Float(v) for v in values)
+    dr.enable_grad(s_dr, *v_dr)
+    acc, depth, opacity = compositing.accumulate_packed(s_dr, v_dr, packed(counts, t, delta))
+    ref_acc, ref_o = reference64(sigma, values)
+    assert len(acc) == k
+    for a, r in zip(acc, ref_acc):
+        np.testing.assert_allclose(np.array(a), r, atol=1e-5)
+    np.testing.assert_allclose(np.array(opacity), ref_o, atol=1e-5)
+    loss = dr.sum(opacity * mi.Float(g_o))
+    for a, g in zip(acc, g_acc):
+        loss += dr.sum(a * mi.Float(g))
+    dr.backward(loss)
+    eps = 1e-6
+    fd_sigma = [(loss64(sigma + eps * e, values) - loss64(sigma - eps * e, values)) / (2 * eps) for e in np.eye(n)]
+    np.testing.assert_allclose(np.array(dr.grad(s_dr)), fd_sigma, rtol=1e-3, atol=1e-4)
+    for c in range(k):
+        fd = []
+        for e in np.eye(n):
+            up, down = values.copy(), values.copy()
+            up[c] += eps * e
+            down[c] -= eps * e
+            fd.append((loss64(sigma, up) - loss64(sigma, down)) / (2 * eps))
+        np.testing.assert_allclose(np.array(dr.grad(v_dr[c])), fd, rtol=1e-3, atol=1e-4)
+
+
+@pytest.mark.parametrize("stop", [0.0, 1e-2])
+def test_distortion_matches_float64_and_finite_differences(rng, stop):
+    """Each ray's distortion equals the double sum in float64, and the gradient of a loss
+    mixing it with the composited outputs equals central differences (also where rays
+    stop early: what lies behind the stop counts for neither)."""
+    counts = [7, 0, 12, 1, 30]
+    n = sum(counts)
+    sigma = rng.exponential(6.0, n)
+    delta = rng.uniform(0.02, 0.08, n)
+    t = np.concatenate([2.0 + np.cumsum(delta[sum(counts[:r]):sum(counts[:r + 1])]) for r in range(len(counts))])
+    values = rng.random((2, n))
+    g_acc, g_d, g_o, g_dist = (rng.normal(size=(2, len(counts))), rng.normal(size=len(counts)),
+                               rng.normal(size=len(counts)), rng.uniform(0.5, 2.0, len(counts)))
+
+    def kept(sig):  # how many samples of each ray the loop visits before T <= stop
+        out, start = [], 0
+        for c in counts:
+            tau = np.cumsum(np.concatenate([[0.0], sig[start:start + c] * delta[start:start + c]]))[:-1]
+            out.append(int(np.sum(np.exp(-tau) > stop)) if stop > 0 else c)
+            start += c
+        return out
+
+    k = kept(sigma)
+    sel = np.concatenate([np.arange(sum(counts[:r]), sum(counts[:r]) + k[r]) for r in range(len(counts))]).astype(int)
+
+    def loss64(sig):
+        sub = (k, sig[sel], t[sel], delta[sel])
+        acc = np.array([reference(k, sig[sel], np.repeat(v[sel][:, None], 3, 1), t[sel], delta[sel],
+                                  np.zeros(3))[0][:, 0] for v in values])
+        _, depth, opacity = reference(*sub[:2], np.zeros((len(sel), 3)), *sub[2:], np.zeros(3))
+        return (np.sum(acc * g_acc) + np.sum(depth * g_d) + np.sum(opacity * g_o)
+                + np.sum(numpy_distortion(*sub) * g_dist))
+
+    s_dr = mi.Float(sigma)
+    dr.enable_grad(s_dr)
+    acc, depth, opacity, dist = compositing.accumulate_packed(s_dr, tuple(mi.Float(v) for v in values),
+                                                              packed(counts, t, delta), stop, distortion=True)
+    np.testing.assert_allclose(np.array(dist), numpy_distortion(k, sigma[sel], t[sel], delta[sel]), rtol=1e-5, atol=1e-6)
+    one = sum(counts[:3])  # ray 3 has one sample: w^2 delta / 3; ray 1 none
+    w = 1 - np.exp(-sigma[one] * delta[one])
+    assert np.array(dist)[1] == 0.0 and np.array(dist)[3] == pytest.approx(w * w * delta[one] / 3, rel=1e-5)
+    assert (sum(k) < n) == (stop > 0)  # the stop cuts the long rays
+    loss = dr.sum(depth * mi.Float(g_d)) + dr.sum(opacity * mi.Float(g_o)) + dr.sum(dist * mi.Float(g_dist))
+    for a, g in zip(acc, g_acc):
+        loss += dr.sum(a * mi.Float(g))
+    dr.backward(loss)
+    eps = 1e-6
+    fd = [(loss64(sigma + eps * e) - loss64(sigma - eps * e)) / (2 * eps) for e in np.eye(n)]
+    np.testing.assert_allclose(np.array(dr.grad(s_dr)), fd, rtol=1e-3, atol=1e-4)
+    # Without distortion the op returns the three outputs, as before.
+    assert len(compositing.accumulate_packed(mi.Float(sigma), (), packed(counts, t, delta))) == 3
+
+
+def test_packed_gradients_match_finite_differences(rng):
+    counts = [5, 0, 12, 1]
+    n = sum(counts)
+    sigma = rng.exponential(4.0, n)
+    rgb = rng.random((n, 3))
+    delta = np.full(n, 0.05)
+    t = np.concatenate([2.0 + 0.05 * np.arange(c) for c in counts])
+    bg = np.array([0.2, 0.4, 0.1])
+    g_rgb, g_d, g_o = rng.normal(size=(len(counts), 3)), rng.normal(size=len(counts)), rng.normal(size=len(counts))
+
+    def loss64(sig, col):
+        c, d, o = reference(counts, sig, col, t, delta, bg)
+        return np.sum(c * g_rgb) + np.sum(d * g_d) + np.sum(o * g_o)
+
+    s_dr, c_dr = mi.Float(sigma), mi.Color3f(rgb.T)
+    dr.enable_grad(s_dr, c_dr)
+    out = compositing.composite_packed(s_dr, c_dr, packed(counts, t, delta), mi.Color3f(bg))
+    loss = dr.sum(dr.dot(out.rgb, mi.Color3f(g_rgb.T)) + out.depth * mi.Float(g_d) + out.opacity * mi.Float(g_o))
+    dr.backward(loss)
+    eps = 1e-6
+    fd_sigma = [(loss64(sigma + eps * np.eye(n)[i], rgb) - loss64(sigma - eps * np.eye(n)[i], rgb)) / (2 * eps)
+                for i in range(n)]
+    np.testing.assert_allclose(np.array(dr.grad(s_dr)), fd_sigma, rtol=1e-3, atol=1e-5)
+    e = np.zeros((n, 3))
+    fd_rgb = np.zeros((n, 3))
+    for i in range(n):
+        for k in range(3):
+            e[:] = 0
+            e[i, k] = eps
+            fd_rgb[i, k] = (loss64(sigma, rgb + e) - loss64(sigma, rgb - e)) / (2 * eps)
+    np.testing.assert_allclose(np.array(dr.grad(c_dr)).T, fd_rgb, rtol=1e-3, atol=1e-5)
+
+
+def reference(counts, sigma, rgb, t, delta, bg):
+    """Float64 composite of ragged rays (numpy_composite per ray): rgb (R, 3), depth, opacity."""
+    out, start = [], 0
+    for c in counts:
+        sl = slice(start, start + c)
+        out.append(numpy_composite(sigma[None, sl], rgb[None, sl], t[None, sl], delta[None, sl], bg))
+        start += c
+    return (np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out]),
+            np.concatenate([o[2] for o in out]))
+
+
+def numpy_distortion(counts, sigma, t, delta):
+    """Float64 Mip-NeRF 360 distortion per ray, by its definition (the double sum)."""
+    out, start = [], 0
+    for c in counts:
+        sl = slice(start, start + c)
+        tau = sigma[sl] * delta[sl]
+        w = np.exp(-np.concatenate([[0.0], np.cumsum(tau)[:-1]])) * (1 - np.exp(-tau))
+        ts = t[sl]
+        out.append(np.sum(w[:, None] * w[None, :] * np.abs(ts[:, None] - ts[None, :]))
+                   + np.sum(w ** 2 * delta[sl]) / 3.0)
+        start += c
+    return np.array(out)

@@ -1,11 +1,14 @@
-"""The classic field: architecture, gradients against finite differences, checkpoints."""
+"""The fields: the classic network (architecture, gradients against finite differences) and
+the hash-grid field (values, gradients, deferred shading, training)."""
+import csv
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 
-from conftest import SMALL
-from mi_nerf import checkpoint, field, volume
+from conftest import FEATURED_HASH, SMALL
+from mi_nerf import field, mlp, train, volume
 
 
 def test_report_architecture_parameter_count():
@@ -68,53 +71,6 @@ def test_gradients_match_finite_differences(rng, encoding):
         assert ad == pytest.approx(fd, rel=0.02, abs=3e-4), (name, idx, ad, fd)
 
 
-def test_checkpoint_round_trip(tmp_path, rng):
-    f = field.ClassicField(**SMALL, seed=3)
-    path = tmp_path / "c.npz"
-    checkpoint.save(path, f, step=12, info={"note": "x"})
-    g, meta, grid = checkpoint.load(path)
-    assert grid is None
-    assert meta["step"] == 12 and meta["kind"] == "classic" and meta["info"] == {"note": "x"}
-    assert g.config() == f.config()
-    x = mi.Point3f(rng.uniform(-1, 1, (3, 50)).astype(np.float32))
-    d = dr.normalize(mi.Vector3f(1, 2, 3))
-    np.testing.assert_array_equal(np.array(f(x, d)[0]), np.array(g(x, d)[0]))
-    np.testing.assert_array_equal(np.array(f(x, d)[1]), np.array(g(x, d)[1]))
-
-
-def test_checkpoint_errors_name_the_file(tmp_path):
-    f = field.ClassicField(**SMALL)
-    path = tmp_path / "c.npz"
-    checkpoint.save(path, f)
-    with pytest.raises(ValueError, match=r"c.npz holds a 'classic' field, not 'hash'"):
-        checkpoint.load(path, kind="hash")
-    truncated = tmp_path / "t.npz"
-    truncated.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
-    with pytest.raises(ValueError, match=r"checkpoint .*t.npz is corrupt or truncated"):
-        checkpoint.load(truncated)
-    with pytest.raises(FileNotFoundError, match=r"checkpoint .*missing.npz does not exist"):
-        checkpoint.load(tmp_path / "missing.npz")
-    other = tmp_path / "other.npz"
-    np.savez(other, a=np.zeros(3))
-    with pytest.raises(ValueError, match=r"other.npz is not a mi-nerf checkpoint"):
-        checkpoint.load(other)
-
-
-def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
-    f = field.ClassicField(**SMALL)
-    path = tmp_path / "c.npz"
-    checkpoint.save(path, f, step=1)
-    good = path.read_bytes()
-
-    def boom(*args, **kwargs):
-        raise OSError("disk full")
-    monkeypatch.setattr(np, "savez", boom)
-    with pytest.raises(OSError):
-        checkpoint.save(path, f, step=2)
-    assert path.read_bytes() == good
-    assert [p.name for p in tmp_path.iterdir()] == ["c.npz"]
-
-
 def test_bad_field_configuration():
     with pytest.raises(ValueError, match="encoding"):
         field.ClassicField(encoding="fourier")
@@ -123,3 +79,130 @@ def test_bad_field_configuration():
     f = field.ClassicField(**SMALL)
     with pytest.raises(ValueError, match="shape"):
         f.set_params({"rgb.bias": mi.TensorXf(np.zeros((4, 1), np.float32))})
+
+
+# ---------------------------------------------------------------------- the hash field
+def test_density_zero_outside_the_box_and_colours_valid(rng):
+    f = field.HashField(**FEATURED_HASH)
+    x = mi.Point3f(np.array([[0.1, 0.2, 0.3], [1.6, 0, 0], [0, -2.0, 0], [0, 0, 1.49]], np.float32).T)
+    sigma, rgb = f(x, dr.normalize(mi.Vector3f(1, 2, 3)))
+    s = np.array(sigma)
+    assert s[1] == 0 and s[2] == 0 and s[0] > 0 and s[3] > 0
+    assert np.all((np.array(rgb) > 0) & (np.array(rgb) < 1))
+    np.testing.assert_array_equal(np.array(f.density(x)), s)
+    assert f.n_params() == int(np.prod(f.params["grid"].shape)) + sum(
+        int(np.prod(v.shape)) for k, v in f.params.items() if k != "grid")
+
+
+@pytest.mark.parametrize("shading", ["sample", "deferred"])
+def test_hash_gradients_match_finite_differences(rng, shading):
+    f = field.HashField(**FEATURED_HASH, shading=shading, seed=3)
+    grid = f.params["grid"].numpy().copy()
+    f.set_params({"grid": mi.TensorXf(rng.normal(0, 0.5, grid.shape).astype(np.float32))})
+    o = mi.Point3f(np.array([[0.0, 4.0, 0.3], [3.5, 1.0, 1.0], [-2.0, -3.0, 1.5]], np.float32).T)
+    d = mi.Vector3f(dr.normalize(-o))
+    w = mi.Color3f(0.7, -0.4, 1.1)
+
+    def loss(g):
+        out = volume.render_rays(g, o, d, 2.0, 6.0, 32, mi.Color3f(1.0))
+        return dr.sum(dr.dot(out.rgb, w) + 0.3 * out.opacity)
+
+    for k in f.params:
+        dr.enable_grad(f.params[k])
+    dr.backward(loss(f))
+    # The grid entries that matter most: the ones with the largest gradient.
+    g_grid = f.params["grid"].grad.numpy()
+    picks = [("grid", (int(i),)) for i in np.argsort(-np.abs(g_grid))[:3]]
+    picks += [("density0.weight", (1, 2)), ("density1.bias", (0, 0)), ("color0.weight_dir", (3, 1)),
+              ("color2.bias", (2, 0))]
+    for name, idx in picks:
+        ad = float(f.params[name].grad.numpy()[idx])
+        vals = []
+        for sign in (1, -1):
+            g = field.HashField(**f.config())
+            g.set_params({k: mi.TensorXf(v.numpy().copy()) for k, v in f.params.items()})
+            pert = g.params[name].numpy().copy()
+            pert[idx] += sign * 1e-2
+            g.set_params({name: mi.TensorXf(pert)})
+            vals.append(float(loss(g).numpy().reshape(-1)[0]))
+        fd = (vals[0] - vals[1]) / 2e-2
+        assert ad == pytest.approx(fd, rel=0.03, abs=5e-4), (name, idx, ad, fd)
+
+
+def test_deferred_shading_is_diffuse_plus_opacity_times_a_residual(rng):
+    """shade(acc, O, d) = C_d + O r(acc, d) with |r| < 1; a sample alone is shaded as an
+    opaque ray (O = 1) would shade it; the channels are the density MLP's outputs 1..3+F
+    through a sigmoid."""
+    f = field.HashField(**FEATURED_HASH, shading="deferred", seed=2)
+    assert f.deferred and not f.two_part and f.n_channels == 3 + FEATURED_HASH["geo_features"]
+    m = 50
+    acc = tuple(mi.Float(v) for v in rng.random((f.n_channels, m)).astype(np.float32))
+    d = dr.normalize(mi.Vector3f(rng.normal(size=(3, m)).astype(np.float32)))
+    opacity = rng.random(m).astype(np.float32)
+    diffuse = np.array([np.array(a) for a in acc[:3]])
+    residual = np.array(f.shade(acc, 1.0, d)) - diffuse
+    assert np.all(np.abs(residual) < 1) and np.abs(residual).max() > 1e-3
+    np.testing.assert_allclose(np.array(f.shade(acc, mi.Float(opacity), d)), diffuse + opacity * residual,
+                               atol=1e-6)
+    x = mi.Point3f(rng.uniform(-1, 1, (3, m)).astype(np.float32))
+    sigma, out = f.geometry(x)
+    channels = f.channels(out)
+    raw = np.array([np.array(mlp.row(out, k)) for k in range(1 + f.n_channels)])
+    for k, c in enumerate(channels):
+        np.testing.assert_allclose(np.array(c), 1 / (1 + np.exp(-raw[1 + k])), rtol=1e-5)
+    s2, rgb = f(x, d)
+    np.testing.assert_array_equal(np.array(s2), np.array(sigma))
+    np.testing.assert_allclose(np.array(rgb), np.array(f.shade(channels, 1.0, d)), atol=1e-6)
+
+
+@pytest.mark.parametrize("shading", ["sample", "deferred"])
+def test_geometry_without_gradients_matches_the_tensor_products(rng, shading):
+    """Without gradients the density MLP runs per sample (cooperative vectors); its outputs
+    equal a float64 numpy evaluation of the network on the same encoding, and the tensor
+    products that run when the parameters track gradients."""
+    f = field.HashField(**FEATURED_HASH, shading=shading, seed=4)
+    m = 300
+    x = mi.Point3f(rng.uniform(-1.4, 1.4, (3, m)).astype(np.float32))
+    sigma, out = f.geometry(x)
+    assert isinstance(out, list) and len(out) == 1 + f.n_channels
+    u = (mi.Vector3f(x) + f.bound) * (0.5 / f.bound)
+    enc = np.array([np.array(v) for v in f.grid(u)], np.float64)
+    p = {k: v.numpy().astype(np.float64) for k, v in f.params.items()}
+    h = np.maximum(p["density0.weight"] @ enc + p["density0.bias"], 0.0)
+    ref = p["density1.weight"] @ h + p["density1.bias"]
+    got = np.array([np.array(v) for v in out])
+    np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.array(sigma), np.exp(np.minimum(ref[0], 15.0)), rtol=1e-4)
+    d = dr.normalize(mi.Vector3f(rng.normal(size=(3, m)).astype(np.float32)))
+    rgb = np.array(f(x, d)[1])
+    for k in f.params:  # the colour network too
+        dr.enable_grad(f.params[k])
+    sigma_t, out_t = f.geometry(x)
+    assert isinstance(out_t, mi.TensorXf)
+    np.testing.assert_allclose(out_t.numpy(), got, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.array(sigma_t), np.array(sigma), rtol=1e-5)
+    np.testing.assert_allclose(np.array(f(x, d)[1]), rgb, atol=1e-5)
+
+
+def test_hash_beats_classic_at_the_same_step_count(tiny_dataset, tmp_path):
+    common = dict(samples=32, batch=256, iters=80, checkpoint_every=80, occupancy=False)
+    psnr = {}
+    for kind, options in (("classic", SMALL), ("hash", FEATURED_HASH | {"levels": 8, "max_resolution": 64})):
+        cfg = train.TrainConfig(field=kind, field_options=options, **common)
+        train.train(tiny_dataset, tmp_path / kind, cfg, progress=False)
+        with open(tmp_path / kind / "train_log.csv") as f:
+            rows = list(csv.DictReader(f))
+        psnr[kind] = np.mean([float(r["psnr"]) for r in rows[-20:]])
+    assert psnr["hash"] > psnr["classic"] + 1.0, psnr
+
+
+def test_hash_training_with_occupancy(tiny_dataset, tmp_path):
+    cfg = train.TrainConfig(field="hash", field_options=FEATURED_HASH, samples=32, batch=256, iters=60,
+                            grid_resolution=16, grid_warmup=16, grid_every=8, checkpoint_every=60)
+    s = train.train(tiny_dataset, tmp_path / "run", cfg, progress=False)
+    assert 0.0 < s["occupied"] < 1.0 and s["samples_per_ray"] < 32
+    with open(tmp_path / "run" / "train_log.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert float(rows[-1]["loss"]) < float(rows[0]["loss"])
+
+

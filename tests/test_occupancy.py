@@ -1,40 +1,12 @@
 """The occupancy grid: what it culls, and that culling does not change the image."""
-import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
 
+from analytic import BOUND, CELL, G, CellField, random_rays
 from conftest import TINY_HASH
 from mi_nerf import checkpoint, field, occupancy, volume
 
-G, BOUND = 16, 1.5
-CELL = 2 * BOUND / G
-
-
-class CellField:
-    """Density constant within each grid cell (values given per cell); colour from position."""
-
-    def __init__(self, per_cell: np.ndarray):
-        self.per_cell = mi.Float(per_cell.astype(np.float32))
-
-    def density(self, x):
-        u = (mi.Vector3f(x) + BOUND) / CELL
-        inside = dr.all((u >= 0) & (u < G))
-        c = mi.Vector3u(dr.clip(mi.Vector3i(dr.floor(u)), 0, G - 1))
-        return dr.gather(mi.Float, self.per_cell, (c.z * G + c.y) * G + c.x, inside)
-
-    def __call__(self, x, d):
-        p = mi.Vector3f(x)
-        return self.density(x), mi.Color3f(0.5 + 0.3 * dr.sin(3 * p.x), 0.5 + 0.3 * dr.cos(2 * p.y), 0.4 + 0 * p.z)
-
-
-def random_rays(rng, n=400, radius=4.0):
-    eye = rng.normal(size=(n, 3))
-    eye = radius * eye / np.linalg.norm(eye, axis=1, keepdims=True)
-    target = rng.uniform(-0.8, 0.8, (n, 3))
-    d = target - eye
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    return mi.Point3f(eye.T.astype(np.float32)), mi.Vector3f(d.T.astype(np.float32))
 
 
 def test_never_culls_a_cell_above_threshold(rng):

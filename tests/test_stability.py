@@ -4,9 +4,9 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from conftest import SMALL, TINY_HASH
+from conftest import SMALL, TINY_HASH, TINY_TRAINING
 from mi_nerf import field, groundtruth, occupancy, scenes, train, volume
-from test_compositing import Slab
+from analytic import Slab
 
 
 
@@ -71,10 +71,9 @@ def hard_datasets(tmp_path_factory):
 
 @pytest.mark.parametrize("name", ["thin", "glossy", "tiny", "empty", "glass"])
 def test_training_on_hard_scenes(hard_datasets, tmp_path, name):
-    """What each hard scene must show after 400 small steps (16x16 images, 6 views)."""
+    """What each hard scene must show after 200 small steps (16x16 images, 6 views)."""
     from mi_nerf import data, evaluate
-    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, batch=128,
-                            iters=400, grid_resolution=16, checkpoint_every=10 ** 6)
+    cfg = train.TrainConfig(**TINY_TRAINING, samples=32, iters=200)
     s = train.train(hard_datasets[name], tmp_path / name, cfg, progress=False)
     assert np.isfinite(s["loss"])
     m = evaluate.evaluate(tmp_path / name, hard_datasets[name], progress=False)

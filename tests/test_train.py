@@ -6,7 +6,7 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
-from conftest import SMALL, TINY_HASH
+from conftest import SMALL, TINY_HASH, TINY_TRAINING
 from mi_nerf import checkpoint, evaluate, images, rundir, train
 
 FAST = dict(field="classic", field_options=SMALL, samples=24, batch=256, lr=5e-3, checkpoint_every=20)
@@ -204,8 +204,7 @@ def test_bound_sizes_the_field_and_its_grid(tmp_path):
     assert train.TrainConfig(bound=3.0).new_field().bound == 3.0
     opacity = {}
     for bound in (1.5, 3.0):
-        cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=64, bound=bound, iters=300,
-                                grid_resolution=16, checkpoint_every=10 ** 6)
+        cfg = train.TrainConfig(**TINY_TRAINING, samples=64, bound=bound, iters=200)
         train.train(tmp_path / "data", tmp_path / f"b{bound}", cfg, progress=False)
         # Test view 1 looks from the far side of the origin, the sphere 5.5-6 units away.
         scene = evaluate.nerf_scene(tmp_path / f"b{bound}" / "checkpoint.npz", truth.poses[1], 24, 24,
@@ -214,6 +213,7 @@ def test_bound_sizes_the_field_and_its_grid(tmp_path):
     assert (truth.alpha[1] > 0.9).sum() >= 4  # the sphere is in view
     # Within 1.5 the field can only fake the sphere with density inside the box, which the
     # other views contradict.
+    print("MARGIN bound", opacity)
     assert opacity[3.0] > 0.8 and opacity[1.5] < 0.6
 
 

@@ -5,27 +5,12 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
+from analytic import Ball
 from conftest import SMALL
 from mi_nerf import cameras, checkpoint, field, images
 
 W = H = 48
 FOV = 0.6  # radians, horizontal
-
-
-class Ball(field.Field):
-    """A homogeneous ball: density ``sigma`` inside, zero outside, one sRGB colour."""
-    kind = "ball"
-
-    def __init__(self, centre=(0.0, 0.0, 0.0), radius=0.6, sigma=50.0, rgb=(0.9, 0.3, 0.1)):
-        super().__init__()
-        self.centre, self.radius, self.sigma, self.rgb = centre, radius, sigma, rgb
-
-    def density(self, x):
-        inside = dr.squared_norm(mi.Vector3f(x) - mi.Vector3f(self.centre)) < self.radius ** 2
-        return dr.select(inside, self.sigma, 0.0)
-
-    def __call__(self, x, d):
-        return self.density(x), mi.Color3f(self.rgb) + dr.zeros(mi.Color3f, dr.width(x))
 
 
 def sensor(eye=(0.0, -4.0, 0.0)):
