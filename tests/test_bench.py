@@ -2,7 +2,7 @@
 import csv
 import pytest
 
-from conftest import TINY_HASH
+from conftest import TINY_TRAINING
 from mi_nerf import bench
 
 
@@ -31,9 +31,10 @@ def test_bench_scores_a_point_the_last_step_ran_past(tiny_dataset, tmp_path, mon
     assert [r["train_seconds"] for r in rows] == [2.5, 2.5, 2.5]
 
 
+@pytest.mark.slow
 def test_bench_writes_table_and_plots(tiny_dataset, tmp_path, monkeypatch):
-    small = {"hash": dict(field="hash", samples=16, batch=128, grid_resolution=16,
-                          field_options=TINY_HASH),
+    hash_ = {k: v for k, v in TINY_TRAINING.items() if k != "checkpoint_every"}  # bench sets its own
+    small = {"hash": dict(hash_, samples=32),
              "classic-noenc": dict(field="classic", encoding="none", samples=8, batch=128,
                                    field_options=dict(width=16, depth=2, view_width=8))}
     monkeypatch.setattr(bench, "CONFIGS", small)

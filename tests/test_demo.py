@@ -3,10 +3,11 @@ import json
 
 import pytest
 
-from conftest import TINY_HASH
+from conftest import TINY_TRAINING
 from mi_nerf import demo
 
 
+@pytest.mark.slow
 def test_demo_report_and_reuse(tmp_path, monkeypatch):
     monkeypatch.setattr(demo, "TRAIN_VIEWS", 12)
     monkeypatch.setattr(demo, "TURNTABLE_FRAMES", 3)
@@ -14,9 +15,7 @@ def test_demo_report_and_reuse(tmp_path, monkeypatch):
     real = demo.train.TrainConfig
 
     def small(**kwargs):
-        tiny = dict(batch=128, samples=16, grid_resolution=16,
-                    field_options=TINY_HASH)
-        return real(**{**tiny, **kwargs})
+        return real(**{**TINY_TRAINING, "samples": 32, **kwargs})
     monkeypatch.setattr(demo.train, "TrainConfig", small)
     s = demo.run_demo(scene="lego", res=24, minutes=0.05, out=tmp_path / "report", cache=tmp_path / "cache",
                       progress=False)

@@ -87,7 +87,7 @@ def trained(tmp_path_factory):
         '<bsdf type="diffuse"><rgb name="reflectance" value="0.1, 0.3, 0.8"/></bsdf></shape></scene>')
     spec = groundtruth.DatasetSpec(scene=str(xml), res=32, train=16, val=0, test=2, spp=4)
     groundtruth.render_dataset(str(xml), root / "data", spec, progress=False)
-    cfg = train.TrainConfig(**TINY_TRAINING, samples=64, iters=200)
+    cfg = train.TrainConfig(**TINY_TRAINING, samples=32, iters=200)
     train.train(root / "data", root / "run", cfg, progress=False)
     return root
 
@@ -97,6 +97,7 @@ def field_silhouette(root, pose, angle):
     return np.array(mi.render(scene))[..., -1] > 0.5
 
 
+@pytest.mark.slow
 def test_exported_mesh_matches_the_fields_silhouette(trained):
     out = trained / "field.ply"
     assert cli.main(["export", str(trained / "run"), str(out), "--res", "96"]) == 0
@@ -106,13 +107,13 @@ def test_exported_mesh_matches_the_fields_silhouette(trained):
         scene = mi.load_dict({"type": "scene", "integrator": {"type": "depth"}, "sensor": sensor,
                               "mesh": {"type": "ply", "filename": str(out)}})
         mesh = np.array(mi.render(scene, spp=4))[..., 0] > 0
-        print("MARGIN mesh", iou(mesh, field_silhouette(trained, truth.poses[view], truth.camera_angle_x)))
         assert iou(mesh, field_silhouette(trained, truth.poses[view], truth.camera_angle_x)) >= 0.9
     # The scene written beside it renders the mesh under light.
     img = np.array(mi.render(mi.load_file(str(out) + ".xml", spp="2", res="64")))
     assert np.all(np.isfinite(img)) and img.mean() > 0.05
 
 
+@pytest.mark.slow
 def test_exported_volume_matches_the_fields_silhouette(trained):
     out = trained / "field.vol"
     assert cli.main(["export", str(trained / "run"), str(out), "--res", "48"]) == 0
@@ -130,12 +131,12 @@ def test_exported_volume_matches_the_fields_silhouette(trained):
                               "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
                               "cube": [s for s in scene.shapes() if s.interior_medium() is not None][0]})
         transmittance = np.array(mi.render(alone, sensor=sensor, spp=32))[..., 0]
-        print("MARGIN vol", iou(transmittance < 0.5, field_silhouette(trained, truth.poses[view], truth.camera_angle_x)))
         assert iou(transmittance < 0.5, field_silhouette(trained, truth.poses[view], truth.camera_angle_x)) >= 0.85
     img = np.array(mi.render(mi.load_file(str(out) + ".xml", spp="2", res="64")))
     assert np.all(np.isfinite(img)) and img.mean() > 0.05
 
 
+@pytest.mark.slow
 def test_export_errors_name_their_input(trained, tmp_path, capsys):
     def error(argv):
         assert cli.main(argv) == 2

@@ -184,6 +184,7 @@ def test_geometry_without_gradients_matches_the_tensor_products(rng, shading):
     np.testing.assert_allclose(np.array(f(x, d)[1]), rgb, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_hash_beats_classic_at_the_same_step_count(tiny_dataset, tmp_path):
     common = dict(samples=32, batch=256, iters=80, checkpoint_every=80, occupancy=False)
     psnr = {}
@@ -196,6 +197,7 @@ def test_hash_beats_classic_at_the_same_step_count(tiny_dataset, tmp_path):
     assert psnr["hash"] > psnr["classic"] + 1.0, psnr
 
 
+@pytest.mark.slow
 def test_hash_training_with_occupancy(tiny_dataset, tmp_path):
     cfg = train.TrainConfig(field="hash", field_options=FEATURED_HASH, samples=32, batch=256, iters=60,
                             grid_resolution=16, grid_warmup=16, grid_every=8, checkpoint_every=60)

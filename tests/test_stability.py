@@ -69,6 +69,7 @@ def hard_datasets(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["thin", "glossy", "tiny", "empty", "glass"])
 def test_training_on_hard_scenes(hard_datasets, tmp_path, name):
     """What each hard scene must show after 200 small steps (16x16 images, 6 views)."""

@@ -138,6 +138,7 @@ def test_learning_rate_schedule():
     assert train.learning_rate(train.TrainConfig(field="classic"), 0.7) == 5e-4  # the report's constant rate
 
 
+@pytest.mark.slow
 def test_interrupted_run_resumes_its_schedule(tiny_dataset, tmp_path, monkeypatch):
     """Killed during step 16 (last checkpoint at 10), resumed: the same run as 20 straight steps."""
     cfg = dict(field="hash", field_options=TINY_HASH, samples=32, batch=256, checkpoint_every=10, iters=20,
@@ -170,6 +171,7 @@ def test_interrupted_run_resumes_its_schedule(tiny_dataset, tmp_path, monkeypatc
         np.testing.assert_allclose(fa.params[k].numpy(), fb.params[k].numpy(), atol=2e-3, err_msg=k)
 
 
+@pytest.mark.slow
 def test_script_is_the_library_loop(tiny_dataset, tmp_path):
     """scripts/train.py (the README's optimisation loop) trains the same field as `train`."""
     import subprocess
@@ -189,6 +191,7 @@ def test_script_is_the_library_loop(tiny_dataset, tmp_path):
     np.testing.assert_array_equal(np.array(gs.seen), np.array(gl.seen))
 
 
+@pytest.mark.slow
 def test_bound_sizes_the_field_and_its_grid(tmp_path):
     """A sphere 2.3 units from the origin is learned with bound 3; at 1.5 it lies outside the box."""
     from mi_nerf import data, evaluate, groundtruth
@@ -204,7 +207,7 @@ def test_bound_sizes_the_field_and_its_grid(tmp_path):
     assert train.TrainConfig(bound=3.0).new_field().bound == 3.0
     opacity = {}
     for bound in (1.5, 3.0):
-        cfg = train.TrainConfig(**TINY_TRAINING, samples=64, bound=bound, iters=200)
+        cfg = train.TrainConfig(**TINY_TRAINING, samples=32, bound=bound, iters=200)
         train.train(tmp_path / "data", tmp_path / f"b{bound}", cfg, progress=False)
         # Test view 1 looks from the far side of the origin, the sphere 5.5-6 units away.
         scene = evaluate.nerf_scene(tmp_path / f"b{bound}" / "checkpoint.npz", truth.poses[1], 24, 24,
@@ -213,7 +216,6 @@ def test_bound_sizes_the_field_and_its_grid(tmp_path):
     assert (truth.alpha[1] > 0.9).sum() >= 4  # the sphere is in view
     # Within 1.5 the field can only fake the sphere with density inside the box, which the
     # other views contradict.
-    print("MARGIN bound", opacity)
     assert opacity[3.0] > 0.8 and opacity[1.5] < 0.6
 
 
