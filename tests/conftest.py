@@ -16,10 +16,12 @@ TINY_HASH = dict(levels=4, features=2, log2_table=12, base_resolution=4, max_res
                  color_hidden=16)
 # The same with more channels (7 geometry features, spherical harmonics of degree 2).
 FEATURED_HASH = dict(TINY_HASH, geo_features=7, sh_degree=2)
-# Training of that field in a few seconds: a 16^3 grid and steps of ~4 096 samples. (The
-# default 2^15 samples per step would draw up to 16 384 rays a step, from images of a few
-# thousand pixels, once the grid is pruned.)
-TINY_TRAINING = dict(field="hash", field_options=TINY_HASH, batch=128, batch_samples=4096,
+# Training of that field in a few seconds: a 16^3 grid and one ray count for every step.
+# (``batch_samples=1`` sizes every step at the fewest rays, ``train.MIN_RAYS`` = 256: Dr.Jit
+# compiles kernels anew for new array sizes, and with the default 2^15 samples per step the
+# ray count follows each scene's samples per ray, up to 16 384 rays a step from images of a
+# few thousand pixels, so that every test compiled its own kernels.)
+TINY_TRAINING = dict(field="hash", field_options=TINY_HASH, batch=256, batch_samples=1, batch_growth=1.0,
                      grid_resolution=16, checkpoint_every=10 ** 6)
 
 

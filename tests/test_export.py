@@ -87,7 +87,7 @@ def trained(tmp_path_factory):
         '<bsdf type="diffuse"><rgb name="reflectance" value="0.1, 0.3, 0.8"/></bsdf></shape></scene>')
     spec = groundtruth.DatasetSpec(scene=str(xml), res=32, train=16, val=0, test=2, spp=4)
     groundtruth.render_dataset(str(xml), root / "data", spec, progress=False)
-    cfg = train.TrainConfig(**TINY_TRAINING, samples=32, iters=200)
+    cfg = train.TrainConfig(**TINY_TRAINING, samples=32, iters=300)
     train.train(root / "data", root / "run", cfg, progress=False)
     return root
 

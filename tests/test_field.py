@@ -7,7 +7,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from conftest import FEATURED_HASH, SMALL
+from conftest import FEATURED_HASH, SMALL, TINY_TRAINING
 from mi_nerf import field, mlp, train, volume
 
 
@@ -199,8 +199,8 @@ def test_hash_beats_classic_at_the_same_step_count(tiny_dataset, tmp_path):
 
 @pytest.mark.slow
 def test_hash_training_with_occupancy(tiny_dataset, tmp_path):
-    cfg = train.TrainConfig(field="hash", field_options=FEATURED_HASH, samples=32, batch=256, iters=60,
-                            grid_resolution=16, grid_warmup=16, grid_every=8, checkpoint_every=60)
+    cfg = train.TrainConfig(**{**TINY_TRAINING, "samples": 32, "iters": 60, "grid_warmup": 16, "grid_every": 8,
+                               "checkpoint_every": 60})
     s = train.train(tiny_dataset, tmp_path / "run", cfg, progress=False)
     assert 0.0 < s["occupied"] < 1.0 and s["samples_per_ray"] < 32
     with open(tmp_path / "run" / "train_log.csv") as f:

@@ -72,9 +72,9 @@ def hard_datasets(tmp_path_factory):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["thin", "glossy", "tiny", "empty", "glass"])
 def test_training_on_hard_scenes(hard_datasets, tmp_path, name):
-    """What each hard scene must show after 200 small steps (16x16 images, 6 views)."""
+    """What each hard scene must show after 400 small steps (16x16 images, 6 views)."""
     from mi_nerf import data, evaluate
-    cfg = train.TrainConfig(**TINY_TRAINING, samples=32, iters=200)
+    cfg = train.TrainConfig(**TINY_TRAINING, samples=32, iters=400)
     s = train.train(hard_datasets[name], tmp_path / name, cfg, progress=False)
     assert np.isfinite(s["loss"])
     m = evaluate.evaluate(tmp_path / name, hard_datasets[name], progress=False)

@@ -207,7 +207,7 @@ def test_bound_sizes_the_field_and_its_grid(tmp_path):
     assert train.TrainConfig(bound=3.0).new_field().bound == 3.0
     opacity = {}
     for bound in (1.5, 3.0):
-        cfg = train.TrainConfig(**TINY_TRAINING, samples=32, bound=bound, iters=200)
+        cfg = train.TrainConfig(**TINY_TRAINING, samples=32, bound=bound, iters=300)
         train.train(tmp_path / "data", tmp_path / f"b{bound}", cfg, progress=False)
         # Test view 1 looks from the far side of the origin, the sphere 5.5-6 units away.
         scene = evaluate.nerf_scene(tmp_path / f"b{bound}" / "checkpoint.npz", truth.poses[1], 24, 24,
