@@ -46,8 +46,7 @@ def save(path, field, step: int = 0, optimizer=None, info: dict | None = None, g
         arrays[f"param/{name}"] = value.numpy()
     if optimizer is not None:
         for name in field.params:
-            _, _, _, extra = optimizer.state[name]
-            t, m, v = extra[0], extra[1], extra[2]
+            t, m, v = adam_moments(optimizer, name)
             arrays[f"adam/{name}/t"] = np.array(int(np.asarray(t.numpy()).reshape(-1)[0]))
             arrays[f"adam/{name}/m"] = m.numpy()
             arrays[f"adam/{name}/v"] = v.numpy()
@@ -113,8 +112,22 @@ def attach(optimizer, field, arrays: dict | None = None) -> None:
     for name, value in field.params.items():
         optimizer[name] = value
         if arrays and f"adam/{name}/m" in arrays:
-            stored, promoted, lr, (_, _, _, vmax) = optimizer.state[name]
-            t = dr.opaque(mi.UInt32, int(arrays[f"adam/{name}/t"]))
-            m = mi.Float(arrays[f"adam/{name}/m"].astype(np.float32).reshape(-1))
-            v = mi.Float(arrays[f"adam/{name}/v"].astype(np.float32).reshape(-1))
-            optimizer.state[name] = stored, promoted, lr, (t, m, v, vmax)
+            set_adam_moments(optimizer, name, int(arrays[f"adam/{name}/t"]),
+                             arrays[f"adam/{name}/m"].astype(np.float32).reshape(-1),
+                             arrays[f"adam/{name}/v"].astype(np.float32).reshape(-1))
+
+
+# Dr.Jit's optimisers have no public accessor for their moments: ``Optimizer.state`` (a
+# declared attribute) maps a parameter to (value, promoted, learning rate, extra), and Adam's
+# extra is (step count t, first moment m, second moment v, v_max). These two functions are the
+# only places that read that layout (drjit 1.5's ``drjit/opt.py``, ``Adam._reset``).
+def adam_moments(optimizer, name: str) -> tuple:
+    """(t ``mi.UInt32``, m ``mi.Float``, v ``mi.Float``) of parameter ``name``."""
+    t, m, v, _ = optimizer.state[name][3]
+    return t, m, v
+
+
+def set_adam_moments(optimizer, name: str, t: int, m, v) -> None:
+    """Set parameter ``name``'s step count ``t`` and moments ``m``, ``v`` (flat float32)."""
+    value, promoted, lr, (_, _, _, v_max) = optimizer.state[name]
+    optimizer.state[name] = value, promoted, lr, (dr.opaque(mi.UInt32, t), mi.Float(m), mi.Float(v), v_max)

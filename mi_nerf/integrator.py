@@ -348,10 +348,18 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         return rays
 
     def _develop(self, film, pos, ray, weight, radiance, depth, opacity, opaque=False):
+        """The film's image of the rays' radiance (weighted), alpha (the opacity, or 1 with
+        ``surfaces``) and AOVs, splatted at ``pos``."""
         block = film.create_block()
         aovs = {"depth": depth, "opacity": opacity}
-        mi.ad.integrators.common.ADIntegrator._splat_to_block(
-            block, film, pos, value=radiance * weight, weight=1.0, alpha=1.0 if opaque else opacity,
-            aovs=[aovs[a] for a in self.aovs], wavelengths=ray.wavelengths)
+        rgb = radiance * weight
+        # The channels of an RGB film's block, in Mitsuba's order: R, G, B, [A,] W, the AOVs
+        # (Mitsuba's ADIntegrator writes them so, in a private helper). The variants are RGB
+        # (backend.SUPPORTED_VARIANTS); films that lay out their own channels are refused.
+        if mi.has_flag(film.flags(), mi.FilmFlags.Special):
+            raise InputError(f"the nerf integrator renders into RGB films such as hdrfilm, not {film}")
+        alpha = [1.0 if opaque else opacity] if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else []
+        values = [rgb.x, rgb.y, rgb.z, *alpha, 1.0, *[aovs[a] for a in self.aovs]]
+        block.put(pos, [v + dr.zeros(mi.Float, dr.width(pos)) for v in values])
         film.put_block(block)
         return film.develop()
