@@ -23,7 +23,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .field import LEGACY_OPTIONS, make_field
+from .config import LEGACY_OPTIONS
+from .field import make_field
 from .images import atomic_path
 from .occupancy import OccupancyGrid
 from .errors import InputError, MissingFileError

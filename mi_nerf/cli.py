@@ -159,7 +159,7 @@ def _train_parser(sub) -> None:
     settings the user tried to change.
     """
     from .field import ENCODINGS, FIELDS
-    from .train import DEFAULT_GROWTH, DEFAULT_STOP, GROWTH_PER_MINUTE, TrainConfig
+    from .config import FIELD_DEFAULTS, TrainConfig, describe
     from .volume import STOP_TRANSMITTANCE
     c = TrainConfig()
     t = sub.add_parser("train", help="train a field on a dataset",
@@ -175,35 +175,34 @@ def _train_parser(sub) -> None:
     t.add_argument("--res", type=_positive_int, help="train at this width (a whole divisor of the images'); "
                                                      "default: as stored")
     t.add_argument("--samples", type=_positive_int,
-                   help="bins per ray over [near, far] (default: 192 for classic, as in the report; for hash the "
-                        "256 steps of the grid march, of which only those in occupied cells are sampled)")
+                   help=f"bins per ray over [near, far]; with the grid, the march's steps, of which only those in "
+                        f"occupied cells are sampled (default: {describe('samples')})")
     t.add_argument("--batch", type=_positive_int,
                    help=f"rays per step (classic), rays of the first steps (hash) (default: {c.batch})")
     t.add_argument("--batch-samples", type=_positive_int,
-                   help=f"samples per step; the ray count follows (default: {c.batch_samples} for hash, off for "
-                        "classic)")
+                   help=f"samples per step; the ray count follows (default: {describe('batch_samples')})")
     t.add_argument("--batch-growth", type=_positive_float,
                    help="samples per step at the end of the budget relative to --batch-samples, grown "
-                        f"exponentially over it (default: for hash {DEFAULT_GROWTH['hash']:g}, or "
-                        f"{GROWTH_PER_MINUTE['hash']:g} per minute of a longer --minutes budget; "
-                        f"{DEFAULT_GROWTH['classic']:g} for classic)")
+                        f"exponentially over it (default: {describe('batch_growth')}, or for hash "
+                        f"{FIELD_DEFAULTS['hash']['growth_per_minute']:g} per minute of a longer --minutes budget)")
     t.add_argument("--lr", type=_positive_float,
-                   help="Adam learning rate (default: 5e-4 for classic, as in the report; 1e-2 for hash)")
+                   help=f"Adam learning rate (default: {describe('lr')})")
     t.add_argument("--lr-end", type=_positive_float,
                    help="learning rate at the end of the budget relative to --lr, decayed exponentially "
-                        f"(default: 1, constant, for classic; {c.lr_end} for hash)")
+                        f"(default: {describe('lr_end')})")
     t.add_argument("--distortion", type=float,
                    help="weight of Mip-NeRF 360's distortion loss, which concentrates each ray's weights "
-                        "(with the occupancy grid; default: 0.002 for hash, 0 (off) for classic)")
+                        f"(with the occupancy grid; default: {describe('distortion')})")
     t.add_argument("--distortion-from", type=float,
                    help="the fraction of the budget from which the distortion loss applies "
                         f"(default: {c.distortion_from})")
     t.add_argument("--stop-transmittance", type=float,
                    help="with the grid, samples behind the point where a ray's transmittance falls below this "
-                        f"get no gradient (default: {DEFAULT_STOP['hash']:g} for hash, {DEFAULT_STOP['classic']:g} "
-                        f"for classic; rendering stops at {STOP_TRANSMITTANCE:g})")
+                        f"get no gradient (default: {describe('stop_transmittance')}; rendering stops at "
+                        f"{STOP_TRANSMITTANCE:g})")
     t.add_argument("--random-background", action=argparse.BooleanOptionalAction,
-                   help="train over a random colour per ray where images have alpha (default: on for hash)")
+                   help=f"train over a random colour per ray where images have alpha (default: "
+                        f"{describe('random_background')})")
     t.add_argument("--epochs", type=_positive_float, help="passes over all training pixels")
     t.add_argument("--iters", type=_positive_int, help="training steps (in all, counting those before --resume)")
     t.add_argument("--minutes", type=_positive_float,
@@ -220,7 +219,7 @@ def _train_parser(sub) -> None:
                    help="continue the run in RUN with its own settings; only --iters, --epochs and --minutes "
                         "may be given with it")
     t.add_argument("--occupancy", action=argparse.BooleanOptionalAction,
-                   help="march through an occupancy grid (default: on for hash, off for classic)")
+                   help=f"march through an occupancy grid (default: {describe('occupancy')})")
     t.add_argument("--grid-carve", action=argparse.BooleanOptionalAction,
                    help="before training, empty the grid cells that images with alpha show background through "
                         "(default: on)")

@@ -168,7 +168,7 @@ class HashField(Field):
 
     x in the box [-bound, bound]^3 -> multiresolution hash encoding (``levels`` x
     ``features`` values; training sets ``max_resolution`` to what its images resolve,
-    ``train.finest_resolution``) -> density MLP (one hidden ReLU layer of ``hidden``) -> log-density
+    ``config.finest_resolution``) -> density MLP (one hidden ReLU layer of ``hidden``) -> log-density
     and more outputs; sigma = exp(log-density) (clamped at e^15), zero outside the box.
 
     How colour is made (``shading``):
@@ -346,8 +346,6 @@ SHADINGS = ("deferred", "sample")
 # Features after the log-density: Instant-NGP's 15 for per-sample shading; for deferred
 # shading each is composited along the ray, and 4 is SNeRG's count.
 DEFAULT_GEO_FEATURES = {"sample": 15, "deferred": 4}
-# Options a checkpoint written before they existed was trained with.
-LEGACY_OPTIONS = {"hash": {"shading": "sample"}}
 
 
 FIELDS = {"classic": ClassicField, "hash": HashField}

@@ -1,6 +1,6 @@
 """A training run's folder, the one place that names and parses its files::
 
-    config.json        the training configuration it was started with (``train.TrainConfig``)
+    config.json        the training configuration it was started with (``config.TrainConfig``)
     checkpoint.npz     the field, its occupancy grid, Adam's state and how to render it
                        (``checkpoint``), written atomically
     train_log.csv      one row per step: step, seconds, loss, psnr, rays/s, samples/s (field

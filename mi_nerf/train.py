@@ -19,6 +19,7 @@ between 256 and 16 384 rays, so that only a few array sizes (and kernels) occur.
 The learning rate decays exponentially over the budget, from ``lr`` to ``lr * lr_end``
 (``learning_rate``); the budget is --iters (or --epochs) steps, or --minutes of training.
 
+What a run is trained with, and each field's defaults, is ``config.TrainConfig``.
 A folder that already holds a run is refused unless ``resume`` is set. A NaN or Inf loss
 stops training with an error and leaves the last good checkpoint in place.
 """
@@ -26,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field as dc_field, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import drjit as dr
@@ -34,45 +35,13 @@ import mitsuba as mi
 import numpy as np
 
 from . import cameras, checkpoint, data, march, rundir, volume
-from .errors import ExistsError, InputError, MissingFileError
-from .field import FIELDS, make_field
+from .config import TrainConfig
+from .errors import ExistsError, MissingFileError
 from .frozen import FrozenFunction
 from .images import save_figure
 from .metrics import mse_to_psnr
-from .occupancy import DEFAULT_DECAY, DEFAULT_EMPTY_CHECK, OccupancyGrid
 from .progress import bar as progress_bar
 
-DEFAULT_LR = {"classic": 5e-4, "hash": 1e-2}
-# Learning rate at the end of the budget, relative to the start (the classic field keeps
-# the report's constant rate). Measured on lego and ship, docs/benchmarks.md.
-DEFAULT_LR_END = {"classic": 1.0, "hash": 0.3}
-# Bins per ray over [near, far]: the report's 192 for classic; for hash the step count of
-# the grid march (only the samples in occupied cells exist).
-DEFAULT_SAMPLES = {"classic": 192, "hash": 256}
-# Weight of the distortion loss (per scene unit): off for classic (the report's loss). For
-# hash, measured at equal steps (docs/benchmarks.md): from the start, 0.002 kept lego's PSNR
-# and cost ship 0.3 dB for ~23% shorter steps (fewer samples per ray; 0.005 cost ship 0.8 dB);
-# from half-way through the budget (``distortion_from``) it costs neither anything, and the
-# steps of the second half are the shorter ones.
-DEFAULT_DISTORTION = {"classic": 0.0, "hash": 0.002}
-# Transmittance below which a ray's samples get no gradient (with a grid). For hash,
-# measured at equal steps (docs/benchmarks.md): 1e-2 instead of 1e-4 evaluates ~28% fewer
-# samples with gradients (a quarter of them lay behind T = 1e-2, where the gradient is
-# scaled by T), for ~19% shorter steps; lego's PSNR per step was unchanged, ship's 0.26 dB
-# lower; at 2 minutes both gained. Rendering still stops at 1e-4.
-DEFAULT_STOP = {"classic": 1e-4, "hash": 1e-2}
-# Growth of the samples per step over the budget (the classic field keeps the report's 1024
-# rays). For hash, measured side by side at 2 minutes (docs/benchmarks.md): a step costs
-# ~11 ms whatever its size (Adam over the 2.3 M parameters, the hash table's gradient
-# buffers) plus ~11 ms per 1 024 rays, so late steps, where the gradient's noise rather
-# than the step count limits, average more rays for less than the steps they replace.
-# Over longer --minutes budgets the hash field grows by GROWTH_PER_MINUTE per minute of the
-# budget (``default_growth``): 8x over 2 minutes (as over budgets of steps), 16x over the
-# demo's 4, 40x over 10, where 40x beat 8x side by side.
-DEFAULT_GROWTH = {"classic": 1.0, "hash": 8.0}
-GROWTH_PER_MINUTE = {"classic": 0.0, "hash": 4.0}
-# Settings that runs saved before they existed were trained with.
-LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "stop_transmittance": 1e-4, "batch_growth": 1.0}
 MIN_RAYS, MAX_RAYS = 256, 16384
 
 
@@ -80,164 +49,11 @@ class TrainingDiverged(RuntimeError):
     pass
 
 
-@dataclass
-class TrainConfig:
-    """Everything a run is trained with; each default is defined here (the command line
-    shows them). ``None`` means: the field's own default (see the comments)."""
-    field: str = "hash"
-    encoding: str = "frequency"
-    field_options: dict = dc_field(default_factory=dict)  # extra keyword arguments of the field
-    res: int | None = None           # train at this width (a divisor of the images'), None: as stored
-    samples: int | None = None       # None: 192 for classic (the report's), 256 for hash
-    batch: int = 1024                # rays per step (classic), rays of the first steps (hash)
-    batch_samples: int | None = None  # samples placed per step (hash; the ray count follows);
-                                     # None: 2^15 for hash, off (fixed rays) for classic
-    batch_growth: float | None = None  # samples per step at the end of the budget / at the start
-                                     # (grown exponentially with it); None: for hash 8, or 4 per
-                                     # minute of a longer --minutes budget; 1 for classic
-    lr: float | None = None          # None: 5e-4 for classic (the report's), 1e-2 for hash
-    lr_end: float | None = None      # lr at the end of the budget / lr (exponential decay);
-                                     # None: 1 for classic (constant), 0.3 for hash
-    random_background: bool | None = None  # train over random colours where images have
-                                     # alpha; None: on for hash, off for classic
-    distortion: float | None = None  # weight of Mip-NeRF 360's distortion loss per ray (with a
-                                     # grid): concentrates each ray's weights; None: 0.002 for
-                                     # hash, 0 (off) for classic
-    distortion_from: float = 0.5     # the fraction of the budget from which it applies
-    stop_transmittance: float | None = None  # (with a grid) samples behind the point where a
-                                     # ray's transmittance falls below this get no gradient;
-                                     # None: 1e-2 for hash, 1e-4 for classic
-    epochs: float | None = None      # passes over all training pixels
-    iters: int | None = None
-    minutes: float | None = None     # wall-clock budget of this invocation
-    schedule_minutes: float | None = None  # minutes of training the lr decays over; None: the
-                                     # run's time so far + --minutes (or --iters steps)
-    near: float = 2.0
-    far: float = 6.0
-    seed: int = 0
-    checkpoint_every: int = 500
-    background: tuple = (1.0, 1.0, 1.0)
-    occupancy: bool | None = None    # march through an occupancy grid; None: on for hash, off for classic
-    bound: float = 1.5               # the scene box [-bound, bound]^3 of the grid and the hash field
-    grid_resolution: int = 64
-    grid_threshold: float = 1.0      # density below which a cell is empty (per unit)
-    grid_every: int = 16             # steps between grid updates
-    grid_decay: float = DEFAULT_DECAY  # of the grid's density estimates, per update
-    grid_empty_check: float = DEFAULT_EMPTY_CHECK  # fraction of empty cells an update re-checks
-    grid_warmup: int = 4             # steps before the first update (all cells occupied)
-    grid_carve: bool = True          # empty the cells that images with alpha show background
-                                     # through, before training (a visual hull)
-
-    def __post_init__(self):
-        if self.field not in FIELDS:
-            raise InputError(f"field must be one of {', '.join(FIELDS)}, not {self.field!r}")
-        hash_field = self.field == "hash"
-        if self.samples is None:
-            self.samples = DEFAULT_SAMPLES[self.field]
-        if self.lr is None:
-            self.lr = DEFAULT_LR[self.field]
-        if self.lr_end is None:
-            self.lr_end = DEFAULT_LR_END[self.field]
-        if self.random_background is None:
-            self.random_background = hash_field
-        if self.occupancy is None:
-            self.occupancy = hash_field
-        if self.distortion is None:
-            self.distortion = DEFAULT_DISTORTION[self.field] if self.occupancy else 0.0
-        if self.stop_transmittance is None:
-            self.stop_transmittance = DEFAULT_STOP[self.field]
-        if self.batch_samples is None and hash_field:
-            self.batch_samples = 1 << 15
-        if self.batch_growth is None:
-            self.batch_growth = default_growth(self.field, self.schedule_minutes or self.minutes)
-        self.background = tuple(self.background)
-
-    @classmethod
-    def from_dict(cls, values: dict, source) -> "TrainConfig":
-        """A configuration from saved values, with errors naming ``source``."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise InputError(f"{source}: unknown training setting(s) {', '.join(unknown)}")
-        # Runs saved before a setting existed were trained without it (resumed, they go on so).
-        return cls(**{**LEGACY_SETTINGS, **values})
-
-    def check(self) -> None:
-        for name in ("samples", "batch", "checkpoint_every", "grid_resolution", "grid_every"):
-            if getattr(self, name) < 1:
-                raise InputError(f"{name} must be at least 1 (got {getattr(self, name)})")
-        if self.batch_samples is not None and self.batch_samples < 1:
-            raise InputError(f"batch_samples must be at least 1 (got {self.batch_samples})")
-        if not self.lr > 0:
-            raise InputError(f"lr must be positive (got {self.lr})")
-        if not self.batch_growth > 0:
-            raise InputError(f"batch_growth must be positive (got {self.batch_growth})")
-        if not 0 <= self.stop_transmittance < 1:
-            raise InputError(f"stop_transmittance must be in [0, 1) (got {self.stop_transmittance})")
-        if not 0 < self.lr_end <= 1:
-            raise InputError(f"lr_end must be in (0, 1] (got {self.lr_end})")
-        if not self.distortion >= 0:
-            raise InputError(f"distortion must be >= 0 (got {self.distortion})")
-        if not 0 <= self.distortion_from <= 1:
-            raise InputError(f"distortion_from must be in [0, 1] (got {self.distortion_from})")
-        if self.distortion and not self.occupancy:
-            raise InputError("distortion needs the occupancy grid (its samples are composited ray by ray)")
-        if not (self.near >= 0 and self.far > self.near):
-            raise InputError(f"need 0 <= near < far (got near={self.near}, far={self.far})")
-        if not self.bound > 0:
-            raise InputError(f"bound must be positive (got {self.bound})")
-        for name in ("epochs", "iters", "minutes", "schedule_minutes"):
-            v = getattr(self, name)
-            if v is not None and not v > 0:
-                raise InputError(f"{name} must be positive (got {v})")
-
-    def render_settings(self) -> dict:
-        """How the trained field is rendered (stored in its checkpoint)."""
-        return dict(samples=self.samples, near=self.near, far=self.far, background=list(self.background))
-
-    def new_grid(self):
-        if not self.occupancy:
-            return None
-        return OccupancyGrid(self.bound, self.grid_resolution, self.grid_threshold, self.grid_decay,
-                             self.grid_empty_check)
-
-    def new_field(self, split: data.Split | None = None):
-        """A fresh field. For hash, the finest resolution of its encoding, unless given,
-        is the one ``split``'s pixels resolve (``finest_resolution``), and is recorded in
-        ``field_options`` (the run's config.json then says what it was trained with)."""
-        if self.field == "hash" and split is not None and "max_resolution" not in self.field_options:
-            self.field_options = {**self.field_options, "max_resolution": finest_resolution(split, self.bound)}
-        options = dict(self.field_options)
-        if self.field == "classic":
-            options.setdefault("encoding", self.encoding)
-        else:
-            options.setdefault("bound", self.bound)  # the field's box is the grid's
-        options.setdefault("seed", self.seed)
-        try:
-            return make_field(self.field, **options)
-        except TypeError as e:  # an unknown field option
-            raise InputError(f"field option: {e}") from None
-
-
 def distortion_weight(config: TrainConfig, progress: float) -> float:
     """The distortion loss's weight at ``progress`` in [0, 1] of the budget: 0 before
     ``distortion_from`` (on ship, applied from the start it cost 0.3 dB at 2 000 steps, from
     half-way nothing; the field still ends as sharp), ``distortion`` after."""
     return config.distortion if progress >= config.distortion_from else 0.0
-
-
-def finest_resolution(split: data.Split, bound: float) -> int:
-    """Grid cells per axis of the box [-bound, bound]^3 whose size is the footprint of a
-    training pixel at the box centre (the cameras' median distance to it / the focal length
-    in pixels), rounded to the nearest power of two: 512 for the 100 views of lego at
-    400x400 (417), 1024 at 800x800, 256 at 200x200.
-
-    Finer levels than the pixels resolve cost gathers, scatters and Adam traffic and teach
-    little: on lego at 400x400, 16 levels up to 512 against 1024 were even at equal steps,
-    and 12 levels up to 512 made steps 17% shorter at equal PSNR (docs/benchmarks.md)."""
-    distance = float(np.median(np.linalg.norm(split.poses[:, :3, 3], axis=1)))
-    cells = 2.0 * bound * split.focal / max(distance, 1e-6)
-    return int(2 ** round(math.log2(min(max(cells, 16.0), 4096.0))))
 
 
 def learning_rate(config: TrainConfig, progress: float) -> float:
@@ -250,12 +66,6 @@ def new_optimizer(config: TrainConfig):
     if config.field == "hash":
         return mi.ad.Adam(lr=config.lr, beta_1=0.9, beta_2=0.99, epsilon=1e-15)
     return mi.ad.Adam(lr=config.lr)
-
-
-def default_growth(field: str, minutes: float | None) -> float:
-    """The default ``batch_growth`` of ``field`` for a budget of ``minutes`` (None: of steps):
-    ``DEFAULT_GROWTH``, or ``GROWTH_PER_MINUTE`` per minute where that is more."""
-    return max(DEFAULT_GROWTH[field], GROWTH_PER_MINUTE[field] * (minutes or 0.0))
 
 
 def batch_samples(config: TrainConfig, progress: float) -> float:

@@ -128,7 +128,7 @@ if __name__ == "__main__":
     classic = field.ClassicField()
     f, fb = field_rates(classic, 1 << 14)
     print(f"| classic field (8x256, L=10/4), {classic.flops_per_sample() / 1e6:.2f} MFLOP/sample forward | {f / 1e6:.3f} | {fb / 1e6:.3f} |")
-    hashed = field.HashField(max_resolution=512)  # as trained on 400x400 views (train.finest_resolution)
+    hashed = field.HashField(max_resolution=512)  # as trained on 400x400 views (config.finest_resolution)
     o = hashed.options
     f, fb = field_rates(hashed, M)
     print(f"| hash field ({o['levels']} levels up to {o['max_resolution']}, 2^{o['log2_table']}, "

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import SMALL, TINY_HASH, TINY_TRAINING
-from mi_nerf import checkpoint, evaluate, images, rundir, train
+from mi_nerf import checkpoint, config, evaluate, images, rundir, train
 
 FAST = dict(field="classic", field_options=SMALL, samples=24, batch=256, lr=5e-3, checkpoint_every=20)
 
@@ -259,10 +259,10 @@ def test_finest_resolution_follows_the_pixels(tiny_dataset, tmp_path):
         split = data.Split(images=np.zeros((1, 1, width, 3), np.float32), alpha=np.ones((1, 1, width), np.float32),
                            poses=pose[None], camera_angle_x=angle, files=["x"])
         cells = 3.0 * cameras.focal_length(width, angle) / 4.0  # 417 at 400 wide
-        assert train.finest_resolution(split, 1.5) == expected == 2 ** round(np.log2(cells))
+        assert config.finest_resolution(split, 1.5) == expected == 2 ** round(np.log2(cells))
     tiny = data.load_split(tiny_dataset, "train")
     options = {k: v for k, v in TINY_HASH.items() if k != "max_resolution"}
-    for given, expected in (({}, train.finest_resolution(tiny, 1.5)), ({"max_resolution": 24}, 24)):
+    for given, expected in (({}, config.finest_resolution(tiny, 1.5)), ({"max_resolution": 24}, 24)):
         cfg = train.TrainConfig(field="hash", field_options=options | given, samples=32, grid_resolution=8,
                                 iters=2, checkpoint_every=10 ** 6)
         train.train(tiny_dataset, tmp_path / f"r{len(given)}", cfg, progress=False, split=tiny)
