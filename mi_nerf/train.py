@@ -25,6 +25,7 @@ stops training with an error and leaves the last good checkpoint in place.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -47,6 +48,10 @@ MIN_RAYS, MAX_RAYS = 256, 16384
 
 class TrainingDiverged(RuntimeError):
     pass
+
+
+def _no_phase(name: str):
+    return contextlib.nullcontext()
 
 
 def distortion_weight(config: TrainConfig, progress: float) -> float:
@@ -166,34 +171,52 @@ class Trainer:
         self._packed_loss = {0.0: FrozenFunction(self._plain_loss_fn),
                              config.distortion: FrozenFunction(self._distorted_loss_fn)}
 
-    def step(self, step: int, progress: float) -> StepResult:
-        """Step number ``step`` at ``progress`` (in [0, 1]) of the budget."""
+    @classmethod
+    def resume(cls, config: TrainConfig, split: data.Split, checkpoint_file, samples_per_ray: float = math.nan):
+        """(the ``Trainer`` of a saved run, its step count): field, Adam's moments and grid
+        from ``checkpoint_file`` (a run saved without a grid gets a new one)."""
+        opt = new_optimizer(config)
+        field, meta, grid = checkpoint.load(checkpoint_file, kind=config.field, optimizer=opt)
+        return cls(config, split, field, opt, grid, samples_per_ray), meta["step"]
+
+    def step(self, step: int, progress: float, rays: int | None = None, phase=None) -> StepResult:
+        """Step number ``step`` at ``progress`` (in [0, 1]) of the budget; ``rays``: that many
+        rays instead of ``rays_for``'s. ``phase(name)``, where given, returns a context
+        manager that each phase of the step runs in (``scripts/bench_phases.py`` times them)."""
+        phase = phase or _no_phase
         config, field, opt, grid = self.config, self.field, self.opt, self.grid
         lr = learning_rate(config, progress)
-        opt.set_learning_rate(lr)
-        field.set_params({k: opt[k] for k in field.params})
-        if grid is not None and step >= config.grid_warmup and step % config.grid_every == 0:
-            grid.update(field.density, seed=step)
-        rays = rays_for(config, self.samples_per_ray, progress)
-        o, d, target, seed, background = self.batches.draw(step, rays)
+        with phase("learning rate, parameters"):
+            opt.set_learning_rate(lr)
+            field.set_params({k: opt[k] for k in field.params})
+        with phase("occupancy update"):
+            if grid is not None and step >= config.grid_warmup and step % config.grid_every == 0:
+                grid.update(field.density, seed=step)
+        rays = rays or rays_for(config, self.samples_per_ray, progress)
+        with phase("drawing rays"):
+            o, d, target, seed, background = self.batches.draw(step, rays)
         if grid is None:
-            out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
-                                     jitter_seed=seed)
-            loss = _loss_backward(out.rgb, target)
+            with phase("rendering, loss and backward pass"):
+                out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
+                                         jitter_seed=seed)
+                loss = _loss_backward(out.rgb, target)
             evaluated = generated = out.generated
         else:
             s, generated = volume.marched_to_stop(field, grid, o, d, config.near, config.far, config.samples,
-                                                  jitter_seed=seed, stop_transmittance=config.stop_transmittance)
+                                                  jitter_seed=seed, stop_transmittance=config.stop_transmittance,
+                                                  phase=phase)
             x, _ = volume.sample_points(o, d, s)
             dr.eval(x, d)
-            loss = self._packed_loss[distortion_weight(config, progress)](field.params, x, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count,
-                                     target, background)
+            with phase("loss and backward pass (frozen)"):
+                loss = self._packed_loss[distortion_weight(config, progress)](
+                    field.params, x, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count, target, background)
             evaluated = s.total
         loss_value = float(loss.numpy().reshape(-1)[0])
         if not math.isfinite(loss_value):
             raise TrainingDiverged(f"loss became {loss_value} at step {step}")
-        opt.step()
-        dr.eval(*[opt[k] for k in field.params])
+        with phase("Adam"):
+            opt.step()
+            dr.eval(*[opt[k] for k in field.params])
         self.samples_per_ray = generated / rays
         return StepResult(loss_value, rays, evaluated, generated, lr)
 
@@ -286,12 +309,9 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
 
     rows = []
     if resume:
-        opt = new_optimizer(config)
-        field, meta, grid = checkpoint.load(ckpt_path, kind=config.field, optimizer=opt)
-        start_step = meta["step"]
+        trainer, start_step = Trainer.resume(config, split, ckpt_path)
         rows = rundir.read_log(run, start_step)
-        last_spr = float(rows[-1].get("generated_per_ray") or math.nan) if rows else math.nan
-        trainer = Trainer(config, split, field, opt, grid, last_spr)  # (no grid saved: a new one)
+        trainer.samples_per_ray = float(rows[-1].get("generated_per_ray") or math.nan) if rows else math.nan
     else:
         trainer, start_step = Trainer(config, split), 0
         run.mkdir(parents=True, exist_ok=True)

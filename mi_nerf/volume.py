@@ -28,6 +28,7 @@ compilations, small.
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import replace
 
 import drjit as dr
@@ -125,17 +126,22 @@ def _ray_color(field, acc, opacity, direction, background):
 
 
 def marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_seed=None, jitter_offset=0,
-                    stop_transmittance=STOP_TRANSMITTANCE, t_max=None):
+                    stop_transmittance=STOP_TRANSMITTANCE, t_max=None, phase=None):
     """(packed samples, samples placed): the samples of the grid march (``march.march``)
     in front of the point where each ray's transmittance falls to ``stop_transmittance``
     (0: all of them), found from the field's densities alone, without gradients (training's
-    pre-pass: behind that point samples would get no gradient)."""
-    s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
+    pre-pass: behind that point samples would get no gradient). ``phase``: as
+    ``train.Trainer.step``'s, around the march, the pre-pass and the truncation."""
+    phase = phase or (lambda name: contextlib.nullcontext())
+    with phase("march (count, write)"):
+        s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
     generated = s.total
     if stop_transmittance > 0:
-        x, _ = sample_points(origin, direction, s)
-        with dr.suspend_grad():
-            s = march.truncate(s, _densities_to_stop(field, x, s, stop_transmittance), stop_transmittance)
+        with phase("density pre-pass (two waves)"), dr.suspend_grad():
+            x, _ = sample_points(origin, direction, s)
+            sigma = densities_to_stop(field, x, s, stop_transmittance)
+        with phase("truncation, repacking"):
+            s = march.truncate(s, sigma, stop_transmittance)
     return s, generated
 
 
@@ -162,7 +168,7 @@ def _render_dense(field, origin, direction, near, far, samples, background, jitt
     return out
 
 
-def _densities_to_stop(field, x, s: march.PackedSamples, stop: float, first: int = FIRST_WAVE):
+def densities_to_stop(field, x, s: march.PackedSamples, stop: float, first: int = FIRST_WAVE):
     """Densities (``mi.Float`` per packed sample, no gradients) of the samples that decide
     where each ray's transmittance falls to ``stop``: every ray's first ``first`` samples,
     and the rest only for rays still above ``stop`` after them. The others stay 0: they lie

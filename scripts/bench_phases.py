@@ -2,9 +2,9 @@
 
     .venv/bin/python scripts/bench_phases.py RUN DATA [--rays 1024,4096] [--steps 32]
 
-Resumes the checkpoint of RUN on DATA's training split with the ray count forced and runs the
-phases of ``train.Trainer.step`` (the same calls, in its order) with ``dr.sync_thread()``
-between them: each phase's wall time, its kernel time from Dr.Jit's kernel history and its
+Resumes the checkpoint of RUN on DATA's training split and runs ``train.Trainer.step`` with
+the ray count forced, each of its phases (its ``phase`` hook) between ``dr.sync_thread()``
+calls: each phase's wall time, its kernel time from Dr.Jit's kernel history and its
 kernel launches. Wall less kernel time is Python: tracing, the frozen functions' bookkeeping,
 launches and the syncs that read sizes back. 40 steps of warm-up come first (kernels compiled,
 frozen functions recorded). Prints the share of CPU time stolen by the hypervisor meanwhile and
@@ -18,7 +18,7 @@ import time
 import drjit as dr
 
 import mi_nerf  # noqa: F401
-from mi_nerf import checkpoint, data, march, rundir, train, volume
+from mi_nerf import data, rundir, train
 from mi_nerf.bench import cpu_ticks, steal_percent
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -58,35 +58,8 @@ class Phase:
 
 
 def step(t: train.Trainer, k: int, rays: int, totals) -> None:
-    """``Trainer.step`` at 90% of the budget with ``rays`` rays, phase by phase."""
-    c, field, opt, grid = t.config, t.field, t.opt, t.grid
-    with Phase(totals, "learning rate, parameters"):
-        opt.set_learning_rate(train.learning_rate(c, 0.9))
-        field.set_params({name: opt[name] for name in field.params})
-    with Phase(totals, "occupancy update (every 16 steps)"):
-        if k % c.grid_every == 0:
-            grid.update(field.density, seed=k)
-    with Phase(totals, "drawing rays"):
-        o, d, target, seed, background = t.batches.draw(k, rays)
-        dr.eval(o, d, target, background)
-    with Phase(totals, "march (count, write)"):
-        s = march.march(grid, o, d, c.near, c.far, c.samples, seed)
-    with Phase(totals, "density pre-pass (two waves)"):
-        x, _ = volume.sample_points(o, d, s)
-        with dr.suspend_grad():
-            sigma = volume._densities_to_stop(field, x, s, c.stop_transmittance)
-            dr.eval(sigma)
-    with Phase(totals, "truncation, repacking"):
-        s = march.truncate(s, sigma, c.stop_transmittance)
-        x, _ = volume.sample_points(o, d, s)
-        dr.eval(x, d)
-    with Phase(totals, "loss and backward pass (frozen)"):
-        loss = t._packed_loss[train.distortion_weight(c, 0.9)](field.params, x, d, s.t, s.delta, s.ray, s.valid,
-                                                                s.offset, s.count, target, background)
-        float(loss.numpy().reshape(-1)[0])
-    with Phase(totals, "Adam"):
-        opt.step()
-        dr.eval(*[opt[name] for name in field.params])
+    """``Trainer.step`` at 90% of the budget with ``rays`` rays, each phase timed."""
+    t.step(k, 0.9, rays=rays, phase=lambda name: Phase(totals, name))
 
 
 KERNELS = "kernels"
@@ -101,10 +74,7 @@ def new_totals():
 results = {}
 ticks0 = cpu_ticks()
 for rays in (int(r) for r in args.rays.split(",")):
-    opt = train.new_optimizer(config)
-    field, meta, grid = checkpoint.load(rundir.checkpoint_path(args.run), kind=config.field, optimizer=opt)
-    t = train.Trainer(config, split, field, opt, grid, samples_per_ray=25.0)
-    k = meta["step"]
+    t, k = train.Trainer.resume(config, split, rundir.checkpoint_path(args.run))
     warm = new_totals()
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     for k in range(k, k + 40):

@@ -1,6 +1,6 @@
-"""Render time of a trained run through the nerf integrator, before and after grid marching.
+"""Render time of a trained run through the nerf integrator.
 
-    .venv/bin/python scripts/bench_render.py RUN DATA [--before COMMIT]
+    .venv/bin/python scripts/bench_render.py RUN DATA
 
 Renders, after two warm-up frames each (kernels compiled; the field's evaluation at those
 sizes recorded as a frozen function, ``HashField.sampled``): the first test view of DATA at
@@ -9,45 +9,28 @@ sizes recorded as a frozen function, ``HashField.sampled``): the first test view
 new view would be); prints a markdown table
 of seconds per frame (the turntable: in all) and samples per ray (generated: placed along the
 rays; evaluated: field evaluations; coloured: colour network evaluations, per ray for
-deferred shading; the dense path before generates S per ray), and the PSNR of the 400x400
+deferred shading), and the PSNR of the 400x400
 frame against the ground truth.
 
-``--before COMMIT`` renders the same checkpoint with ``mi_nerf/volume.py`` as it was at that
-commit (the dense path: S candidates per ray, the grid deciding which to evaluate), for the
-before/after table of docs/benchmarks.md.
+A before/after comparison runs the old commit's own code: check it out beside this one
+(``git worktree add /tmp/old COMMIT``) and run this script there with ``PYTHONPATH=/tmp/old``,
+on the same machine, one after the other.
 """
 import argparse
-import subprocess
 import time
-import types
 from pathlib import Path
 
 import numpy as np
 
 import mi_nerf  # noqa: F401
-from mi_nerf import cameras, data, evaluate, metrics, volume
+from mi_nerf import cameras, data, evaluate, metrics
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("run")
 p.add_argument("data")
-p.add_argument("--before", default=None, help="a commit whose volume.py renders instead")
 args = p.parse_args()
 
-label = "after (march)"
-if args.before:
-    root = Path(__file__).resolve().parents[1]
-    source = subprocess.run(["git", "-C", str(root), "show", f"{args.before}:mi_nerf/volume.py"],
-                            check=True, capture_output=True, text=True).stdout
-    old = types.ModuleType("old_volume")
-    exec(compile(source.replace("from . import", "from mi_nerf import"), "old_volume.py", "exec"), old.__dict__)
-    def old_render_rays(*args, t_max=None, **kwargs):
-        # The integrator calls volume.render_rays; the old one has no t_max (the field ends
-        # at a scene's shapes), which these scenes without shapes never set.
-        assert t_max is None
-        return old.render_rays(*args, **kwargs)
-    volume.render_rays = old_render_rays
-    label = f"before ({args.before})"
-
+label = "frame"
 truth = data.load_split(args.data, "test", limit=1)
 ckpt = Path(args.run) / "checkpoint.npz"
 
@@ -59,10 +42,7 @@ def timed(scene, poses):
     for i, img, s, _ in evaluate.render_views(scene, poses, progress=False):
         seconds.append(s)
         n = img.shape[0] * img.shape[1]
-        if args.before:  # the dense path: S candidates, every evaluation with colour
-            per_ray.append((integrator.samples, integrator.evaluated / n, integrator.evaluated / n))
-        else:
-            per_ray.append((integrator.generated / n, integrator.evaluated / n, integrator.colored / n))
+        per_ray.append((integrator.generated / n, integrator.evaluated / n, integrator.colored / n))
     return float(np.median(seconds)), np.mean(per_ray, axis=0), img
 
 

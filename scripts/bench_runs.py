@@ -17,7 +17,7 @@ import drjit as dr
 import numpy as np
 
 import mi_nerf  # noqa: F401
-from mi_nerf import checkpoint, data, rundir, train
+from mi_nerf import data, rundir, train
 from mi_nerf.bench import cpu_ticks, steal_percent
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -30,13 +30,11 @@ args = p.parse_args()
 def trainer(run):
     config = train.load_config(run)
     split = data.load_split(args.data, "train", background=config.background, res=config.res)
-    opt = train.new_optimizer(config)
-    fld, meta, grid = checkpoint.load(rundir.checkpoint_path(run), kind=config.field, optimizer=opt)
-    t = train.Trainer(config, split, fld, opt, grid, samples_per_ray=25.0)
-    for k in range(meta["step"], meta["step"] + 60):
+    t, start = train.Trainer.resume(config, split, rundir.checkpoint_path(run), samples_per_ray=25.0)
+    for k in range(start, start + 60):
         t.step(k, 0.5)
     options = ", ".join(f"{k}={v}" for k, v in config.field_options.items()) or "defaults"
-    return [t, meta["step"] + 60, f"{run} ({options})"]
+    return [t, start + 60, f"{run} ({options})"]
 
 
 runs = [trainer(run) for run in args.runs]

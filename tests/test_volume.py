@@ -134,7 +134,7 @@ def test_densities_in_waves_find_the_same_stop(rng):
             return dr.gather(mi.Float, sigma_f, mi.UInt32(x.x))
 
     x = mi.Point3f(mi.Float(np.arange(n, dtype=np.float32)), 0.0, 0.0)
-    waves = march.truncate(s, volume._densities_to_stop(ByIndex(), x, s, 1e-4), 1e-4)
+    waves = march.truncate(s, volume.densities_to_stop(ByIndex(), x, s, 1e-4), 1e-4)
     every = march.truncate(s, sigma_f, 1e-4)
     np.testing.assert_array_equal(np.array(waves.count), np.array(every.count))
     np.testing.assert_array_equal(np.array(waves.t), np.array(every.t))
