@@ -117,12 +117,8 @@ def _stepper(grid, o, d, ray_id, near: float, far: float, steps: int, jitter_see
     def step(k):
         u = 0.5 if jitter_seed is None else jitter(jitter_seed, jitter_offset + ray_id * steps + k)
         t = near + (mi.Float(k) + u) * dt
-        x = o + d * t
-        u = (x + grid.bound) * (1.0 / cell_size)
-        inside = dr.all((u >= 0.0) & (u < g))
-        c = dr.clip(mi.Vector3i(dr.floor(u)), 0, g - 1)
-        index = mi.UInt32((c.z * g + c.y) * g + c.x)
-        keep = inside & dr.gather(mi.Bool, occupied, index, inside)
+        c, inside = grid.cell_coords(o + d * t)
+        keep = inside & dr.gather(mi.Bool, occupied, grid.index(c), inside)
         # An empty cell in an empty block: leave the block, not just the cell.
         cb = c // b
         leap = inside & ~keep & ~dr.gather(mi.Bool, blocks, mi.UInt32((cb.z * n_b + cb.y) * n_b + cb.x),

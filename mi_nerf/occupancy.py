@@ -65,13 +65,32 @@ class OccupancyGrid:
         return dict(bound=self.bound, resolution=self.resolution, threshold=self.threshold, decay=self.decay,
                     empty_check=self.empty_check)
 
-    def cell(self, x):
-        """(flat cell index ``mi.UInt32``, inside-the-box ``mi.Bool``) of points ``mi.Point3f``."""
+    def cell_coords(self, x):
+        """(integer cell coordinates ``mi.Vector3i``, clipped to the grid; inside-the-box
+        ``mi.Bool``) of points ``mi.Point3f``."""
         g = self.resolution
         u = (mi.Vector3f(x) + self.bound) * (g / (2.0 * self.bound))
         inside = dr.all((u >= 0.0) & (u < g))
-        c = mi.Vector3u(dr.clip(mi.Vector3i(dr.floor(u)), 0, g - 1))
-        return (c.z * g + c.y) * g + c.x, inside
+        return dr.clip(mi.Vector3i(dr.floor(u)), 0, g - 1), inside
+
+    def index(self, c):
+        """Flat index ``mi.UInt32`` of cell coordinates ``mi.Vector3i``: (z G + y) G + x."""
+        g = self.resolution
+        return mi.UInt32((c.z * g + c.y) * g + c.x)
+
+    def cell(self, x):
+        """(flat cell index ``mi.UInt32``, inside-the-box ``mi.Bool``) of points ``mi.Point3f``."""
+        c, inside = self.cell_coords(x)
+        return self.index(c), inside
+
+    def update_every_n_steps(self, step: int, density_fn, n: int = 16, warmup: int = 4) -> bool:
+        """At training step ``step``: ``update`` when it is due, every ``n`` steps from step
+        ``warmup`` on (before it every cell stays occupied: a young field's densities say
+        nothing yet), seeded by the step. Returns whether it updated."""
+        if step < warmup or step % n:
+            return False
+        self.update(density_fn, seed=step)
+        return True
 
     def lookup(self, x):
         """``mi.Bool``: the points lie inside the box, in occupied cells."""

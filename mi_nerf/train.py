@@ -190,8 +190,8 @@ class Trainer:
             opt.set_learning_rate(lr)
             field.set_params({k: opt[k] for k in field.params})
         with phase("occupancy update"):
-            if grid is not None and step >= config.grid_warmup and step % config.grid_every == 0:
-                grid.update(field.density, seed=step)
+            if grid is not None:
+                grid.update_every_n_steps(step, field.density, config.grid_every, config.grid_warmup)
         rays = rays or rays_for(config, self.samples_per_ray, progress)
         with phase("drawing rays"):
             o, d, target, seed, background = self.batches.draw(step, rays)

@@ -1,7 +1,8 @@
 """Volume rendering of a field along rays: rays -> samples -> field -> compositing.
 
-``render_rays`` is the one code path shared by the ``nerf`` integrator (through
-``mi.render``) and by training (on batches of rays drawn from the dataset).
+``render_rays`` is the one entry shared by the ``nerf`` integrator (through ``mi.render``),
+training and the tests; training's step calls its pre-pass parts (``marched_to_stop``,
+``shade_packed``) itself, to freeze the loss around them.
 
 Without an occupancy grid every one of the S stratified samples of every ray is evaluated
 (the report's method, ``sampler`` + ``compositing.composite``). With one, the rays are
@@ -13,15 +14,15 @@ agree exactly, and elsewhere up to the densities of the culled samples.
 A field with deferred shading (``field.deferred``) is composited in two parts: its
 per-sample ``channels`` along each ray like colours, then ``field.shade`` once per ray.
 
-Early termination (with a grid): with ``waves`` > 1 (rendering) rays stop once their
-transmittance falls below ``stop_transmittance``. A deferred field without gradients is
-then *streamed*: each wave marches the rays still going on to their next few kept samples
+Early termination (with a grid): rays stop once their transmittance falls below
+``stop_transmittance``. How the samples are placed and evaluated is a named strategy
+(``STRATEGIES``, ``choose_strategy``). A deferred field without gradients is *streamed*: each wave marches the rays still going on to their next few kept samples
 (4 while most rays go on, up to 64 for the few long ones), evaluates them and carries
 each ray's compositing state on, so that nothing behind a ray's stopping point is placed
 or evaluated (on lego: 8.9 samples per ray, where the march places 24). Otherwise the
-whole march is placed, and evaluated in waves along the rays (each ray's first 16
-samples, the next 32, 64, ...) that skip the rays already opaque. With ``waves`` = 1
-(training) the densities of all samples are evaluated first, without gradients, and the
+whole march is placed, and evaluated in *waves* along the rays (each ray's first 16
+samples, the next 32, 64, ...) that skip the rays already opaque. In training (the
+*pre-pass*) the densities of all samples are evaluated first, without gradients, and the
 full field only in front of the point where each ray becomes opaque (``march.truncate``):
 two field evaluations per step keep the number of distinct array sizes, and so of kernel
 compilations, small.
@@ -45,10 +46,32 @@ FIRST_WAVE = 16
 STREAM_WIDTHS = (4, 4, 4, 4, 8, 16, 32, 64)
 
 
+# How ``render_rays`` renders, by name (``choose_strategy`` picks one where none is named):
+#   dense     every bin of every ray evaluated (no grid; the report's method)
+#   pre-pass  the march, the densities alone to find where each ray turns opaque, then the
+#             field once in front of that point (training's; differentiable)
+#   waves     the march, then the field in waves along the rays, skipping opaque rays
+#             (differentiable; for fields without deferred shading also without gradients)
+#   streamed  marching and evaluating a few samples per ray at a time (deferred fields,
+#             without gradients: rendering)
+STRATEGIES = ("dense", "pre-pass", "waves", "streamed")
+
+
+def choose_strategy(field, grid, origin, direction) -> str:
+    """The strategy of ``render_rays`` for ``field`` on these rays: dense without a grid,
+    streamed for a deferred field when nothing tracks gradients, else waves."""
+    if grid is None:
+        return "dense"
+    if field.deferred and not tracks_gradients(field.params, origin, direction):
+        return "streamed"
+    return "waves"
+
+
 def render_rays(field, origin, direction, near: float, far: float, samples: int,
-                background, jitter_seed=None, jitter_offset=0, grid=None, waves: int = 4,
-                stop_transmittance: float = STOP_TRANSMITTANCE, t_max=None) -> compositing.Composited:
-    """Render R rays through ``field``.
+                background, jitter_seed=None, jitter_offset=0, grid=None, strategy: str | None = None,
+                stop_transmittance: float = STOP_TRANSMITTANCE, t_max=None,
+                waves: int = 4) -> compositing.Composited:
+    """Render R rays through ``field`` (a ``field.Field``).
 
     Args:
         origin ``mi.Point3f`` (R,), direction ``mi.Vector3f`` (R,) unit length.
@@ -59,39 +82,48 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
             the stratified jitter; jitter_offset: index of the first sample in the
             jitter stream (so that chunks of one image draw different numbers).
         grid: an ``OccupancyGrid`` to march through, or None (every sample evaluated).
-        waves: evaluation waves with a grid (1: density pre-pass, then one evaluation).
+        strategy: one of ``STRATEGIES``; None: ``choose_strategy``'s.
         stop_transmittance: early termination (0: none).
         t_max: None, or ``mi.Float`` (R,): the field ends at that distance along each ray
             (a surface of the scene); samples at t >= t_max count as empty.
+        waves: how many evaluation waves the ``waves`` strategy takes (the last takes the rest).
     Returns:
         ``compositing.Composited`` with per-ray rgb, depth, opacity and ``evaluated``,
-        the number of field evaluations (and ``generated``, the samples placed).
+        the number of field evaluations (``generated``: the samples placed; ``colored``:
+        the evaluations of the colour network).
     """
-    if grid is None:
+    strategy = strategy or choose_strategy(field, grid, origin, direction)
+    if strategy not in STRATEGIES:
+        raise ValueError(f"unknown rendering strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+    if (strategy == "dense") != (grid is None):
+        raise ValueError(f"the {strategy!r} strategy {'needs an' if grid is None else 'takes no'} occupancy grid")
+    if strategy == "dense":
         return _render_dense(field, origin, direction, near, far, samples, background, jitter_seed,
                              jitter_offset, t_max)
-    if waves > 1 and getattr(field, "deferred", False) and not tracks_gradients(field.params, origin, direction):
+    if strategy == "streamed":
+        if not field.deferred or tracks_gradients(field.params, origin, direction):
+            raise ValueError("the 'streamed' strategy renders deferred fields without gradients")
         out, evaluated, colored = _deferred_streamed(field, grid, origin, direction, near, far, samples,
                                                      background, jitter_seed, jitter_offset, stop_transmittance,
                                                      t_max)
         generated = evaluated  # every sample placed is evaluated
-    elif waves > 1:
+    elif strategy == "waves":
         s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
         generated = s.total
         x, d = sample_points(origin, direction, s)
-        if getattr(field, "deferred", False):
+        if field.deferred:
             out, evaluated, colored = _deferred_in_waves(field, x, direction, s, waves, stop_transmittance,
                                                          background)
         else:
             sigma, rgb, evaluated, colored = _evaluate_in_waves(field, x, d, s, waves, stop_transmittance)
             out = compositing.composite_packed(sigma, rgb, s, background, stop_transmittance)
-    else:
+    else:  # pre-pass
         s, generated = marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_seed,
                                        jitter_offset, stop_transmittance, t_max)
         x, _ = sample_points(origin, direction, s)
         out = shade_packed(field, x, direction, s, background, stop_transmittance)
         evaluated = s.total
-        colored = dr.width(origin) if getattr(field, "deferred", False) else s.total
+        colored = dr.width(origin) if field.deferred else s.total
     out.evaluated, out.generated, out.colored = evaluated, generated, colored
     return out
 
@@ -111,7 +143,7 @@ def shade_packed(field, x, direction, s, background, stop_transmittance=STOP_TRA
 def _sample_values(field, x, sample_directions):
     """(sigma, the values a ray composites) at positions x: a deferred field's ``channels``,
     or the rgb of the others at the directions ``sample_directions()``."""
-    if getattr(field, "deferred", False):
+    if field.deferred:
         sigma, out = field.geometry(x)
         return sigma, field.channels(out)
     sigma, rgb = field(x, sample_directions())
@@ -121,7 +153,7 @@ def _sample_values(field, x, sample_directions):
 def _ray_color(field, acc, opacity, direction, background):
     """The rays' rgb from their composited values: shaded once per ray (deferred) or the
     composited colour, over the background."""
-    rgb = field.shade(acc, opacity, direction) if getattr(field, "deferred", False) else mi.Color3f(*acc)
+    rgb = field.shade(acc, opacity, direction) if field.deferred else mi.Color3f(*acc)
     return rgb + (1.0 - opacity) * background
 
 
@@ -164,7 +196,7 @@ def _render_dense(field, origin, direction, near, far, samples, background, jitt
     out = compositing.Composited(rgb=_ray_color(field, acc, opacity, direction, background), depth=depth,
                                  opacity=opacity, weights=w)
     out.evaluated = out.generated = n_rays * samples
-    out.colored = n_rays if getattr(field, "deferred", False) else n_rays * samples
+    out.colored = n_rays if field.deferred else n_rays * samples
     return out
 
 
@@ -236,7 +268,7 @@ def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: fl
     behind opaque content; the colour of a ``two_part`` field only where it shows."""
     size = dr.width(s.t)
     sigma, rgb = dr.zeros(mi.Float, size), dr.zeros(mi.Color3f, size)
-    two_part = getattr(field, "two_part", False)
+    two_part = field.two_part
     geo = [dr.zeros(mi.Float, size) for _ in range(1 + field.n_channels)] if two_part else []
 
     def evaluate(src, valid):

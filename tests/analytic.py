@@ -20,11 +20,12 @@ def numpy_composite(sigma, rgb, t, delta, bg):
     return (w[..., None] * rgb).sum(1) + (1 - w.sum(1))[:, None] * bg, (w * t).sum(1), w.sum(1)
 
 
-class Slab:
+class Slab(field.Field):
     """Density ``sigma`` for a <= x < b (along any ray), colour constant: a closed-form field."""
     kind = "slab"
 
     def __init__(self, sigma, a, b, color=(0.2, 0.5, 0.8)):
+        super().__init__()
         self.sigma, self.a, self.b, self.color = sigma, a, b, color
 
     def __call__(self, x, d):
@@ -48,10 +49,12 @@ class Ball(field.Field):
         return self.density(x), mi.Color3f(self.rgb) + dr.zeros(mi.Color3f, dr.width(x))
 
 
-class CellField:
+class CellField(field.Field):
     """Density constant within each grid cell (values given per cell); colour from position."""
+    kind = "cells"
 
     def __init__(self, per_cell: np.ndarray):
+        super().__init__()
         self.per_cell = mi.Float(per_cell.astype(np.float32))
 
     def density(self, x):

@@ -17,7 +17,7 @@ def test_full_grid_march_is_the_dense_path(rng, jitter):
     o, d = random_rays(rng, 300)
     bg = mi.Color3f(0.9, 0.8, 1.0)
     dense = volume.render_rays(f, o, d, 2.0, 6.0, 128, bg, jitter_seed=jitter)
-    marched = volume.render_rays(f, o, d, 2.0, 6.0, 128, bg, jitter_seed=jitter, grid=grid, waves=1,
+    marched = volume.render_rays(f, o, d, 2.0, 6.0, 128, bg, jitter_seed=jitter, grid=grid, strategy="pre-pass",
                                  stop_transmittance=0.0)
     np.testing.assert_allclose(np.array(marched.rgb), np.array(dense.rgb), atol=1e-5)
     np.testing.assert_allclose(np.array(marched.depth), np.array(dense.depth), atol=1e-4)

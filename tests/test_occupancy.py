@@ -1,4 +1,5 @@
 """The occupancy grid: what it culls, and that culling does not change the image."""
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -38,8 +39,8 @@ def test_grid_sampling_matches_dense_sampling(rng):
     bg = mi.Color3f(0.9, 0.8, 1.0)
     dense = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg)
     assert 0.1 < np.array(dense.opacity).mean() < 0.9
-    for waves in (1, 4):  # training's single evaluation, rendering's waves
-        culled = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg, grid=grid, waves=waves)
+    for strategy in ("pre-pass", "waves"):  # training's, rendering's
+        culled = volume.render_rays(f, o, d, 2.0, 6.0, 256, bg, grid=grid, strategy=strategy)
         # Culled samples had zero density; terminated tails carry transmittance below 1e-4.
         np.testing.assert_allclose(np.array(culled.rgb), np.array(dense.rgb), atol=2e-4)
         np.testing.assert_allclose(np.array(culled.opacity), np.array(dense.opacity), atol=2e-4)
@@ -189,3 +190,13 @@ def test_update_checks_occupied_cells_and_a_fraction_of_empty_ones(rng):
         if np.array(grid.occupied)[cell]:
             break
     assert np.array(grid.occupied)[cell] and k > 0
+
+
+def test_updates_follow_the_schedule():
+    """Every n-th step from the warm-up on, seeded by the step; before it nothing changes."""
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    seeds = []
+    done = [s for s in range(41) if grid.update_every_n_steps(
+        s, lambda x: seeds.append(1) or dr.zeros(mi.Float, dr.width(x)), n=16, warmup=4)]
+    assert done == [16, 32] and grid.updates == 2 and len(seeds) == 2
+    assert grid.occupied_fraction() == 0.0  # an empty field empties the grid

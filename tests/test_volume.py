@@ -80,6 +80,7 @@ def test_streamed_rendering_is_the_waves_rendering(rng, jittered, monkeypatch):
         assert shaded == shaded_waves > 0
         assert 0 < evaluated < 0.75 * s.total and np.mean(np.array(waved.opacity)) > 0.3
     # render_rays takes this path without gradients, the waves with them.
+    assert volume.choose_strategy(f, grid, o, d) == "streamed"
     out = volume.render_rays(*args, grid=grid, t_max=t_max)
     assert out.evaluated == out.generated == evaluated
     np.testing.assert_array_equal(np.array(out.rgb), np.array(streamed.rgb))
@@ -144,3 +145,23 @@ def test_densities_in_waves_find_the_same_stop(rng):
     for r, (o, c) in enumerate(zip(start, counts)):
         needed |= set(range(o, o + (min(c, 16) if r in (2, 4, 7) else c)))
     assert ByIndex.evaluated == needed and len(needed) <= n - 200
+
+
+def test_strategies_are_chosen_by_name_and_checked(rng):
+    """Without a grid: dense; a deferred field without gradients: streamed; with them, or a
+    field composited per sample: waves. A strategy that cannot apply is refused by name."""
+    f = field.HashField(**TINY_HASH)
+    grid = occupancy.OccupancyGrid(BOUND, G)
+    o, d = random_rays(rng, 64)
+    assert volume.choose_strategy(f, None, o, d) == "dense"
+    assert volume.choose_strategy(f, grid, o, d) == "streamed"
+    assert volume.choose_strategy(field.HashField(**TINY_HASH, shading="sample"), grid, o, d) == "waves"
+    dr.enable_grad(f.params["grid"])
+    assert volume.choose_strategy(f, grid, o, d) == "waves"
+    bg = mi.Color3f(1.0)
+    for strategy, g, message in (("fast", grid, "unknown rendering strategy 'fast'"),
+                                 ("dense", grid, "takes no occupancy grid"),
+                                 ("waves", None, "needs an occupancy grid"),
+                                 ("streamed", grid, "without gradients")):
+        with pytest.raises(ValueError, match=message):
+            volume.render_rays(f, o, d, 2.0, 6.0, 32, bg, grid=g, strategy=strategy)
