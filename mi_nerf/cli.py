@@ -76,6 +76,18 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: $MI_NERF_VARIANT, else llvm_ad_rgb")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    _dataset_parser(sub, fmt)
+    _train_parser(sub)
+    _eval_parser(sub, fmt)
+    _render_parser(sub, fmt)
+    _export_parser(sub, fmt)
+    _bench_parser(sub, fmt)
+    _demo_parser(sub, fmt)
+    return p
+
+
+def _dataset_parser(sub, fmt) -> None:
+    """``mi-nerf dataset``: rendering ground truth."""
     d = sub.add_parser("dataset", formatter_class=fmt, help="render a ground-truth dataset with Mitsuba",
                        description="Render SCENE (a name from scenes/ or a Mitsuba XML file) from random "
                                    "hemisphere cameras (train, val) and an orbit (test) into OUT, in the "
@@ -90,8 +102,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0, help="seed of the camera poses and the renders")
     d.add_argument("--exr", action="store_true", help="also write linear EXR images")
 
-    _train_parser(sub)
 
+def _eval_parser(sub, fmt) -> None:
+    """``mi-nerf eval``: scoring a split through the integrator."""
     e = sub.add_parser("eval", formatter_class=fmt, help="render a split through the nerf integrator and score it",
                        description="Render every view of DATA's split through the nerf integrator with RUN's "
                                    "checkpoint; write RUN/metrics.json and side-by-side images.")
@@ -102,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--res", type=_positive_int, default=None, help="evaluate at this width")
     e.add_argument("--samples", type=_positive_int, default=None, help="samples per ray (default: training's)")
 
+
+def _render_parser(sub, fmt) -> None:
+    """``mi-nerf render``: any scene file."""
     r = sub.add_parser("render", formatter_class=fmt, help="render a scene XML (for example one using the nerf integrator)",
                        description="Render a Mitsuba scene file; OUT's extension picks EXR (linear) or PNG (sRGB).")
     r.add_argument("scene")
@@ -110,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="KEY=VALUE", help="override a <default> of the scene file")
     r.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel (default: the scene's)")
 
+
+def _export_parser(sub, fmt) -> None:
+    """``mi-nerf export``: a mesh or a volume."""
     x = sub.add_parser("export", formatter_class=fmt, help="the trained field as a mesh (.ply) or a volume (.vol)",
                        description="Export RUN's field: OUT.ply, the surface where the density crosses "
                                    "--threshold (marching cubes, vertex colours from the field), or OUT.vol, "
@@ -124,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="density of the mesh's surface, per scene unit (default: ln(2) / (2 dt), dt the trained "
                         "step (far - near) / samples: 22 for the hash field's defaults)")
 
+
+def _bench_parser(sub, fmt) -> None:
+    """``mi-nerf bench``: speed against error."""
     b = sub.add_parser("bench", formatter_class=fmt, help="speed against error of several configurations",
                        description="Train each configuration under the same wall-clock budget, evaluate the "
                                    "test split at time points along the way, and write bench.csv, bench.md "
@@ -140,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--views", type=_positive_int, default=3, help="test views per evaluation")
     b.add_argument("--eval-res", type=_positive_int, default=100, help="evaluation width (a divisor of the images')")
 
+
+def _demo_parser(sub, fmt) -> None:
+    """``mi-nerf demo``: the main job."""
     m = sub.add_parser("demo", formatter_class=fmt, help="the main job: dataset, training, report",
                        description="Render the scene's dataset (or reuse it), train the hash field for a few "
                                    "minutes, evaluate it and write a report folder with pictures.")
@@ -148,7 +173,6 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--minutes", type=_positive_float, default=4.0, help="training budget")
     m.add_argument("--out", default="report", help="report folder")
     m.add_argument("--data", default="data", help="folder that caches datasets and runs")
-    return p
 
 
 def _train_parser(sub) -> None:
@@ -218,6 +242,12 @@ def _train_parser(sub) -> None:
     t.add_argument("--resume", action="store_true",
                    help="continue the run in RUN with its own settings; only --iters, --epochs and --minutes "
                         "may be given with it")
+    _train_grid_options(t, c)
+
+
+def _train_grid_options(t, c) -> None:
+    """``mi-nerf train``'s options of the occupancy grid, the scene box and the field."""
+    from .config import describe
     t.add_argument("--occupancy", action=argparse.BooleanOptionalAction,
                    help=f"march through an occupancy grid (default: {describe('occupancy')})")
     t.add_argument("--grid-carve", action=argparse.BooleanOptionalAction,

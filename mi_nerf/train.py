@@ -37,7 +37,7 @@ import numpy as np
 
 from . import cameras, checkpoint, data, march, rundir, volume
 from .config import TrainConfig
-from .errors import ExistsError, MissingFileError
+from .errors import ExistsError, InputError, MissingFileError
 from .frozen import FrozenFunction
 from .images import save_figure
 from .metrics import mse_to_psnr
@@ -291,22 +291,9 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     """
     run = Path(run_dir)
     ckpt_path = rundir.checkpoint_path(run)
-    if resume:
-        if not ckpt_path.exists():
-            raise MissingFileError(f"cannot resume: {ckpt_path} does not exist")
-        saved = load_config(run)
-        if config is not None:
-            saved.iters, saved.epochs, saved.minutes = config.iters, config.epochs, config.minutes
-        config = saved
-    else:
-        config = config or TrainConfig()
-        if rundir.holds_run(run):
-            raise ExistsError(f"{run} already holds a run; pass --resume to continue it, "
-                              "or choose another folder")
-    config.check()
+    config = _run_config(run, config, resume)
     if split is None:
         split = data.load_split(data_dir, "train", background=config.background, res=config.res)
-
     rows = []
     if resume:
         trainer, start_step = Trainer.resume(config, split, ckpt_path)
@@ -316,15 +303,10 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
         trainer, start_step = Trainer(config, split), 0
         run.mkdir(parents=True, exist_ok=True)
         rundir.write_config(run, asdict(config))
-
-    limits = [math.inf]
-    if config.iters:
-        limits.append(config.iters)
-    if config.epochs:
-        limits.append(math.ceil(config.epochs * trainer.batches.pixels / config.batch))
-    if len(limits) == 1 and not config.minutes:
-        limits.append(math.ceil(3 * trainer.batches.pixels / config.batch))  # the report's 3 epochs
-    last_step = min(limits)
+    last_step = _last_step(config, trainer.batches.pixels)
+    if resume and start_step >= last_step:
+        raise InputError(f"{run} has trained {start_step} steps already: --iters {config.iters} leaves nothing "
+                         "to do (give more steps, or --minutes)")
     deadline = time.perf_counter() + 60.0 * config.minutes if config.minutes else math.inf
 
     elapsed = float(rows[-1]["seconds"]) if rows else 0.0
@@ -349,17 +331,12 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
         step += 1
         dt = time.perf_counter() - t0
         elapsed += dt
-        per_ray = r.evaluated / r.rays
         occupied = grid.occupied_fraction() if grid is not None and step % 16 == 0 else (
             float(rows[-1]["occupied"]) if rows else 1.0)
-        rows.append(dict(step=step, seconds=f"{elapsed:.3f}", loss=f"{loss_value:.6g}",
-                         psnr=f"{mse_to_psnr(loss_value):.3f}", rays_per_s=f"{r.rays / dt:.0f}",
-                         samples_per_s=f"{r.evaluated / dt:.0f}", samples_per_ray=f"{per_ray:.1f}",
-                         generated_per_ray=repr(r.generated / r.rays),  # exact: sizes the next step
-                         occupied=f"{occupied:.4f}", lr=f"{r.lr:.4g}"))
+        rows.append(_log_row(step, elapsed, dt, r, occupied))
         bar.update(1)
-        bar.set_postfix(loss=f"{loss_value:.4g}", psnr=f"{mse_to_psnr(loss_value):.2f}",
-                        rays=r.rays, rays_s=f"{r.rays / dt:.0f}", spr=f"{per_ray:.0f}", occ=f"{occupied:.3f}",
+        bar.set_postfix(loss=f"{loss_value:.4g}", psnr=f"{mse_to_psnr(loss_value):.2f}", rays=r.rays,
+                        rays_s=f"{r.rays / dt:.0f}", spr=f"{r.evaluated / r.rays:.0f}", occ=f"{occupied:.3f}",
                         refresh=False)
         if step % config.checkpoint_every == 0:
             _save(run, trainer, step, rows)
@@ -372,6 +349,47 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
             "param_bytes": 4 * trainer.field.n_params(),
             "samples_per_ray": float(rows[-1]["samples_per_ray"]) if rows else math.nan,
             "occupied": grid.occupied_fraction() if grid is not None else 1.0}
+
+
+def _run_config(run: Path, config: TrainConfig | None, resume: bool) -> TrainConfig:
+    """The configuration to train ``run`` with, checked: the saved one with ``config``'s
+    stopping criteria (resume), or ``config`` for a folder that holds no run yet."""
+    if resume:
+        if not rundir.checkpoint_path(run).exists():
+            raise MissingFileError(f"cannot resume: {rundir.checkpoint_path(run)} does not exist")
+        saved = load_config(run)
+        if config is not None:
+            saved.iters, saved.epochs, saved.minutes = config.iters, config.epochs, config.minutes
+        config = saved
+    else:
+        config = config or TrainConfig()
+        if rundir.holds_run(run):
+            raise ExistsError(f"{run} already holds a run; pass --resume to continue it, "
+                              "or choose another folder")
+    config.check()
+    return config
+
+
+def _last_step(config: TrainConfig, pixels: int) -> float:
+    """The step count the budget allows: --iters, --epochs over ``pixels`` training pixels,
+    the report's 3 epochs when no budget is given, inf under --minutes alone."""
+    limits = [math.inf]
+    if config.iters:
+        limits.append(config.iters)
+    if config.epochs:
+        limits.append(math.ceil(config.epochs * pixels / config.batch))
+    if len(limits) == 1 and not config.minutes:
+        limits.append(math.ceil(3 * pixels / config.batch))  # the report's 3 epochs
+    return min(limits)
+
+
+def _log_row(step: int, elapsed: float, dt: float, r: StepResult, occupied: float) -> dict:
+    """The train_log.csv row of a step that took ``dt`` seconds, ``elapsed`` in all."""
+    return dict(step=step, seconds=f"{elapsed:.3f}", loss=f"{r.loss:.6g}", psnr=f"{mse_to_psnr(r.loss):.3f}",
+                rays_per_s=f"{r.rays / dt:.0f}", samples_per_s=f"{r.evaluated / dt:.0f}",
+                samples_per_ray=f"{r.evaluated / r.rays:.1f}",
+                generated_per_ray=repr(r.generated / r.rays),  # exact: sizes the next step
+                occupied=f"{occupied:.4f}", lr=f"{r.lr:.4g}")
 
 
 def _save(run: Path, trainer: Trainer, step: int, rows: list) -> None:

@@ -304,3 +304,14 @@ def test_batch_grows_over_the_budget(tiny_dataset, tmp_path):
     with pytest.raises(ValueError, match="batch_growth must be positive"):
         train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(batch_growth=0.0), progress=False)
     assert not (tmp_path / "r").exists()
+
+
+def test_resume_with_no_steps_left_says_so(tiny_dataset, tmp_path, capsys):
+    from mi_nerf import cli
+    run = tmp_path / "run"
+    train.train(tiny_dataset, run, train.TrainConfig(iters=20, **FAST), progress=False)
+    before = (run / "checkpoint.npz").read_bytes()
+    assert cli.main(["train", str(tiny_dataset), str(run), "--resume", "--iters", "10"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "has trained 20 steps already: --iters 10 leaves nothing to do" in err
+    assert (run / "checkpoint.npz").read_bytes() == before
