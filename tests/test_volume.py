@@ -51,10 +51,10 @@ def test_hash_field_renders_in_waves_as_the_dense_path(rng, shift, shading):
 @pytest.mark.parametrize("jittered", [False, True])
 def test_streamed_rendering_is_the_waves_rendering(rng, jittered, monkeypatch):
     """Without gradients a deferred field is marched and evaluated a few samples at a time
-    (``volume._deferred_streamed``): the same samples, in the same order, composited by the
-    same loop as the waves over the whole march (``volume._deferred_in_waves``, the path
-    with gradients), so the same image, from fewer samples placed; also with a carved grid,
-    scene surfaces cutting the rays (t_max), and one wave width for many waves."""
+    (the ``streamed`` strategy): the same samples, in the same order, composited by the same
+    loop as the ``waves`` over the whole march (the strategy with gradients), so the same
+    image, from fewer samples placed; also with a carved grid, scene surfaces cutting the
+    rays (t_max), and one wave width for many waves."""
     f = field.HashField(**TINY_HASH)
     b = f.params["density1.bias"].numpy().copy()
     b[0] += 2.5  # opaque: rays stop
@@ -70,15 +70,15 @@ def test_streamed_rendering_is_the_waves_rendering(rng, jittered, monkeypatch):
     args = (f, o, d, 2.0, 6.0, 128, bg, seed, 0)
     for widths in (volume.STREAM_WIDTHS, (2,)):
         monkeypatch.setattr(volume, "STREAM_WIDTHS", widths)
-        streamed, evaluated, shaded = volume._deferred_streamed(f, grid, o, d, 2.0, 6.0, 128, bg, seed, 0, 1e-4, t_max)
-        s = march.march(grid, o, d, 2.0, 6.0, 128, seed, 0, t_max)
-        x, _ = volume.sample_points(o, d, s)
-        waved, evaluated_waves, shaded_waves = volume._deferred_in_waves(f, x, d, s, 4, 1e-4, bg)
+        streamed = volume.render_rays(*args, grid=grid, t_max=t_max, strategy="streamed")
+        waved = volume.render_rays(*args, grid=grid, t_max=t_max, strategy="waves")
         for name in ("rgb", "opacity", "depth"):
             np.testing.assert_allclose(np.array(getattr(streamed, name)), np.array(getattr(waved, name)),
                                        atol=1e-6, rtol=1e-6, err_msg=name)
-        assert shaded == shaded_waves > 0
-        assert 0 < evaluated < 0.75 * s.total and np.mean(np.array(waved.opacity)) > 0.3
+        assert streamed.colored == waved.colored > 0  # rays shaded
+        assert streamed.generated == streamed.evaluated  # placed only where evaluated
+        assert 0 < streamed.evaluated < 0.75 * waved.generated and np.mean(np.array(waved.opacity)) > 0.3
+        evaluated = streamed.evaluated
     # render_rays takes this path without gradients, the waves with them.
     assert volume.choose_strategy(f, grid, o, d) == "streamed"
     out = volume.render_rays(*args, grid=grid, t_max=t_max)
