@@ -59,6 +59,9 @@ def save(path, field, step: int = 0, optimizer=None, info: dict | None = None, g
 def read(path) -> tuple:
     """(meta dict, dict of numpy arrays) of a checkpoint file, with errors naming it."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"checkpoint {path} is a folder, not a checkpoint file (a run's is "
+                         f"{path / 'checkpoint.npz'})")
     if not path.is_file():
         raise MissingFileError(f"checkpoint {path} does not exist")
     try:

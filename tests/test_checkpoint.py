@@ -34,6 +34,8 @@ def test_checkpoint_errors_name_the_file(tmp_path):
         checkpoint.load(truncated)
     with pytest.raises(FileNotFoundError, match=r"checkpoint .*missing.npz does not exist"):
         checkpoint.load(tmp_path / "missing.npz")
+    with pytest.raises(ValueError, match=r"checkpoint .* is a folder, not a checkpoint file"):
+        checkpoint.load(tmp_path)
     other = tmp_path / "other.npz"
     np.savez(other, a=np.zeros(3))
     with pytest.raises(ValueError, match=r"other.npz is not a mi-nerf checkpoint"):
