@@ -316,7 +316,7 @@ def cmd_render(args):
     import mitsuba as mi
     import numpy as np
     from . import images
-    from .errors import InputError, MissingFileError
+    from .errors import InputError, MissingFileError, scene_message
     path = Path(args.scene)
     if not path.is_file():
         raise MissingFileError(f"scene file {path} does not exist")
@@ -326,7 +326,7 @@ def cmd_render(args):
     try:
         scene = mi.load_file(str(path), **dict(args.defines))
     except Exception as e:
-        raise InputError(f"Mitsuba cannot load {path}: {e}") from None
+        raise InputError(f"Mitsuba cannot load {path}: {scene_message(e)}") from None
     img = np.array(mi.render(scene, spp=args.spp or 0), dtype=np.float32)
     if out.suffix.lower() == ".exr":
         images.write_exr(out, img[..., :4] if img.shape[-1] >= 4 else img[..., :3])
@@ -354,13 +354,18 @@ COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "rende
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     from .backend import use_variant
-    from .errors import UserError
+    from .errors import UserError, user_cause
     from .train import TrainingDiverged
     try:
         use_variant(args.variant)
         COMMANDS[args.command](args)
     except (UserError, TrainingDiverged) as e:  # anything else is a bug: keep its traceback
         print(f"mi-nerf: error: {e}", file=sys.stderr)
+        return 2
+    except RuntimeError as e:  # a user error raised inside Mitsuba or Dr.Jit (mi.render's custom op)
+        if user_cause(e) is None:
+            raise
+        print(f"mi-nerf: error: {user_cause(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("mi-nerf: interrupted", file=sys.stderr)

@@ -5,6 +5,7 @@ anything else is a bug and keeps its traceback. Each subclasses the built-in exc
 stands for, so ``except ValueError`` (or ``FileNotFoundError``, ``FileExistsError``)
 still catches it.
 """
+import re
 
 
 class UserError(Exception):
@@ -21,3 +22,29 @@ class MissingFileError(UserError, FileNotFoundError):
 
 class ExistsError(UserError, FileExistsError):
     """Refusing to overwrite what is already on disk."""
+
+
+def user_cause(error: BaseException):
+    """The ``UserError`` behind ``error`` (itself, or one it was raised from: Dr.Jit wraps an
+    exception raised inside a custom operation, such as ``mi.render``'s, in a RuntimeError),
+    or None."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        if isinstance(error, UserError):
+            return error
+        seen.add(id(error))
+        error = error.__cause__ or error.__context__
+    return None
+
+
+def scene_message(error: Exception) -> str:
+    """Mitsuba's message for a scene it could not load, on one line: the Python traceback that
+    its parser embeds when a Python plugin (the ``nerf`` integrator) raised is cut down to the
+    exception's own message, after the file, line and plugin that Mitsuba names."""
+    text = str(error)
+    head, found, rest = text.partition("Traceback (most recent call last):")
+    if found:
+        last = rest.strip().splitlines()[-1] if rest.strip() else ""
+        text = f"{head.rstrip()} {last.split(': ', 1)[-1]}"
+    text = re.sub(r"\[[\w.]+:\d+\]\s*", "", text)  # Mitsuba's source location, e.g. [parser.cpp:1718]
+    return " ".join(text.split())

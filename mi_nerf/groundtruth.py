@@ -23,7 +23,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import cameras, images, scenes
-from .errors import ExistsError, InputError
+from .errors import ExistsError, InputError, scene_message
 from .progress import bar as progress_bar
 
 SPLITS = ("train", "val", "test")
@@ -94,7 +94,7 @@ def render_dataset(scene: str, out, spec: DatasetSpec | None = None, progress: b
     try:
         scene_obj = mi.load_file(str(path))
     except Exception as e:
-        raise InputError(f"Mitsuba cannot load scene {path}: {e}") from None
+        raise InputError(f"Mitsuba cannot load scene {path}: {scene_message(e)}") from None
     sensor = mi.load_dict(cameras.perspective_sensor_dict(
         np.eye(4), spec.res, spec.res, spec.camera_angle_x, spp=spec.spp))
     params = mi.traverse(sensor)

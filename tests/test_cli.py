@@ -116,3 +116,25 @@ def test_scene_with_the_field_placed_on_a_floor_renders(tmp_path):
                      "-D", "res=8", "-D", "spp=2"]) == 0
     img = images.read_image(out)
     assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.min() > 0
+
+
+def test_scene_errors_are_one_line_naming_file_line_and_parameter(tmp_path, capsys):
+    """A bad nerf parameter in a scene file: Mitsuba's parser error without the Python
+    traceback it embeds; a missing environment: the integrator's message, not Dr.Jit's wrapper
+    of the custom operation it was raised in. Nothing is written."""
+    film = '<sensor type="perspective"><film type="hdrfilm"><integer name="width" value="8"/>' \
+           '<integer name="height" value="8"/></film></sensor>'
+    bad = tmp_path / "bad.xml"
+    bad.write_text(f'<scene version="3.0.0">\n<integrator type="nerf"><integer name="samples" value="0"/>'
+                   f'</integrator>{film}</scene>')
+    assert cli.main(["render", str(bad), str(tmp_path / "bad.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert f"{bad} (line 2" in err and "samples must be at least 1 (got 0)" in err
+    env = tmp_path / "env.xml"
+    env.write_text(f'<scene version="3.0.0"><integrator type="nerf"><string name="background" '
+                   f'value="environment"/></integrator>{film}</scene>')
+    assert cli.main(["render", str(env), str(tmp_path / "env.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "background='environment', but the scene has no environment emitter" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.xml", "env.xml"]
