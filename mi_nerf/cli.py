@@ -99,6 +99,8 @@ def _dataset_parser(sub, fmt) -> None:
     d.add_argument("--val", type=_count, default=100, help="validation views")
     d.add_argument("--test", type=_count, default=200, help="test views (orbit at 30 degrees)")
     d.add_argument("--spp", type=_positive_int, default=256, help="path-tracing samples per pixel")
+    d.add_argument("--test-spp", type=_positive_int, default=None,
+                   help="samples per pixel of the test split, to score against cleaner ground truth (default: --spp)")
     d.add_argument("--seed", type=int, default=0, help="seed of the camera poses and the renders")
     d.add_argument("--exr", action="store_true", help="also write linear EXR images")
 
@@ -278,7 +280,8 @@ def cmd_demo(args):
 def cmd_dataset(args):
     from . import groundtruth, scenes
     spec = groundtruth.DatasetSpec(scene=str(scenes.resolve(args.scene)), res=args.res, train=args.train,
-                                   val=args.val, test=args.test, spp=args.spp, seed=args.seed, exr=args.exr)
+                                   val=args.val, test=args.test, spp=args.spp, test_spp=args.test_spp, seed=args.seed,
+                                   exr=args.exr)
     info = groundtruth.render_dataset(args.scene, args.out, spec)
     print(f"{args.out}: {info['rendered']} of {info['views']} views rendered in {info['seconds']:.1f} s")
 

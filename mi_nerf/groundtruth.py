@@ -38,6 +38,8 @@ class DatasetSpec:
     val: int = 100
     test: int = 200
     spp: int = 256
+    test_spp: int | None = None   # the test split's samples per pixel (None: spp): cleaner
+                                  # ground truth to score against (128 spp is ~35 dB from 4 096)
     seed: int = 0
     exr: bool = False
     camera_angle_x: float = cameras.DEFAULT_CAMERA_ANGLE_X
@@ -45,14 +47,18 @@ class DatasetSpec:
     test_elevation_deg: float = 30.0
 
     def check(self):
-        for name in ("res", "spp"):
-            if getattr(self, name) < 1:
-                raise InputError(f"--{name} must be at least 1 (got {getattr(self, name)})")
+        for name in ("res", "spp", "test_spp"):
+            if getattr(self, name) is not None and getattr(self, name) < 1:
+                raise InputError(f"--{name.replace('_', '-')} must be at least 1 (got {getattr(self, name)})")
         for name in SPLITS:
             if getattr(self, name) < 0:
                 raise InputError(f"--{name} must be 0 or more (got {getattr(self, name)})")
         if not 0.0 < self.camera_angle_x < np.pi:
             raise InputError(f"camera_angle_x must be in (0, pi) radians (got {self.camera_angle_x})")
+
+    def split_spp(self, split: str) -> int:
+        """Samples per pixel the views of ``split`` are rendered with."""
+        return self.test_spp if split == "test" and self.test_spp else self.spp
 
 
 def poses(spec: DatasetSpec) -> dict:
@@ -111,7 +117,7 @@ def render_dataset(scene: str, out, spec: DatasetSpec | None = None, progress: b
         params["to_world"] = cameras.mitsuba_to_world(c2w)
         params.update()
         seed = (SPLITS.index(split) << 20) + i + (spec.seed << 24)
-        rgba = np.array(mi.render(scene_obj, sensor=sensor, spp=spec.spp, seed=seed), dtype=np.float32)
+        rgba = np.array(mi.render(scene_obj, sensor=sensor, spp=spec.split_spp(split), seed=seed), dtype=np.float32)
         write_view(png, rgba, exr=exr if spec.exr else None)
         rendered += 1
     for split in SPLITS:

@@ -115,3 +115,24 @@ def test_completing_an_interrupted_dataset(copy):
 def test_unknown_scene():
     with pytest.raises(FileNotFoundError, match="unknown scene 'nope'"):
         groundtruth.render_dataset("nope", "/tmp/never", progress=False)
+
+
+def test_test_split_renders_at_its_own_spp(tmp_path, monkeypatch):
+    """--test-spp: the test views at their own samples per pixel, the others at --spp; the
+    manifest records it, and a dataset asked with another test spp is refused."""
+    import mitsuba as mi
+    real, calls = mi.render, []
+
+    def render(*args, spp=0, **kwargs):
+        calls.append(spp)
+        return real(*args, spp=spp, **kwargs)
+    monkeypatch.setattr(mi, "render", render)
+    spec = groundtruth.DatasetSpec(scene="lego", res=8, train=2, val=1, test=2, spp=2, test_spp=16)
+    groundtruth.render_dataset("lego", tmp_path / "d", spec, progress=False)
+    assert calls == [2, 2, 2, 16, 16]
+    assert json.loads((tmp_path / "d" / "dataset.json").read_text())["test_spp"] == 16
+    with pytest.raises(FileExistsError, match="test_spp: 16 there, 32 asked"):
+        groundtruth.render_dataset("lego", tmp_path / "d", groundtruth.DatasetSpec(
+            scene="lego", res=8, train=2, val=1, test=2, spp=2, test_spp=32), progress=False)
+    with pytest.raises(ValueError, match="--test-spp must be at least 1"):
+        groundtruth.DatasetSpec(scene="lego", test_spp=0).check()
