@@ -25,7 +25,6 @@ stops training with an error and leaves the last good checkpoint in place.
 """
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -48,10 +47,6 @@ MIN_RAYS, MAX_RAYS = 256, 16384
 
 class TrainingDiverged(RuntimeError):
     pass
-
-
-def _no_phase(name: str):
-    return contextlib.nullcontext()
 
 
 def distortion_weight(config: TrainConfig, progress: float) -> float:
@@ -183,7 +178,7 @@ class Trainer:
         """Step number ``step`` at ``progress`` (in [0, 1]) of the budget; ``rays``: that many
         rays instead of ``rays_for``'s. ``phase(name)``, where given, returns a context
         manager that each phase of the step runs in (``scripts/bench_phases.py`` times them)."""
-        phase = phase or _no_phase
+        phase = phase or volume.no_phase
         config, field, opt, grid = self.config, self.field, self.opt, self.grid
         lr = learning_rate(config, progress)
         with phase("learning rate, parameters"):

@@ -16,7 +16,8 @@ per-sample ``channels`` along each ray like colours, then ``field.shade`` once p
 
 Early termination (with a grid): rays stop once their transmittance falls below
 ``stop_transmittance``. How the samples are placed and evaluated is a named strategy
-(``STRATEGIES``, ``choose_strategy``). A deferred field without gradients is *streamed*: each wave marches the rays still going on to their next few kept samples
+(``STRATEGIES``, ``choose_strategy``). A deferred field without gradients is *streamed*:
+each wave marches the rays still going on to their next few kept samples
 (4 while most rays go on, up to 64 for the few long ones), evaluates them and carries
 each ray's compositing state on, so that nothing behind a ray's stopping point is placed
 or evaluated (on lego: 8.9 samples per ray, where the march places 24). Otherwise the
@@ -157,6 +158,11 @@ def _ray_color(field, acc, opacity, direction, background):
     return rgb + (1.0 - opacity) * background
 
 
+def no_phase(name: str):
+    """The ``phase`` hook that does nothing (``train.Trainer.step``, ``marched_to_stop``)."""
+    return contextlib.nullcontext()
+
+
 def marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_seed=None, jitter_offset=0,
                     stop_transmittance=STOP_TRANSMITTANCE, t_max=None, phase=None):
     """(packed samples, samples placed): the samples of the grid march (``march.march``)
@@ -164,7 +170,7 @@ def marched_to_stop(field, grid, origin, direction, near, far, samples, jitter_s
     (0: all of them), found from the field's densities alone, without gradients (training's
     pre-pass: behind that point samples would get no gradient). ``phase``: as
     ``train.Trainer.step``'s, around the march, the pre-pass and the truncation."""
-    phase = phase or (lambda name: contextlib.nullcontext())
+    phase = phase or no_phase
     with phase("march (count, write)"):
         s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
     generated = s.total
