@@ -27,13 +27,14 @@ class ExistsError(UserError, FileExistsError):
 def user_cause(error: BaseException):
     """The ``UserError`` behind ``error`` (itself, or one it was raised from: Dr.Jit wraps an
     exception raised inside a custom operation, such as ``mi.render``'s, in a RuntimeError),
-    or None."""
+    or None. Only explicit causes count: a bug raised while a user error was being handled
+    (its ``__context__``) is still a bug."""
     seen = set()
     while error is not None and id(error) not in seen:
         if isinstance(error, UserError):
             return error
         seen.add(id(error))
-        error = error.__cause__ or error.__context__
+        error = error.__cause__
     return None
 
 

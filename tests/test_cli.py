@@ -7,6 +7,7 @@ import pytest
 
 from conftest import SMALL, TINY_HASH
 from mi_nerf import checkpoint, cli, field, images
+from mi_nerf.errors import InputError
 
 
 def run(*args):
@@ -44,6 +45,15 @@ def test_bugs_are_not_reported_as_user_errors(monkeypatch):
         raise ValueError("a bug")
     monkeypatch.setitem(cli.COMMANDS, "render", broken)
     with pytest.raises(ValueError, match="a bug"):
+        cli.main(["render", "a.xml", "b.png"])
+
+    def broken_while_handling(args):  # a bug in the handling of a user error is a bug too
+        try:
+            raise InputError("bad input")
+        except InputError:
+            raise RuntimeError("a bug in the handler")
+    monkeypatch.setitem(cli.COMMANDS, "render", broken_while_handling)
+    with pytest.raises(RuntimeError, match="a bug in the handler"):
         cli.main(["render", "a.xml", "b.png"])
 
 
