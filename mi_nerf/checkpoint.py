@@ -3,8 +3,10 @@
 The file is a zip of ``.npy`` arrays that loads with ``allow_pickle=False``:
 
     format               "mi-nerf-checkpoint/1"
-    meta                 JSON: {"kind", "config", "step", "info", "occupancy", "render"};
-                         "render" holds samples, near, far and background of training
+    meta                 JSON: {"kind", "config", "step", "info", "occupancy", "render", "frame"};
+                         "render" holds samples, near, far and background of training,
+                         "frame" the map from the data's coordinates to the field's
+                         (``frame.Frame.to_json``; absent: the identity)
     param/<name>         float32 parameter arrays of the field
     adam/<name>/m, /v    Adam's moment estimates (optional), adam/<name>/t its step count
     occupancy/estimate   the occupancy grid's density estimates and which cells a training
@@ -25,6 +27,7 @@ import numpy as np
 
 from .config import LEGACY_OPTIONS
 from .field import make_field
+from .frame import Frame
 from .images import atomic_path
 from .occupancy import OccupancyGrid
 from .errors import InputError, MissingFileError
@@ -33,11 +36,12 @@ FORMAT = "mi-nerf-checkpoint/1"
 
 
 def save(path, field, step: int = 0, optimizer=None, info: dict | None = None, grid=None,
-         render: dict | None = None) -> None:
+         render: dict | None = None, frame=None) -> None:
     """Write a checkpoint; ``render``: how to render the field (samples, near, far,
-    background), the defaults of the ``nerf`` integrator for it."""
+    background), the defaults of the ``nerf`` integrator for it; ``frame``: the
+    ``frame.Frame`` of the data it was trained on (None: the identity)."""
     meta = {"kind": field.kind, "config": field.config(), "step": int(step), "info": info or {},
-            "render": render or {},
+            "render": render or {}, "frame": frame.to_json() if frame is not None else None,
             "occupancy": grid.config() if grid is not None else None}
     arrays = {"format": np.array(FORMAT), "meta": np.array(json.dumps(meta))}
     if grid is not None:
@@ -135,3 +139,8 @@ def set_adam_moments(optimizer, name: str, t: int, m, v) -> None:
     """Set parameter ``name``'s step count ``t`` and moments ``m``, ``v`` (flat float32)."""
     value, promoted, lr, (_, _, _, v_max) = optimizer.state[name]
     optimizer.state[name] = value, promoted, lr, (dr.opaque(mi.UInt32, t), mi.Float(m), mi.Float(v), v_max)
+
+
+def frame_of(meta: dict, path) -> Frame:
+    """The ``Frame`` a checkpoint's field was trained in (the identity for older ones)."""
+    return Frame.from_json(meta.get("frame"), f"checkpoint {path}")

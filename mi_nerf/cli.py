@@ -103,6 +103,14 @@ def _dataset_parser(sub, fmt) -> None:
                    help="samples per pixel of the test split, to score against cleaner ground truth (default: --spp)")
     d.add_argument("--seed", type=int, default=0, help="seed of the camera poses and the renders")
     d.add_argument("--exr", action="store_true", help="also write linear EXR images")
+    d.add_argument("--up", default=None,
+                   help="the scene's up axis: +x, -x, +y, -y, +z, -z or 'x,y,z' (default: its sensor's up, "
+                        "snapped to the nearest axis; +z without a sensor)")
+    d.add_argument("--framing", choices=["auto", "fit", "standard"], default="auto",
+                   help="fit: cameras about the scene's bounding box, at a distance that shows all of it; "
+                        "standard: the scene's coordinates as they are (box [-1.5, 1.5]^3, cameras at radius 4 "
+                        "about the origin); auto: standard for a scene inside that box around the origin, "
+                        "else fit")
 
 
 def _eval_parser(sub, fmt) -> None:
@@ -236,8 +244,9 @@ def _train_parser(sub) -> None:
     t.add_argument("--schedule-minutes", type=_positive_float,
                    help="minutes of training the learning rate decays over (default: the run's time so far "
                         "plus --minutes, or --iters steps)")
-    t.add_argument("--near", type=float, help=f"(default: {c.near})")
-    t.add_argument("--far", type=float, help=f"(default: {c.far})")
+    t.add_argument("--near", type=float, help="start of the sampling range along rays, in the field's units "
+                   "(default: the dataset's near through its frame; 2 for NeRF-synthetic data)")
+    t.add_argument("--far", type=float, help="end of the sampling range (default: the dataset's; 6 for NeRF-synthetic)")
     t.add_argument("--seed", type=int, help=f"(default: {c.seed})")
     t.add_argument("--background", type=_rgb, help=f"RGB behind the object (default: {' '.join(map(str, c.background))})")
     t.add_argument("--checkpoint-every", type=_positive_int, help=f"steps between checkpoints (default: {c.checkpoint_every})")
@@ -258,7 +267,8 @@ def _train_grid_options(t, c) -> None:
     t.add_argument("--grid-resolution", type=_positive_int,
                    help=f"occupancy grid cells per axis (default: {c.grid_resolution})")
     t.add_argument("--bound", type=_positive_float,
-                   help=f"half size of the scene box of the grid and the hash field (default: {c.bound})")
+                   help=f"half size of the box of the grid and the hash field, in the field's frame, where a "
+                        f"dataset's aabb is [-1.5, 1.5]^3 (default: {c.bound})")
     t.add_argument("--field-option", dest="field_options", type=_define, action="append",
                    metavar="KEY=VALUE", help="a field hyper-parameter, e.g. levels=8 or log2_table=17 (hash), "
                                              "width=128 (classic)")
@@ -281,7 +291,8 @@ def cmd_dataset(args):
     from . import groundtruth, scenes
     spec = groundtruth.DatasetSpec(scene=str(scenes.resolve(args.scene)), res=args.res, train=args.train,
                                    val=args.val, test=args.test, spp=args.spp, test_spp=args.test_spp, seed=args.seed,
-                                   exr=args.exr)
+                                   exr=args.exr, up=args.up,
+                                   framing=None if args.framing == "auto" else args.framing)
     info = groundtruth.render_dataset(args.scene, args.out, spec)
     print(f"{args.out}: {info['rendered']} of {info['views']} views rendered in {info['seconds']:.1f} s")
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import InputError
 from .field import FIELDS, make_field
+from .frame import FAR, NEAR
 from .occupancy import DEFAULT_DECAY, DEFAULT_EMPTY_CHECK, OccupancyGrid
 
 FIELD_DEFAULTS = {
@@ -116,8 +117,8 @@ class TrainConfig:
     minutes: float | None = None     # wall-clock budget of this invocation
     schedule_minutes: float | None = None  # minutes of training the lr decays over; None: the
                                      # run's time so far + --minutes (or --iters steps)
-    near: float = 2.0
-    far: float = 6.0
+    near: float | None = None        # the sampling range along rays, field units; None:
+    far: float | None = None         # the dataset's (its near/far through its frame; 2 and 6)
     seed: int = 0
     checkpoint_every: int = 500
     background: tuple = (1.0, 1.0, 1.0)
@@ -170,12 +171,18 @@ class TrainConfig:
                 raise InputError(f"{name} must be {rule} (got {getattr(self, name)})")
         if self.distortion and not self.occupancy:
             raise InputError("distortion needs the occupancy grid (its samples are composited ray by ray)")
-        if not (self.near >= 0 and self.far > self.near):
-            raise InputError(f"need 0 <= near < far (got near={self.near}, far={self.far})")
+        near, far = (NEAR if self.near is None else self.near), (FAR if self.far is None else self.far)
+        if not (near >= 0 and far > near):
+            raise InputError(f"need 0 <= near < far (got near={near}, far={far})")
         for name in ("epochs", "iters", "minutes", "schedule_minutes"):
             v = getattr(self, name)
             if v is not None and not v > 0:
                 raise InputError(f"{name} must be positive (got {v})")
+
+    def take_range(self, split) -> None:
+        """Fill an unset near/far with ``split``'s (field units)."""
+        self.near = split.near if self.near is None else self.near
+        self.far = split.far if self.far is None else self.far
 
     def render_settings(self) -> dict:
         """How the trained field is rendered (stored in its checkpoint)."""
@@ -214,6 +221,6 @@ def finest_resolution(split, bound: float) -> int:
     Finer levels than the pixels resolve cost gathers, scatters and Adam traffic and teach
     little: on lego at 400x400, 16 levels up to 512 against 1024 were even at equal steps,
     and 12 levels up to 512 made steps 17% shorter at equal PSNR (docs/benchmarks.md)."""
-    distance = float(np.median(np.linalg.norm(split.poses[:, :3, 3], axis=1)))
+    distance = float(np.median(np.linalg.norm(split.field_poses[:, :3, 3], axis=1)))
     cells = 2.0 * bound * split.focal / max(distance, 1e-6)
     return int(2 ** round(math.log2(min(max(cells, 16.0), 4096.0))))

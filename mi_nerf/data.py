@@ -1,7 +1,10 @@
 """Posed images in the NeRF-synthetic ("Blender") layout, read for training and evaluation.
 
 A split is ``transforms_<split>.json`` (``camera_angle_x`` in radians and ``frames[]`` with
-``file_path`` and a 4x4 OpenGL camera-to-world ``transform_matrix``) plus its images. A
+``file_path`` and a 4x4 OpenGL camera-to-world ``transform_matrix``) plus its images; a
+dataset in its own coordinates also records ``aabb`` ([[x, y, z], [x, y, z]], the world box
+the field models), ``up`` ([x, y, z]) and ``near``/``far`` (world units), from which the
+field's frame follows (``frame.Frame.from_box``; without them: the identity). A
 ``file_path`` without an extension means PNG (or EXR with ``prefer_exr``). Images are
 composited over ``background`` in sRGB, as NeRF-synthetic is evaluated: PNG colours are
 straight-alpha sRGB; EXR colours linear and premultiplied, converted to the same.
@@ -16,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import cameras, images
+from .frame import FAR, NEAR, Frame
 from .errors import InputError, MissingFileError
 
 
@@ -28,6 +32,14 @@ class Split:
     camera_angle_x: float     # radians
     files: list               # the image path of each view
     background: tuple = (1.0, 1.0, 1.0)
+    frame: Frame = Frame.identity()  # world -> field
+    near: float = NEAR        # the sampling range along rays, field units
+    far: float = FAR
+
+    @property
+    def field_poses(self) -> np.ndarray:
+        """(N, 4, 4) the poses in the field's frame (what training sees)."""
+        return self.frame.poses_to_field(self.poses)
 
     @property
     def height(self) -> int:
@@ -168,5 +180,39 @@ def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: in
         alphas.append(alpha)
         poses.append(c2w)
         files.append(path)
+    frame, near, far = read_frame(meta, transforms)
     return Split(images=np.stack(rgbs), alpha=np.stack(alphas), poses=np.stack(poses),
-                 camera_angle_x=float(angle), files=files, background=tuple(background))
+                 camera_angle_x=float(angle), files=files, background=tuple(background),
+                 frame=frame, near=near, far=far)
+
+
+def read_frame(meta: dict, source) -> tuple:
+    """(Frame, near, far in field units) from a transforms file's ``aabb``, ``up``, ``near``,
+    ``far`` (each optional; errors name ``source`` and the key)."""
+    def vector(key, shape):
+        try:
+            v = np.asarray(meta[key], np.float64)
+        except (TypeError, ValueError):
+            v = np.zeros(0)
+        if v.shape != shape or not np.all(np.isfinite(v)):
+            raise InputError(f"{source}: {key} must be {'[[x, y, z], [x, y, z]]' if shape == (2, 3) else '[x, y, z]'} "
+                             f"of finite numbers, not {meta[key]!r}")
+        return v
+    frame = Frame.identity()
+    if "aabb" in meta:
+        box = vector("aabb", (2, 3))
+        if not np.all(box[1] > box[0]):
+            raise InputError(f"{source}: aabb's second corner must exceed its first on every axis, got {box.tolist()}")
+        up = vector("up", (3,)) if "up" in meta else np.array([0.0, 0.0, 1.0])
+        if np.linalg.norm(up) < 1e-9:
+            raise InputError(f"{source}: up must not be zero")
+        frame = Frame.from_box(box[0], box[1], up)
+    elif "up" in meta:
+        raise InputError(f"{source}: up without aabb (the frame needs the box)")
+    near, far = (meta.get(k, v / frame.scale) for k, v in (("near", NEAR), ("far", FAR)))
+    for key, v in (("near", near), ("far", far)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise InputError(f"{source}: {key} must be a number, not {v!r}")
+    if not 0 <= near < far:
+        raise InputError(f"{source}: need 0 <= near < far (got near={near}, far={far})")
+    return frame, frame.scale * float(near), frame.scale * float(far)

@@ -23,7 +23,7 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, data, evaluate, groundtruth, images, rundir, scenes, train
+from . import cameras, data, evaluate, frame, groundtruth, images, rundir, scenes, train
 from .errors import ExistsError
 
 TRAIN_VIEWS = 100
@@ -111,7 +111,8 @@ def maps(run: Path, split: data.Split, out: Path) -> None:
 def turntable(run: Path, split: data.Split, path: Path, progress: bool) -> float:
     """Write an animated GIF of an orbit of novel views; returns seconds per frame."""
     import imageio.v3 as iio
-    poses = cameras.orbit_poses(TURNTABLE_FRAMES, 4.0, 25.0)
+    # An orbit about the field's centre and up, in the data's coordinates.
+    poses = split.frame.poses_to_world(np.stack(cameras.orbit_poses(TURNTABLE_FRAMES, frame.RADIUS, 25.0)))
     scene = _scene(run, poses[0], split)
     frames, seconds = [], []
     for _, img, s, _ in evaluate.render_views(scene, poses, progress, desc="turntable"):

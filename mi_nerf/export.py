@@ -18,7 +18,10 @@ as rendering treats them.
 
 Each export also writes ``OUT.ply.xml`` or ``OUT.vol.xml``: a scene that renders the asset on a floor under a sky
 and a sun (``path`` for the mesh, ``volpath`` for the volume), ready for ``mi-nerf render``.
-The field's frame is the scene's (the training cameras' world): no transform is applied.
+Assets and scenes are in the coordinates of the data the field was trained on (the
+checkpoint's ``frame``: a field trained on a scene's dataset exports where that scene has its
+object, at its scale, with its up axis): mesh vertices are mapped, the volume's grid and the
+stage carry the frame's inverse as a ``<matrix>``, densities are per world unit.
 """
 from __future__ import annotations
 
@@ -174,24 +177,25 @@ def export(checkpoint_path, out, res: int | None = None, threshold: float | None
     if res < 2:
         raise InputError(f"export: res must be at least 2 (got {res})")
     field, meta, grid = checkpoint.load(checkpoint_path)
+    frame = checkpoint.frame_of(meta, checkpoint_path)
     threshold = default_threshold(meta.get("render") or {}) if threshold is None else float(threshold)
     if not threshold > 0:
         raise InputError(f"export: threshold must be positive (got {threshold})")
     scene = out.with_name(out.name + ".xml")  # lego.ply.xml beside lego.vol.xml
     if out.suffix == ".ply":
         verts, faces, colour = mesh(field, grid, res, threshold)
-        write_ply(out, verts, faces, colour)
-        images.atomic_write_text(scene, mesh_scene_xml(out.name, verts.min(0), verts.max(0)))
+        write_ply(out, frame.points_to_world(verts).astype(np.float32), faces, colour)
+        images.atomic_write_text(scene, mesh_scene_xml(out.name, verts.min(0), verts.max(0), frame))
         return dict(files=[str(out), str(scene)], vertices=len(verts), faces=len(faces), threshold=threshold)
     sigma, albedo, lattice = volume(field, grid, res)
     albedo_path = out.with_name(out.stem + "_albedo.vol")
-    write_vol(out, sigma)
+    write_vol(out, sigma * frame.scale)  # per world unit: t_field = scale t_world
     write_vol(albedo_path, albedo)
     lo = lattice.lo - 0.5 * lattice.h  # gridvolume values sit at cell centres of [0, 1]^3
     size = np.array(lattice.shape, np.float64) * lattice.h
-    images.atomic_write_text(scene, volume_scene_xml(out.name, albedo_path.name, lo, lo + size))
+    images.atomic_write_text(scene, volume_scene_xml(out.name, albedo_path.name, lo, lo + size, frame))
     return dict(files=[str(out), str(albedo_path), str(scene)], shape=list(lattice.shape[::-1]),
-                voxel=lattice.h)
+                voxel=lattice.h / frame.scale)
 
 
 def default_threshold(render: dict) -> float:
@@ -204,28 +208,45 @@ def _vec(v) -> str:
     return ", ".join(f"{float(a):.6g}" for a in v)
 
 
-def _stage(lo, hi) -> str:
-    """Floor just under the box [lo, hi] (not on a face of the volume's cube), sky and sun,
-    a camera looking at the box (a square image of ``$res`` pixels)."""
+def _to_data(frame) -> str:
+    """The ``<matrix>`` that takes a transform in the field's frame to the data's ('' for
+    the identity): Mitsuba applies a transform's elements in order."""
+    if frame is None or frame.is_identity:
+        return ""
+    return f'<matrix value="{" ".join(f"{v:.9g}" for v in frame.inverse.reshape(-1))}"/>'
+
+
+def _stage(lo, hi, frame=None) -> str:
+    """Floor just under the box [lo, hi] (field units; not on a face of the volume's cube),
+    sky and sun, a camera looking at the box (a square image of ``$res`` pixels), all placed
+    in the data's coordinates by ``frame`` (the field's +Z is the data's up)."""
     centre, radius = 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
     floor = lo[2] - 1e-3 * radius
     eye = centre + radius * np.array([2.2, -1.6, 1.2])
+    sun = np.array([-0.4, 0.6, -1.0])
+    up = np.array([0.0, 0.0, 1.0])
+    if frame is not None:  # the camera and the sun in the data's coordinates (a camera takes no scale)
+        eye, centre_w = frame.points_to_world(eye), frame.points_to_world(centre)
+        sun, up = frame.rotation.T @ sun, frame.up
+    else:
+        centre_w = centre
     return f"""  <emitter type="constant"><rgb name="radiance" value="0.55, 0.62, 0.75"/></emitter>
-  <emitter type="directional"><vector name="direction" value="-0.4, 0.6, -1"/><rgb name="irradiance" value="2.2, 2.0, 1.8"/></emitter>
+  <emitter type="directional"><vector name="direction" value="{_vec(sun)}"/><rgb name="irradiance" value="2.2, 2.0, 1.8"/></emitter>
   <shape type="rectangle">
-    <transform name="to_world"><scale value="{8 * radius:.6g}"/><translate value="{_vec((centre[0], centre[1], floor))}"/></transform>
+    <transform name="to_world"><scale value="{8 * radius:.6g}"/><translate value="{_vec((centre[0], centre[1], floor))}"/>{_to_data(frame)}</transform>
     <bsdf type="diffuse"><rgb name="reflectance" value="0.4, 0.4, 0.42"/></bsdf>
   </shape>
   <sensor type="perspective">
     <float name="fov" value="40"/>
-    <transform name="to_world"><lookat origin="{_vec(eye)}" target="{_vec(centre)}" up="0, 0, 1"/></transform>
+    <transform name="to_world"><lookat origin="{_vec(eye)}" target="{_vec(centre_w)}" up="{_vec(up)}"/></transform>
     <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
     <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>
       <string name="pixel_format" value="rgb"/></film>
   </sensor>"""
 
 
-def mesh_scene_xml(ply_name: str, lo, hi) -> str:
+def mesh_scene_xml(ply_name: str, lo, hi, frame=None) -> str:
+    """The scene of a mesh (in the data's coordinates) whose field-frame box is [lo, hi]."""
     return f"""<?xml version="1.0" encoding="utf-8"?>
 <!-- Written by mi-nerf export: the exported mesh on a floor under a sky and a sun, path traced.
      mi-nerf render THIS.xml out.png -->
@@ -237,14 +258,15 @@ def mesh_scene_xml(ply_name: str, lo, hi) -> str:
     <string name="filename" value="{ply_name}"/>
     <bsdf type="diffuse"><texture type="mesh_attribute" name="reflectance"><string name="name" value="vertex_color"/></texture></bsdf>
   </shape>
-{_stage(np.asarray(lo), np.asarray(hi))}
+{_stage(np.asarray(lo), np.asarray(hi), frame)}
 </scene>
 """
 
 
-def volume_scene_xml(vol_name: str, albedo_name: str, lo, hi) -> str:
+def volume_scene_xml(vol_name: str, albedo_name: str, lo, hi, frame=None) -> str:
+    """The scene of a volume whose grid spans [lo, hi] in the field's frame."""
     size, centre = hi - lo, 0.5 * (lo + hi)
-    to_grid = f'<translate value="{_vec(lo)}"/>'
+    to_grid = f'<translate value="{_vec(lo)}"/>{_to_data(frame)}'
     return f"""<?xml version="1.0" encoding="utf-8"?>
 <!-- Written by mi-nerf export: the exported density as a heterogeneous medium in a cube, on a
      floor under a sky and a sun, rendered by volpath. mi-nerf render THIS.xml out.png -->
@@ -259,10 +281,10 @@ def volume_scene_xml(vol_name: str, albedo_name: str, lo, hi) -> str:
       <transform name="to_world"><scale value="{_vec(size)}"/>{to_grid}</transform></volume>
   </medium>
   <shape type="cube">
-    <transform name="to_world"><scale value="{_vec(0.5 * size)}"/><translate value="{_vec(centre)}"/></transform>
+    <transform name="to_world"><scale value="{_vec(0.5 * size)}"/><translate value="{_vec(centre)}"/>{_to_data(frame)}</transform>
     <bsdf type="null"/>
     <ref name="interior" id="nerf"/>
   </shape>
-{_stage(lo, hi)}
+{_stage(lo, hi, frame)}
 </scene>
 """

@@ -8,7 +8,15 @@
     dataset.json                       the parameters it was made with
 
 Train and val cameras lie at random on the upper hemisphere, test cameras on an orbit at
-30 degrees elevation, all at ``radius`` from the origin looking at it. Views are rendered
+30 degrees elevation, all at ``radius`` from the centre looking at it, in the field's frame
+(``frame``): a scene is framed by its own bounding box (its shapes', emitters excluded) and
+up axis (its sensor's up, snapped to the nearest axis; ``up`` overrides; +Z without a
+sensor). ``framing``: ``standard`` keeps the scene's own coordinates as the field's (the box
+[-1.5, 1.5]^3, radius 4, near 2, far 6, about the origin), ``fit`` scales and moves the
+frame so that every view sees the whole bounding box (``frame.fit_box``), ``auto`` (the
+default) is standard for a scene inside [-1.5, 1.5]^3 whose box holds the origin (this
+project's scenes) and fit otherwise. Poses are written in the scene's coordinates, with
+the frame's box (``aabb``), ``up``, ``near`` and ``far`` (world units). Views are rendered
 one at a time through one sensor whose pose is updated, so that Mitsuba compiles its
 kernel once. A folder that already holds the same dataset is completed, not redone.
 """
@@ -24,9 +32,11 @@ import numpy as np
 
 from . import cameras, images, scenes
 from .errors import ExistsError, InputError, scene_message
+from .frame import BOX, FAR, NEAR, Frame, fit_box, nearest_axis, parse_up
 from .progress import bar as progress_bar
 
 SPLITS = ("train", "val", "test")
+FRAMINGS = (None, "auto", "fit", "standard")
 MANIFEST = "dataset.json"
 
 
@@ -43,8 +53,10 @@ class DatasetSpec:
     seed: int = 0
     exr: bool = False
     camera_angle_x: float = cameras.DEFAULT_CAMERA_ANGLE_X
-    radius: float = 4.0
+    radius: float = 4.0           # field units
     test_elevation_deg: float = 30.0
+    up: str | None = None         # the scene's up axis (None: its sensor's, else +z)
+    framing: str | None = None    # auto (None) | fit | standard
 
     def check(self):
         for name in ("res", "spp", "test_spp"):
@@ -53,6 +65,10 @@ class DatasetSpec:
         for name in SPLITS:
             if getattr(self, name) < 0:
                 raise InputError(f"--{name} must be 0 or more (got {getattr(self, name)})")
+        if self.framing not in FRAMINGS:
+            raise InputError(f"--framing must be one of {', '.join(f for f in FRAMINGS if f)}, not {self.framing!r}")
+        if self.up is not None:
+            parse_up(self.up)
         if not 0.0 < self.camera_angle_x < np.pi:
             raise InputError(f"camera_angle_x must be in (0, pi) radians (got {self.camera_angle_x})")
 
@@ -61,12 +77,51 @@ class DatasetSpec:
         return self.test_spp if split == "test" and self.test_spp else self.spp
 
 
-def poses(spec: DatasetSpec) -> dict:
-    """Camera-to-world matrices of each split (lists of (4, 4) float64); same seed, same poses."""
+def poses(spec: DatasetSpec, frame: Frame | None = None) -> dict:
+    """Camera-to-world matrices of each split ((N, 4, 4) float64) in the world coordinates
+    of ``frame`` (None: the field's); same seed, same poses."""
     rng = np.random.default_rng(spec.seed)
-    return {"train": cameras.hemisphere_poses(spec.train, spec.radius, rng),
-            "val": cameras.hemisphere_poses(spec.val, spec.radius, rng),
-            "test": cameras.orbit_poses(spec.test, spec.radius, spec.test_elevation_deg)}
+    frame = frame or Frame.identity()
+    field = {"train": cameras.hemisphere_poses(spec.train, spec.radius, rng),
+             "val": cameras.hemisphere_poses(spec.val, spec.radius, rng),
+             "test": cameras.orbit_poses(spec.test, spec.radius, spec.test_elevation_deg)}
+    return {k: frame.poses_to_world(np.reshape(v, (-1, 4, 4))) for k, v in field.items()}
+
+
+def scene_up(scene: mi.Scene, spec: DatasetSpec) -> np.ndarray:
+    """``spec.up``, else the up axis of the scene's first sensor (snapped to the nearest
+    axis: a camera looking down at an object is tilted), else +Z."""
+    if spec.up is not None:
+        return parse_up(spec.up)
+    if scene.sensors():
+        m = np.array(scene.sensors()[0].world_transform().matrix, np.float64).reshape(4, 4)
+        return nearest_axis(m[:3, 1])
+    return np.array([0.0, 0.0, 1.0])
+
+
+def scene_box(scene: mi.Scene):
+    """(lo, hi) of the scene's shapes that emit no light, or None without any."""
+    boxes = [s.bbox() for s in scene.shapes() if not s.is_emitter()]
+    boxes = [(np.array(b.min, np.float64).reshape(3), np.array(b.max, np.float64).reshape(3)) for b in boxes]
+    boxes = [(lo, hi) for lo, hi in boxes if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi >= lo)]
+    if not boxes:
+        return None
+    return np.min([b[0] for b in boxes], 0), np.max([b[1] for b in boxes], 0)
+
+
+def scene_frame(scene: mi.Scene, spec: DatasetSpec) -> tuple:
+    """(Frame, near, far in world units) that the dataset of ``scene`` is rendered in."""
+    up, box = scene_up(scene, spec), scene_box(scene)
+    framing = spec.framing or "auto"
+    if framing == "auto":
+        inside = box is None or (np.all(box[0] >= -BOX) and np.all(box[1] <= BOX)
+                                 and np.all(box[0] <= 0.0) and np.all(box[1] >= 0.0))
+        framing = "standard" if inside else "fit"
+    if framing == "standard" or box is None:
+        lo, hi, near, far = np.full(3, -BOX), np.full(3, BOX), NEAR, FAR
+    else:
+        lo, hi, near, far = fit_box(box[0], box[1], 0.5 * spec.camera_angle_x, up)
+    return Frame.from_box(lo, hi, up), near, far
 
 
 def _check_manifest(out: Path, spec: DatasetSpec) -> None:
@@ -105,7 +160,8 @@ def render_dataset(scene: str, out, spec: DatasetSpec | None = None, progress: b
         np.eye(4), spec.res, spec.res, spec.camera_angle_x, spp=spec.spp))
     params = mi.traverse(sensor)
 
-    all_poses = poses(spec)
+    frame, near, far = scene_frame(scene_obj, spec)
+    all_poses = poses(spec, frame)
     jobs = [(split, i, c2w) for split in SPLITS for i, c2w in enumerate(all_poses[split])]
     start, rendered = time.perf_counter(), 0
     bar = progress_bar(jobs, desc=f"rendering {path.stem}", unit="view", disable=not progress)
@@ -120,9 +176,11 @@ def render_dataset(scene: str, out, spec: DatasetSpec | None = None, progress: b
         rgba = np.array(mi.render(scene_obj, sensor=sensor, spp=spec.split_spp(split), seed=seed), dtype=np.float32)
         write_view(png, rgba, exr=exr if spec.exr else None)
         rendered += 1
+    lo, hi = frame.box()
+    where = {"aabb": [lo.tolist(), hi.tolist()], "up": frame.up.tolist(), "near": near, "far": far}
     for split in SPLITS:
         write_transforms(out / f"transforms_{split}.json", spec.camera_angle_x,
-                         [f"./{split}/r_{i}" for i in range(len(all_poses[split]))], all_poses[split])
+                         [f"./{split}/r_{i}" for i in range(len(all_poses[split]))], all_poses[split], where)
     seconds = time.perf_counter() - start
     return {"seconds": seconds, "views": len(jobs), "rendered": rendered}
 
@@ -137,7 +195,9 @@ def write_view(png: Path, rgba: np.ndarray, exr: Path | None = None) -> None:
         images.write_exr(exr, rgba)
 
 
-def write_transforms(path: Path, camera_angle_x: float, file_paths, poses_) -> None:
+def write_transforms(path: Path, camera_angle_x: float, file_paths, poses_, where: dict | None = None) -> None:
+    """A NeRF-synthetic transforms file; ``where``: the frame's aabb, up, near, far."""
     frames = [{"file_path": fp, "rotation": 0.0, "transform_matrix": np.asarray(c2w).tolist()}
               for fp, c2w in zip(file_paths, poses_)]
-    images.atomic_write_text(path, json.dumps({"camera_angle_x": camera_angle_x, "frames": frames}, indent=2))
+    images.atomic_write_text(path, json.dumps({"camera_angle_x": camera_angle_x, **(where or {}),
+                                               "frames": frames}, indent=2))

@@ -17,7 +17,7 @@ Plugin parameters (XML or ``mi.load_dict``):
     samples      integer  stratified samples per ray over [near, far]: with an occupancy
                           grid, the step count of the march (dt = (far - near) / samples),
                           of which only those in occupied cells exist
-    near, far    float    sampling range along the ray (far > near >= 0)
+    near, far    float    sampling range along the ray (far > near >= 0), field units
     background   rgb      colour behind the field, or the string ``environment``:
                           the scene's environment emitter, seen through the field
     jitter       boolean  jitter pixel positions and samples with the render seed, as in
@@ -31,10 +31,14 @@ Plugin parameters (XML or ``mi.load_dict``):
     aovs         string   comma-separated extra channels: ``depth``, ``opacity``
     occupancy    boolean  march through the checkpoint's occupancy grid, where it has
                           one (true): no sample in empty cells, early termination
-    to_world     transform  places the field's box in the scene (``placement``; default
-                          identity). With it, each ray samples the field wherever it
-                          crosses the box, at the trained step (far - near) / samples in
-                          the field's units; near and far no longer bound the range.
+    to_world     transform  places the coordinates of the field's training data in the
+                          scene (``placement``; default identity): a field trained on a
+                          scene's dataset renders back into that scene's XML without one.
+                          The field's own box maps to the data's by the checkpoint's
+                          ``frame`` (``frame.Frame``). With a transform or a frame, each
+                          ray samples the field wherever it crosses the box, at the
+                          trained step (far - near) / samples in the field's units; near
+                          and far no longer bound the range.
     surfaces     integrator a nested sampling integrator (e.g. ``path``) that renders the
                           scene's shapes and emitters. Each ray then integrates the field
                           only up to the first shape it hits, and the nested integrator's
@@ -61,11 +65,13 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from . import checkpoint as ckpt
 from . import march, volume
 from .placement import Placement, box_steps
 from .field import FIELDS, make_field
+from .frame import Frame
 from .errors import InputError
 
 _KNOWN = {"checkpoint", "field", "encoding", "samples", "near", "far", "background", "jitter",
@@ -92,7 +98,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise InputError(f"nerf integrator: unknown parameter(s) {', '.join(unknown)}; "
                              f"known: {', '.join(sorted(_KNOWN))}")
         super().__init__(mi.Properties())
-        self.field, grid, trained = self._make_field(props)
+        self.field, grid, trained, self.frame = self._make_field(props)
         # Where the XML is silent, render as the checkpoint was trained (its "render" record).
         self.samples = int(props.get("samples", trained.get("samples", 192)))
         self.near = float(props.get("near", trained.get("near", 2.0)))
@@ -118,7 +124,12 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self.chunk is not None and self.chunk < 1:
             raise InputError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
         self.grid = grid if bool(props.get("occupancy", True)) else None
-        self.placement = Placement(props.get("to_world", None)) if "to_world" in props else None
+        # The scene's transform places the data's coordinates (those the field was trained
+        # from: its checkpoint's frame); field -> scene is to_world @ frame^-1.
+        to_world = np.array(getattr(props.get("to_world"), "matrix", np.eye(4)) if "to_world" in props else np.eye(4),
+                            np.float64).reshape(4, 4)
+        self.placement = (Placement(to_world @ self.frame.inverse)
+                          if "to_world" in props or not self.frame.is_identity else None)
         self.surfaces = props.get("surfaces", None)
         if self.surfaces is not None and not isinstance(self.surfaces, mi.SamplingIntegrator):
             raise InputError("nerf integrator: 'surfaces' must be a sampling integrator (e.g. path), "
@@ -140,13 +151,13 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             if enc is not None and field.config().get("encoding") != enc:
                 raise InputError(f"nerf integrator: checkpoint {path} was trained with encoding "
                                  f"{field.config().get('encoding')!r}, not {enc!r}")
-            return field, grid, meta.get("render") or {}
+            return field, grid, meta.get("render") or {}, ckpt.frame_of(meta, path)
         config = {"seed": int(props.get("seed", 0))}
         if "encoding" in props:
             config["encoding"] = props.get("encoding")
         if "encoding" in config and kind == "hash":
             raise InputError("nerf integrator: 'encoding' applies to the classic field only")
-        return make_field(kind or "classic", **config), None, {}
+        return make_field(kind or "classic", **config), None, {}, Frame.identity()
 
     # ------------------------------------------------------------------ Mitsuba interface
     def aov_names(self):

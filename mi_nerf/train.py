@@ -111,7 +111,7 @@ class RayBatches:
         self.background = mi.Color3f(split.background)
         self.random_background = bool(random_background) and bool(np.any(split.alpha < 1.0))
         self.transparency = mi.Float((1.0 - split.alpha).reshape(-1)) if self.random_background else None
-        self.poses = cameras.flatten_poses(split.poses)
+        self.poses = cameras.flatten_poses(split.field_poses)
 
     def draw(self, step: int, rays: int):
         """(origin, direction, target rgb, jitter seed, background) of ``rays`` rays for ``step``.
@@ -149,6 +149,8 @@ class Trainer:
     def __init__(self, config: TrainConfig, split: data.Split, field=None, optimizer=None, grid=None,
                  samples_per_ray: float = math.nan):
         self.config = config
+        config.take_range(split)
+        self.frame = split.frame
         self.batches = RayBatches(split, config.seed, config.random_background)
         self.field = field if field is not None else config.new_field(split)
         if optimizer is None:
@@ -158,7 +160,7 @@ class Trainer:
         if grid is None:
             grid = config.new_grid()
             if grid is not None:
-                grid.carve(split.poses, split.focal, split.width, split.height,
+                grid.carve(split.field_poses, split.focal, split.width, split.height,
                            split.alpha if config.grid_carve else None)
         self.grid = grid
         self.samples_per_ray = samples_per_ray  # of the last step: sizes the next one
@@ -237,7 +239,7 @@ class Trainer:
         """Write the checkpoint (field, Adam's state, grid, render settings), atomically."""
         self.field.set_params({k: self.opt[k] for k in self.field.params})
         checkpoint.save(path, self.field, step=step, optimizer=self.opt, grid=self.grid,
-                        render=self.config.render_settings())
+                        render=self.config.render_settings(), frame=self.frame)
 
 
 def _loss_backward(rgb, target, distortion=None, weight: float = 0.0):

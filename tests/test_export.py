@@ -74,21 +74,24 @@ def test_volume_is_the_density_where_the_scene_puts_it(tmp_path):
 # ---------------------------------------------------------------------- a trained field
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """A hash field trained on a small scene (a sphere and a box on nothing), with its grid."""
+    """A hash field trained on a small scene (a sphere and a box on nothing), with its grid,
+    away from the origin at twice the field's scale: its dataset is framed (``frame``), and
+    the exports must come back in the scene's coordinates to match the views of the data."""
     root = tmp_path_factory.mktemp("export")
     xml = root / "two.xml"
     xml.write_text(
         '<scene version="3.0.0"><integrator type="path"><boolean name="hide_emitters" value="true"/></integrator>'
         '<emitter type="constant"><rgb name="radiance" value="1"/></emitter>'
-        '<shape type="sphere"><point name="center" x="0.4" y="0.2" z="0.1"/><float name="radius" value="0.55"/>'
+        '<shape type="sphere"><point name="center" x="5.8" y="0.4" z="2.2"/><float name="radius" value="1.1"/>'
         '<bsdf type="diffuse"><rgb name="reflectance" value="0.8, 0.2, 0.1"/></bsdf></shape>'
-        '<shape type="cube"><transform name="to_world"><scale value="0.35, 0.5, 0.3"/>'
-        '<translate x="-0.6" y="-0.3" z="-0.2"/></transform>'
+        '<shape type="cube"><transform name="to_world"><scale value="0.7, 1.0, 0.6"/>'
+        '<translate x="3.8" y="-0.6" z="1.6"/></transform>'
         '<bsdf type="diffuse"><rgb name="reflectance" value="0.1, 0.3, 0.8"/></bsdf></shape></scene>')
     spec = groundtruth.DatasetSpec(scene=str(xml), res=32, train=16, val=0, test=2, spp=4)
     groundtruth.render_dataset(str(xml), root / "data", spec, progress=False)
     cfg = train.TrainConfig(**TINY_TRAINING, samples=32, iters=300)
     train.train(root / "data", root / "run", cfg, progress=False)
+    assert not data.load_split(root / "data", "test").frame.is_identity
     return root
 
 

@@ -136,3 +136,92 @@ def test_test_split_renders_at_its_own_spp(tmp_path, monkeypatch):
             scene="lego", res=8, train=2, val=1, test=2, spp=2, test_spp=32), progress=False)
     with pytest.raises(ValueError, match="--test-spp must be at least 1"):
         groundtruth.DatasetSpec(scene="lego", test_spp=0).check()
+
+
+def toy_scene(path, place="", sensor='origin="3, -2, 1.5" target="0, 0, 0" up="0, 0, 1"'):
+    """A toy (a red block, a blue sphere on it, a grey slab under them; 1.2 x 0.9 x 0.8
+    units, about the origin, +Z up) under the extra transform ``place``, lit by a constant
+    environment (the same light in every frame), with a sensor (``lookat`` attributes)."""
+    def shape(kind, local, rgb):
+        return (f'<shape type="{kind}"><transform name="to_world">{local}{place}</transform>'
+                f'<bsdf type="diffuse"><rgb name="reflectance" value="{rgb}"/></bsdf></shape>')
+    path.write_text(f"""<scene version="3.0.0">
+  <integrator type="path"><integer name="max_depth" value="3"/><boolean name="hide_emitters" value="true"/></integrator>
+  <emitter type="constant"><rgb name="radiance" value="1"/></emitter>
+  <sensor type="perspective"><transform name="to_world"><lookat {sensor}/></transform></sensor>
+  {shape("cube", '<scale value="0.6, 0.45, 0.1"/><translate value="0, 0, -0.3"/>', "0.5")}
+  {shape("cube", '<scale value="0.25, 0.2, 0.2"/><translate value="-0.2, 0, 0"/>', "0.8, 0.1, 0.1")}
+  {shape("sphere", '<scale value="0.2"/><translate value="0.25, 0.1, 0.3"/>', "0.1, 0.2, 0.8")}
+</scene>""")
+    return path
+
+
+# The toy at an odd scale and place, Y-up (a rotation taking +Z to +Y).
+ODD_PLACE = '<rotate x="1" angle="-90"/><scale value="0.2"/><translate value="10, 3, -2"/>'
+
+
+@pytest.fixture(scope="module")
+def toys(tmp_path_factory):
+    """The toy's dataset in its own frame (fitted) and at the odd place (framed by auto)."""
+    folder = tmp_path_factory.mktemp("toys")
+    out = {}
+    odd_sensor = 'origin="11, 3.5, 0" target="10, 3, -2" up="0, 1, 0"'
+    for name, place, framing in (("own", "", "fit"), ("odd", ODD_PLACE, None)):
+        xml = toy_scene(folder / f"{name}.xml", place, *([odd_sensor] if place else []))
+        spec = groundtruth.DatasetSpec(scene=str(xml), res=32, train=6, val=0, test=2, spp=4, framing=framing)
+        groundtruth.render_dataset(str(xml), folder / name, spec, progress=False)
+        out[name] = folder / name
+    return out
+
+
+def test_a_scene_anywhere_is_framed_by_its_box(toys):
+    """At scale 0.2, moved to (10, 3, -2) and Y-up, the toy is seen as in its own frame: the
+    same cameras relative to it, the same images, the frame recorded in the transforms."""
+    for split in ("train", "test"):
+        own, odd = data.load_split(toys["own"], split), data.load_split(toys["odd"], split)
+        np.testing.assert_allclose(odd.field_poses, own.field_poses, atol=1e-6)
+        assert (odd.near, odd.far) == pytest.approx((own.near, own.far))
+        # The silhouettes agree exactly; colours up to the path tracer's noise at 4 spp
+        # (its paths part where rounding differs): 0.009 on average.
+        assert np.abs(odd.alpha - own.alpha).max() < 1e-3
+        assert np.abs(odd.images - own.images).mean() < 0.02
+        np.testing.assert_allclose(odd.frame.up, [0, 1, 0], atol=1e-12)
+        assert odd.frame.scale == pytest.approx(own.frame.scale / 0.2)
+        # The poses are in the scene's own coordinates, about the toy at (10, 3, -2).
+        eyes = odd.poses[:, :3, 3]
+        np.testing.assert_allclose(np.median(eyes, 0)[[0, 2]], [10.0, -2.0], atol=0.6)
+        assert np.all(eyes[:, 1] > 3.0 - 0.2 * 0.4)          # above the toy (up is +Y)
+        for view in odd.alpha:
+            cols = np.flatnonzero((view > 0.5).any(axis=0))
+            assert 0.4 <= (cols.max() - cols.min() + 1) / odd.width <= 0.8
+    meta = json.loads((toys["odd"] / "transforms_train.json").read_text())
+    assert meta["up"] == pytest.approx([0, 1, 0], abs=1e-12) and meta["near"] < meta["far"]
+    lo, hi = np.array(meta["aabb"])
+    box_lo, box_hi = np.array([-0.6, -0.45, -0.4]), np.array([0.6, 0.45, 0.45])   # the toy's
+    world = [0.2 * np.array([x, z, -y]) + [10, 3, -2] for x in (box_lo[0], box_hi[0])
+             for y in (box_lo[1], box_hi[1]) for z in (box_lo[2], box_hi[2])]
+    assert np.all(world >= lo) and np.all(world <= hi)
+
+
+def test_this_projects_scenes_keep_their_frame(tiny_dataset):
+    """lego lies inside [-1.5, 1.5]^3 about the origin: its dataset is in the field's frame."""
+    split = data.load_split(tiny_dataset, "train")
+    assert split.frame.is_identity and (split.near, split.far) == (2.0, 6.0)
+    meta = json.loads((tiny_dataset / "transforms_train.json").read_text())
+    assert meta["aabb"] == [[-1.5] * 3, [1.5] * 3] and meta["up"] == [0, 0, 1]
+
+
+@pytest.mark.slow
+def test_a_scene_anywhere_trains_as_in_its_own_frame(toys, tmp_path):
+    """Trained and scored in the scene's coordinates (evaluation renders the test views'
+    world poses through the nerf integrator, which maps them by the checkpoint's frame), the
+    odd-placed toy scores as the toy in its own frame."""
+    from conftest import TINY_TRAINING
+    from mi_nerf import evaluate, train
+    psnr = {}
+    for name in ("own", "odd"):
+        train.train(toys[name], tmp_path / name, train.TrainConfig(**TINY_TRAINING, samples=32, iters=300),
+                    progress=False)
+        psnr[name] = evaluate.evaluate(tmp_path / name, toys[name], progress=False)["psnr"]
+    assert psnr["own"] > 20.0
+    assert abs(psnr["odd"] - psnr["own"]) < 0.5, psnr

@@ -7,7 +7,7 @@ import pytest
 
 from analytic import Ball
 from conftest import SMALL
-from mi_nerf import cameras, checkpoint, field, images
+from mi_nerf import cameras, checkpoint, field, frame, images
 
 W = H = 48
 FOV = 0.6  # radians, horizontal
@@ -156,6 +156,29 @@ def test_identity_to_world_and_no_surfaces_render_as_before():
     np.testing.assert_allclose(opacity_id, opacity, atol=0.03)
     np.testing.assert_allclose(rgb_id, rgb, atol=0.03)
     assert np.abs(opacity_id - opacity).mean() < 2e-3
+
+
+def test_a_checkpoints_frame_places_the_field_in_its_datas_coordinates(tmp_path):
+    """A checkpoint trained in frame F renders, under the scene's to_world T, as the same
+    field with the identity frame under T F^-1 (field -> data -> scene), and without a
+    to_world as under F^-1 alone: in the coordinates of the data it was trained on."""
+    f = field.ClassicField(**SMALL, seed=3)
+    b = f.params["sigma_feature.bias"].numpy().copy()
+    b[0, 0] = 1.0  # some density
+    f.set_params({"sigma_feature.bias": mi.TensorXf(b)})
+    data_frame = frame.Frame(frame.rotation_to_z((0.0, 1.0, 0.2)), np.array([0.3, -0.2, 0.1]), 2.0)
+    framed, plain = tmp_path / "framed.npz", tmp_path / "plain.npz"
+    checkpoint.save(framed, f, frame=data_frame)
+    checkpoint.save(plain, f)
+    t = mi.ScalarTransform4f().translate([0.2, 0.1, 0.0]) @ mi.ScalarTransform4f().rotate([0, 0, 1], 30)
+    to_world = mi.ScalarTransform4f(np.array(t.matrix) @ data_frame.inverse)
+    for placed, expected in (({"to_world": t}, {"to_world": to_world}),
+                             ({}, {"to_world": mi.ScalarTransform4f(data_frame.inverse)})):
+        rgb, opacity = render(None, surfaces=False, checkpoint=str(framed), samples=32, **placed)
+        rgb_ref, opacity_ref = render(None, surfaces=False, checkpoint=str(plain), samples=32, **expected)
+        assert 0.05 < opacity.mean() < 0.95
+        np.testing.assert_allclose(opacity, opacity_ref, atol=1e-5)
+        np.testing.assert_allclose(rgb, rgb_ref, atol=1e-5)
 
 
 @pytest.mark.parametrize("spp", [1, 2])

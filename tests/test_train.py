@@ -201,7 +201,8 @@ def test_bound_sizes_the_field_and_its_grid(tmp_path):
                    '<emitter type="constant"><rgb name="radiance" value="1"/></emitter>'
                    '<shape type="sphere"><point name="center" x="2.3" y="0" z="0.3"/><float name="radius" value="0.45"/>'
                    '<bsdf type="diffuse"><rgb name="reflectance" value="0.8, 0.2, 0.1"/></bsdf></shape></scene>')
-    spec = groundtruth.DatasetSpec(scene=str(xml), res=24, train=12, val=0, test=2, spp=4)
+    # In the scene's own frame (auto framing would move the box onto the sphere).
+    spec = groundtruth.DatasetSpec(scene=str(xml), res=24, train=12, val=0, test=2, spp=4, framing="standard")
     groundtruth.render_dataset(str(xml), tmp_path / "data", spec, progress=False)
     truth = data.load_split(tmp_path / "data", "test")
     assert train.TrainConfig(bound=3.0).new_field().bound == 3.0
