@@ -23,7 +23,8 @@ _registered_for: str | None = None
 
 
 def use_variant(variant: str | None = None) -> str:
-    """Set the Mitsuba variant and register the ``nerf`` integrator for it; returns it."""
+    """Set the Mitsuba variant and register the ``nerf`` integrator and the ``opencv``
+    sensor for it; returns it."""
     global _registered_for
     name = variant or os.environ.get(ENV_VARIANT) or mi.variant() or DEFAULT_VARIANT
     if name not in SUPPORTED_VARIANTS:
@@ -44,9 +45,10 @@ def use_variant(variant: str | None = None) -> str:
     if _registered_for != name:
         # The integrator class derives from the variant's own base class, so its module
         # is (re)imported after the variant is set.
-        from . import integrator
+        from . import integrator, sensor
         if _registered_for is not None:
-            integrator = importlib.reload(integrator)
+            integrator, sensor = importlib.reload(integrator), importlib.reload(sensor)
         mi.register_integrator("nerf", lambda props: integrator.NerfIntegrator(props))
+        sensor.register()
         _registered_for = name
     return name

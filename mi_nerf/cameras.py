@@ -1,16 +1,19 @@
 """Cameras in the NeRF-synthetic ("Blender") convention: poses, intrinsics, rays.
 
 A pose is a 4x4 camera-to-world matrix ``c2w`` (float64 numpy) in the OpenGL convention:
-the camera looks down its own -Z axis, +Y is up in the image and +X to the right. The
-world is +Z up. Intrinsics are the horizontal field of view ``camera_angle_x`` (radians),
-square pixels and the principal point at the image centre, so that
+the camera looks down its own -Z axis, +Y is up in the image and +X to the right.
+Intrinsics are one row per view of ``INTRINSICS``: focal lengths fx, fy and principal
+point cx, cy in pixels, and OpenCV's radial-tangential coefficients k1, k2, k3, p1, p2
+(zero for a pinhole). A continuous pixel position (u, v), (0, 0) the top-left corner of the
+image and pixel centres at half-integers (COLMAP's and nerfstudio's convention), is
 
-    focal = 0.5 * width / tan(0.5 * camera_angle_x)          (pixels)
-    d_cam = ((x - width/2) / focal, -(y - height/2) / focal, -1)
+    (x_d, y_d) = ((u - cx) / fx, (v - cy) / fy)          (distorted, y down: OpenCV)
+    (x, y) = undistort(x_d, y_d)                         (the inverse of ``distort``)
+    d_cam = (x, -y, -1)                                  (OpenGL)
 
-for a continuous pixel position (x, y) with (0, 0) the top-left corner of the image and
-pixel centres at half-integers. The world-space ray is o = c2w[:3, 3],
-d = normalize(c2w[:3, :3] @ d_cam).
+and the world-space ray is o = c2w[:3, 3], d = normalize(c2w[:3, :3] @ d_cam). The
+NeRF-synthetic camera is the pinhole with fx = fy = 0.5 width / tan(0.5 camera_angle_x)
+and the principal point at the image centre.
 """
 from __future__ import annotations
 
@@ -27,6 +30,61 @@ DEFAULT_CAMERA_ANGLE_X = 0.6911112070083618  # NeRF-synthetic's value (39.6 degr
 # Mitsuba's cameras look down +Z with +X to the left of the image; OpenGL's down -Z with
 # +X to the right. Both have +Y up, so the two frames differ by a half turn about Y.
 _GL_TO_MITSUBA = np.diag([-1.0, 1.0, -1.0, 1.0])
+
+
+INTRINSICS = ("fl_x", "fl_y", "cx", "cy", "k1", "k2", "k3", "p1", "p2")
+# Newton steps of the undistortion: from (x_d, y_d), each squares the error; 10 reach
+# float64 rounding for |k1|, |k2| <= 0.3 out to the corners of a 90-degree image.
+UNDISTORT_STEPS = 10
+
+
+def pinhole(width: int, height: int, camera_angle_x: float, count: int = 1) -> np.ndarray:
+    """(count, 9) intrinsics of the NeRF-synthetic camera: square pixels, centred, no
+    distortion."""
+    f = focal_length(width, camera_angle_x)
+    return np.tile(np.array([f, f, 0.5 * width, 0.5 * height, 0, 0, 0, 0, 0], np.float64), (count, 1))
+
+
+def distort(x, y, k):
+    """OpenCV's radial-tangential model: undistorted normalised coordinates (x, y), y down,
+    -> distorted ones. ``k`` = (k1, k2, k3, p1, p2); numpy arrays or Dr.Jit values alike."""
+    k1, k2, k3, p1, p2 = k
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    return (x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+            y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y)
+
+
+def undistort(xd, yd, k, steps: int = UNDISTORT_STEPS):
+    """The inverse of ``distort`` by Newton's method from (x_d, y_d) (as Instant-NGP's
+    iterative undistortion; numpy or Dr.Jit values alike: fixed steps, no branches)."""
+    k1, k2, k3, p1, p2 = k
+    x, y = xd, yd
+    for _ in range(steps):
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)   # d radial / d r2, times 2
+        fx, fy = distort(x, y, k)
+        fx, fy = fx - xd, fy - yd
+        a = radial + g * x * x + 2.0 * p1 * y + 6.0 * p2 * x   # the Jacobian [[a, b], [c, e]]
+        b = g * x * y + 2.0 * p1 * x + 2.0 * p2 * y
+        e = radial + g * y * y + 6.0 * p1 * y + 2.0 * p2 * x
+        det = a * e - b * b
+        x, y = x - (e * fx - b * fy) / det, y - (a * fy - b * fx) / det
+    return x, y
+
+
+def project(intrinsics, c2w, points):
+    """(u, v, depth) of world ``points`` (N, 3) in a camera (float64 numpy): the forward model,
+    distortion included. ``depth`` is along the view axis (positive in front)."""
+    fx, fy, cx, cy, *k = np.asarray(intrinsics, np.float64)
+    c2w = np.asarray(c2w, np.float64)
+    p = (np.asarray(points, np.float64) - c2w[:3, 3]) @ c2w[:3, :3]   # camera frame, -Z forward
+    depth = -p[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y = p[:, 0] / depth, -p[:, 1] / depth
+        xd, yd = distort(x, y, k)
+    return fx * xd + cx, fy * yd + cy, depth
 
 
 def focal_length(width: int, camera_angle_x: float) -> float:
@@ -98,23 +156,30 @@ def perspective_sensor_dict(c2w: np.ndarray, width: int, height: int, camera_ang
     }
 
 
-def rays(c2w, focal: float, width: int, height: int, image_index, pixel):
+def rays(c2w, intrinsics, image_index, pixel, distorted: bool = False):
     """World-space rays through continuous pixel positions, for a stack of cameras.
 
     Args:
         c2w: ``mi.Float`` of size 16 * n_cameras, each camera's 4x4 camera-to-world
             matrix flattened row-major (float32).
-        focal: focal length in pixels; width, height: image size in pixels.
+        intrinsics: ``mi.Float`` of size 9 * n_cameras, each camera's ``INTRINSICS`` row
+            (``flatten_intrinsics``).
         image_index: ``mi.UInt32`` (N,) camera of each ray.
         pixel: ``mi.Point2f`` (N,) continuous pixel position, (0, 0) the top-left corner.
+        distorted: undistort (false: every coefficient is zero, and the rays are the
+            pinhole's without the Newton steps).
 
     Returns:
         (origin ``mi.Point3f`` (N,), unit direction ``mi.Vector3f`` (N,)).
     """
     base = image_index * 16
     m = [dr.gather(mi.Float, c2w, base + k) for k in range(12)]
-    dx = (pixel.x - 0.5 * width) / focal
-    dy = -(pixel.y - 0.5 * height) / focal
+    fx, fy, cx, cy, *k = [dr.gather(mi.Float, intrinsics, image_index * 9 + j) for j in range(9)]
+    dx = (pixel.x - cx) / fx
+    dy = (pixel.y - cy) / fy
+    if distorted:
+        dx, dy = undistort(dx, dy, k)
+    dy = -dy
     # d_cam = (dx, dy, -1), rotated by the upper-left 3x3 block of c2w.
     d = mi.Vector3f(m[0] * dx + m[1] * dy - m[2],
                     m[4] * dx + m[5] * dy - m[6],
@@ -125,3 +190,8 @@ def rays(c2w, focal: float, width: int, height: int, image_index, pixel):
 def flatten_poses(poses) -> "mi.Float":
     """Stack of (4, 4) camera-to-world matrices as the flat ``mi.Float`` that ``rays`` takes."""
     return mi.Float(np.asarray(poses, dtype=np.float32).reshape(-1))
+
+
+def flatten_intrinsics(intrinsics) -> "mi.Float":
+    """(N, 9) intrinsics as the flat ``mi.Float`` that ``rays`` takes."""
+    return mi.Float(np.asarray(intrinsics, dtype=np.float32).reshape(-1))

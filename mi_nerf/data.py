@@ -28,13 +28,33 @@ class Split:
     """One split of a dataset, in memory."""
     images: np.ndarray        # (N, H, W, 3) float32, sRGB in [0, 1], over the background
     alpha: np.ndarray         # (N, H, W) float32 in [0, 1]
-    poses: np.ndarray         # (N, 4, 4) float64 camera-to-world (OpenGL)
-    camera_angle_x: float     # radians
-    files: list               # the image path of each view
+    poses: np.ndarray         # (N, 4, 4) float64 camera-to-world (OpenGL), the data's coordinates
+    camera_angle_x: float | None = None  # radians (NeRF-synthetic; or from ``intrinsics``)
+    files: list = None        # the image path of each view
     background: tuple = (1.0, 1.0, 1.0)
     frame: Frame = Frame.identity()  # world -> field
     near: float = NEAR        # the sampling range along rays, field units
     far: float = FAR
+    intrinsics: np.ndarray | None = None  # (N, 9) ``cameras.INTRINSICS`` per view (None:
+                                          # the pinhole of ``camera_angle_x``)
+
+    def __post_init__(self):
+        if self.intrinsics is None:
+            self.intrinsics = cameras.pinhole(self.width, self.height, self.camera_angle_x, len(self.images))
+        if self.camera_angle_x is None:
+            self.camera_angle_x = 2.0 * float(np.arctan(0.5 * self.width / self.intrinsics[0, 0]))
+
+    @property
+    def distorted(self) -> bool:
+        """Whether any view has a nonzero distortion coefficient."""
+        return bool(np.any(self.intrinsics[:, 4:] != 0.0))
+
+    @property
+    def is_pinhole(self) -> bool:
+        """Whether every view is the NeRF-synthetic camera of ``camera_angle_x`` (Mitsuba's
+        ``perspective`` sensor renders it)."""
+        return bool(np.allclose(self.intrinsics, cameras.pinhole(self.width, self.height, self.camera_angle_x,
+                                                                len(self)), rtol=1e-6, atol=1e-6))
 
     @property
     def field_poses(self) -> np.ndarray:
@@ -51,7 +71,8 @@ class Split:
 
     @property
     def focal(self) -> float:
-        return cameras.focal_length(self.width, self.camera_angle_x)
+        """The views' median horizontal focal length, pixels."""
+        return float(np.median(self.intrinsics[:, 0]))
 
     def __len__(self) -> int:
         return len(self.images)
@@ -70,7 +91,7 @@ def _frame_image(folder: Path, transforms: Path, k: int, file_path: str, prefer_
                             f"{base.name}.png nor {base.name}.exr exists in {base.parent}")
 
 
-def _to_srgb_over(rgba: np.ndarray, path: Path, background) -> tuple:
+def composite(rgba: np.ndarray, path: Path, background) -> tuple:
     """(rgb sRGB over background (H, W, 3), alpha (H, W)) from a file's pixels."""
     if not np.all(np.isfinite(rgba)):
         raise InputError(f"image {path} has NaN or Inf pixels")
@@ -86,7 +107,7 @@ def _to_srgb_over(rgba: np.ndarray, path: Path, background) -> tuple:
     return (rgb * alpha[..., None] + bg * (1.0 - alpha[..., None])).astype(np.float32), alpha
 
 
-def _downscale(rgba: np.ndarray, width: int, path: Path) -> np.ndarray:
+def downscale(rgba: np.ndarray, width: int, path: Path) -> np.ndarray:
     """Box-filter an image down to ``width`` (premultiplied, so edges stay right)."""
     h, w = rgba.shape[:2]
     if width == w:
@@ -105,7 +126,7 @@ def _downscale(rgba: np.ndarray, width: int, path: Path) -> np.ndarray:
     return small
 
 
-def _check_pose(c2w: np.ndarray, transforms: Path, k: int, tol: float = 1e-3) -> None:
+def check_pose(c2w: np.ndarray, transforms: Path, k: int, tol: float = 1e-3) -> None:
     """A camera-to-world pose: finite, bottom row 0 0 0 1, a rotation (R^T R = I, det +1)."""
     where = f"{transforms}: frame {k} transform_matrix"
     if not np.all(np.isfinite(c2w)):
@@ -118,7 +139,7 @@ def _check_pose(c2w: np.ndarray, transforms: Path, k: int, tol: float = 1e-3) ->
                          f"determinant {np.linalg.det(r):.4g})")
 
 
-def _read_json(path: Path) -> dict:
+def read_json(path: Path) -> dict:
     if not path.is_file():
         raise MissingFileError(f"{path} does not exist")
     try:
@@ -132,7 +153,8 @@ def _read_json(path: Path) -> dict:
 
 def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: int | None = None,
                prefer_exr: bool = False, limit: int | None = None) -> Split:
-    """Read ``folder/transforms_<split>.json`` and its images.
+    """Read ``folder/transforms_<split>.json`` and its images; a folder with a single
+    ``transforms.json`` (or that file) is a capture, read by ``capture.load_split``.
 
     Args:
         background: RGB in [0, 1] that transparent pixels are composited over.
@@ -141,7 +163,11 @@ def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: in
     """
     folder = Path(folder)
     transforms = folder / f"transforms_{split}.json"
-    meta = _read_json(transforms)
+    if not transforms.is_file():
+        from . import capture
+        if capture.find(folder) is not None:  # one transforms.json: a capture
+            return capture.load_split(folder, split, background=background, res=res, limit=limit)
+    meta = read_json(transforms)
     for key in ("camera_angle_x", "frames"):
         if key not in meta:
             raise InputError(f"{transforms} has no key {key!r}")
@@ -164,18 +190,18 @@ def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: in
             raise InputError(f"{transforms}: frame {k} transform_matrix is not a 4x4 matrix of numbers") from None
         if c2w.shape != (4, 4):
             raise InputError(f"{transforms}: frame {k} transform_matrix has shape {c2w.shape}, expected (4, 4)")
-        _check_pose(c2w, transforms, k)
+        check_pose(c2w, transforms, k)
         if not isinstance(frame["file_path"], str) or not frame["file_path"]:
             raise InputError(f"{transforms}: frame {k} file_path must be a non-empty string, "
                              f"not {frame['file_path']!r}")
         path = _frame_image(folder, transforms, k, frame["file_path"], prefer_exr)
         rgba = images.read_image(path)
         if res:
-            rgba = _downscale(rgba, res, path)
+            rgba = downscale(rgba, res, path)
         if rgbs and rgba.shape[:2] != rgbs[0].shape[:2]:
             raise InputError(f"image {path} is {rgba.shape[1]}x{rgba.shape[0]}, but {files[0]} is "
                              f"{rgbs[0].shape[1]}x{rgbs[0].shape[0]}: all images of a split must match")
-        rgb, alpha = _to_srgb_over(rgba, path, background)
+        rgb, alpha = composite(rgba, path, background)
         rgbs.append(rgb)
         alphas.append(alpha)
         poses.append(c2w)

@@ -17,17 +17,23 @@ import mitsuba as mi
 import numpy as np
 
 from . import cameras, checkpoint, data, images, metrics, rundir
+from . import sensor as opencv_sensor
 from .progress import bar as progress_bar
 
 
 def nerf_scene(checkpoint_path, c2w, width: int, height: int, camera_angle_x: float, aovs: str = "",
-               **integrator) -> mi.Scene:
-    """A scene of one perspective camera and the nerf integrator rendering a checkpoint.
+               intrinsics=None, **integrator) -> mi.Scene:
+    """A scene of one camera and the nerf integrator rendering a checkpoint.
 
+    The camera is Mitsuba's ``perspective`` of ``camera_angle_x``, or with ``intrinsics``
+    (a ``cameras.INTRINSICS`` row) the ``opencv`` sensor of that real camera.
     ``integrator``: parameters of the integrator to set (samples, near, far, background);
     the others default to how the checkpoint was trained.
     """
-    sensor = cameras.perspective_sensor_dict(c2w, width, height, camera_angle_x)
+    if intrinsics is None:
+        sensor = cameras.perspective_sensor_dict(c2w, width, height, camera_angle_x)
+    else:
+        sensor = opencv_sensor.sensor_dict(c2w, width, height, intrinsics)
     sensor["film"]["pixel_format"] = "rgb"
     if "background" in integrator:
         integrator["background"] = mi.ScalarColor3f(integrator["background"])
@@ -39,13 +45,17 @@ def nerf_scene(checkpoint_path, c2w, width: int, height: int, camera_angle_x: fl
     })
 
 
-def render_views(scene: mi.Scene, poses, progress: bool = True, desc: str = "rendering"):
-    """Yield (index, sRGB image (H, W, C) float32, seconds, field evaluations) per pose."""
+def render_views(scene: mi.Scene, poses, progress: bool = True, desc: str = "rendering", intrinsics=None):
+    """Yield (index, sRGB image (H, W, C) float32, seconds, field evaluations) per pose (and
+    per ``intrinsics`` row, for a scene of ``opencv`` sensor)."""
     sensor = scene.sensors()[0]
     params = mi.traverse(sensor)
     for i, c2w in enumerate(progress_bar(poses, desc=desc, unit="view", disable=not progress)):
-        params["to_world"] = cameras.mitsuba_to_world(c2w)
-        params.update()
+        if intrinsics is not None:
+            sensor.set_view(np.array(cameras.mitsuba_to_world(c2w).matrix, np.float64).reshape(4, 4), intrinsics[i])
+        else:
+            params["to_world"] = cameras.mitsuba_to_world(c2w)
+            params.update()
         t0 = time.perf_counter()
         img = np.array(mi.render(scene, sensor=sensor), dtype=np.float32)
         seconds = time.perf_counter() - t0
@@ -63,12 +73,16 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
     if res is None and rundir.config_path(run).exists():
         res = rundir.read_config(run).get("res")  # the width it was trained at
     truth = data.load_split(data_dir, split, background=background, res=res, limit=views)
+    # A real camera (its own principal point, focal lengths, distortion) renders through the
+    # opencv sensor, on the frame's own pixels.
+    intrinsics = None if truth.is_pinhole else truth.intrinsics
     scene = nerf_scene(ckpt, truth.poses[0], truth.width, truth.height, truth.camera_angle_x,
-                       samples=samples)
+                       intrinsics=None if intrinsics is None else intrinsics[0], samples=samples)
     samples = scene.integrator().samples
     out_dir = run / f"eval_{split}"
     per_view = []
-    for i, img, seconds, evaluated in render_views(scene, truth.poses, progress, desc=f"evaluating {split}"):
+    for i, img, seconds, evaluated in render_views(scene, truth.poses, progress, desc=f"evaluating {split}",
+                                                   intrinsics=intrinsics):
         render, gt = np.clip(img[..., :3], 0, 1), truth.images[i]
         per_view.append({"view": i, "file": str(truth.files[i]), "psnr": metrics.psnr(render, gt),
                          "ssim": metrics.ssim(render, gt), "seconds": seconds,

@@ -23,10 +23,13 @@ occupied and 17% near: 28% of the cells), not the grid.
 """
 from __future__ import annotations
 
+import math
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from . import cameras
 from .errors import InputError
 from .march import padded_indices
 
@@ -97,7 +100,7 @@ class OccupancyGrid:
         index, inside = self.cell(x)
         return inside & dr.gather(mi.Bool, self.occupied, index, inside)
 
-    def carve(self, poses, focal: float, width: int, height: int, alpha=None) -> int:
+    def carve(self, poses, intrinsics, width: int, height: int, alpha=None) -> int:
         """Empty, for good, every cell that the training images show cannot hold content.
 
         - Cells no camera sees (Instant-NGP culls them too): no training ray passes through
@@ -110,21 +113,25 @@ class OccupancyGrid:
           that bounds the projected corners, which must lie in the image and in front of the
           camera, holds no foreground pixel (a summed-area table counts them).
 
-        ``poses``: (N, 4, 4) OpenGL camera-to-world; ``focal`` in pixels. Returns the number
-        of cells that stay.
+        ``poses``: (N, 4, 4) OpenGL camera-to-world; ``intrinsics``: (N, 9) per view
+        (``cameras.INTRINSICS``, distortion included), or one focal length in pixels for
+        centred pinholes. Returns the number of cells that stay.
         """
+        if np.ndim(intrinsics) == 0:
+            intrinsics = cameras.pinhole(width, height, 2.0 * math.atan(0.5 * width / intrinsics), len(poses))
         g = self.resolution
         axis = np.linspace(-self.bound, self.bound, g + 1)
         corners = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)  # (x, y, z)
         corner_seen = np.zeros(len(corners), bool)
         carved = np.zeros((g, g, g), bool)
         for k, c2w in enumerate(np.asarray(poses, np.float64)):
-            p = (corners - c2w[:3, 3]) @ c2w[:3, :3]      # camera frame: looking down -z
-            z = -p[:, 2]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                px = 0.5 * width + focal * p[:, 0] / z
-                py = 0.5 * height - focal * p[:, 1] / z
-            corner_seen |= (z > 0) & (px >= 0) & (px <= width) & (py >= 0) & (py <= height)
+            px, py, z = cameras.project(intrinsics[k], c2w, corners)
+            # Far outside the view the distortion polynomial folds back into the image:
+            # only points within the undistorted image's reach count.
+            inside = _within_view(intrinsics[k], c2w, corners, width, height)
+            px, py = np.where(inside, px, np.nan), np.where(inside, py, np.nan)
+            with np.errstate(invalid="ignore"):
+                corner_seen |= (z > 0) & (px >= 0) & (px <= width) & (py >= 0) & (py <= height)
             if alpha is not None:
                 carved |= _shows_background(px, py, z, np.asarray(alpha[k]) >= BACKGROUND_ALPHA, g)
         # A cell is seen when one of its corners is (indexed (x, y, z)).
@@ -269,3 +276,18 @@ def _shows_background(px, py, z, foreground, g: int):
     out = np.zeros((g, g, g), bool)
     out[inside] = (sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]) == 0
     return out
+
+
+def _within_view(intrinsics, c2w, points, width: int, height: int) -> np.ndarray:
+    """(N,) bool: the points' undistorted normalised radius is within 1.05 times that of
+    the image's farthest corner (all True without distortion)."""
+    fx, fy, cx, cy, *k = np.asarray(intrinsics, np.float64)
+    if not np.any(k):
+        return np.ones(len(points), bool)
+    u, v = np.array([0.0, width, 0.0, width]), np.array([0.0, 0.0, height, height])
+    x, y = cameras.undistort((u - cx) / fx, (v - cy) / fy, k)
+    reach = 1.05 * float(np.max(x * x + y * y)) ** 0.5
+    p = (np.asarray(points, np.float64) - c2w[:3, 3]) @ c2w[:3, :3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.hypot(p[:, 0], p[:, 1]) / -p[:, 2]
+    return r <= reach

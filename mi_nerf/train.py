@@ -105,7 +105,8 @@ class RayBatches:
     def __init__(self, split: data.Split, seed: int = 0, random_background: bool = False):
         self.n, self.h, self.w = split.images.shape[:3]
         self.seed = seed
-        self.focal = split.focal
+        self.intrinsics = cameras.flatten_intrinsics(split.intrinsics)
+        self.distorted = split.distorted
         self.pixels = self.n * self.h * self.w
         self.colors = mi.Float(split.images.reshape(-1))
         self.background = mi.Color3f(split.background)
@@ -125,7 +126,7 @@ class RayBatches:
         rest = pixel - image * (self.h * self.w)
         py, px = rest // self.w, rest % self.w
         pos = mi.Point2f(mi.Float(px) + rng.next_float32(), mi.Float(py) + rng.next_float32())
-        o, d = cameras.rays(self.poses, self.focal, self.w, self.h, image, pos)
+        o, d = cameras.rays(self.poses, self.intrinsics, image, pos, self.distorted)
         target = dr.gather(mi.Color3f, self.colors, pixel)
         background = self.background
         if self.random_background:
@@ -160,7 +161,7 @@ class Trainer:
         if grid is None:
             grid = config.new_grid()
             if grid is not None:
-                grid.carve(split.field_poses, split.focal, split.width, split.height,
+                grid.carve(split.field_poses, split.intrinsics, split.width, split.height,
                            split.alpha if config.grid_carve else None)
         self.grid = grid
         self.samples_per_ray = samples_per_ray  # of the last step: sizes the next one

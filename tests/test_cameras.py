@@ -7,6 +7,8 @@ import pytest
 
 from mi_nerf import cameras
 
+ANGLE = cameras.DEFAULT_CAMERA_ANGLE_X
+
 
 def numpy_rays(c2w, focal, w, h, px, py):
     d_cam = np.stack([(px - 0.5 * w) / focal, -(py - 0.5 * h) / focal, -np.ones_like(px)], -1)
@@ -41,12 +43,12 @@ def test_hemisphere_and_orbit_poses(rng):
 
 def test_rays_match_numpy_reference(rng):
     poses = cameras.hemisphere_poses(3, 4.0, rng)
-    w, h, focal = 40, 30, cameras.focal_length(40, cameras.DEFAULT_CAMERA_ANGLE_X)
+    w, h, focal = 40, 30, cameras.focal_length(40, ANGLE)
     n = 200
     img = rng.integers(0, 3, n)
     px, py = rng.uniform(0, w, n), rng.uniform(0, h, n)
-    o, d = cameras.rays(cameras.flatten_poses(poses), focal, w, h, mi.UInt32(img),
-                        mi.Point2f(mi.Float(px), mi.Float(py)))
+    o, d = cameras.rays(cameras.flatten_poses(poses), cameras.flatten_intrinsics(cameras.pinhole(w, h, ANGLE, 3)),
+                        mi.UInt32(img), mi.Point2f(mi.Float(px), mi.Float(py)))
     o, d = np.array(o).T, np.array(d).T  # (3, N) -> (N, 3)
     for k in range(n):
         ro, rd = numpy_rays(poses[img[k]], focal, w, h, px[k:k + 1], py[k:k + 1])
@@ -67,3 +69,51 @@ def test_rays_match_mitsuba_sensor(rng):
     offset = np.array(ray.o).T - c2w[:3, 3]
     np.testing.assert_allclose(offset, np.sum(offset * d, -1, keepdims=True) * d, atol=1e-5)
     assert np.all(np.linalg.norm(offset, axis=-1) < 2e-4)
+
+
+# A phone's portrait camera (9:16) with the distortion of the issue's test captures.
+PORTRAIT = dict(w=90, h=160, intrinsics=np.array([120.0, 121.0, 46.3, 78.1, 0.05, -0.08, 0.01, 1e-3, -1.2e-3]))
+
+
+def opencv_project_reference(x, y, k):
+    """OpenCV's distortion written out term by term (float64), as its documentation gives it."""
+    k1, k2, k3, p1, p2 = k
+    r2 = x ** 2 + y ** 2
+    c = 1 + k1 * r2 + k2 * r2 ** 2 + k3 * r2 ** 3
+    return x * c + 2 * p1 * x * y + p2 * (r2 + 2 * x ** 2), y * c + p1 * (r2 + 2 * y ** 2) + 2 * p2 * x * y
+
+
+def test_undistortion_inverts_the_distortion_to_the_corners():
+    """Pixels on a grid out to the image's corners -> undistorted rays -> the forward model:
+    back on the same pixel to <= 1e-3 px (float64; and in float32 Dr.Jit, as training runs)."""
+    w, h, (fx, fy, cx, cy, *k) = PORTRAIT["w"], PORTRAIT["h"], PORTRAIT["intrinsics"]
+    u, v = np.meshgrid(np.linspace(0, w, 31), np.linspace(0, h, 41))
+    u, v = u.ravel(), v.ravel()
+    x, y = cameras.undistort((u - cx) / fx, (v - cy) / fy, k)
+    xd, yd = opencv_project_reference(x, y, k)
+    assert np.max(np.hypot(fx * xd + cx - u, fy * yd + cy - v)) < 1e-3
+    assert np.max(np.hypot(x - (u - cx) / fx, y - (v - cy) / fy)) * fx > 0.5   # it did undistort
+    xf, yf = cameras.undistort(mi.Float((u - cx) / fx), mi.Float((v - cy) / fy), [mi.Float(c) for c in k])
+    xd, yd = opencv_project_reference(np.array(xf, np.float64), np.array(yf, np.float64), k)
+    assert np.max(np.hypot(fx * xd + cx - u, fy * yd + cy - v)) < 1e-3
+
+
+def test_distorted_rays_project_back_onto_their_pixels(rng):
+    """The Dr.Jit rays of a distorted camera, projected by the float64 forward model."""
+    w, h, intr = PORTRAIT["w"], PORTRAIT["h"], PORTRAIT["intrinsics"]
+    c2w = cameras.look_at((1.0, -3.0, 2.0), target=(0.1, 0.2, 0.0))
+    n = 500
+    u, v = rng.uniform(0, w, n), rng.uniform(0, h, n)
+    u[:4], v[:4] = [0, w, 0, w], [0, 0, h, h]   # the corners
+    o, d = cameras.rays(cameras.flatten_poses([c2w]), cameras.flatten_intrinsics([intr]),
+                        mi.UInt32(np.zeros(n, np.uint32)), mi.Point2f(mi.Float(u), mi.Float(v)), distorted=True)
+    points = np.array(o, np.float64).T + 2.5 * np.array(d, np.float64).T
+    pu, pv, depth = cameras.project(intr, c2w, points)
+    assert np.all(depth > 0)
+    assert np.max(np.hypot(pu - u, pv - v)) < 1e-3
+    # The same camera without distortion is the pinhole with an off-centre principal point.
+    fx, fy, cx, cy = intr[:4]
+    _, d0 = cameras.rays(cameras.flatten_poses([c2w]), cameras.flatten_intrinsics([[fx, fy, cx, cy, 0, 0, 0, 0, 0]]),
+                         mi.UInt32(np.zeros(n, np.uint32)), mi.Point2f(mi.Float(u), mi.Float(v)))
+    d_cam = np.stack([(u - cx) / fx, -(v - cy) / fy, -np.ones(n)], -1) @ c2w[:3, :3].T
+    np.testing.assert_allclose(np.array(d0).T, d_cam / np.linalg.norm(d_cam, axis=-1, keepdims=True), atol=1e-5)

@@ -38,7 +38,7 @@ def small_checkpoint(tmp_path_factory):
 def direct_render(f, samples=24, near=2.0, far=6.0):
     """The same image computed without Mitsuba: our rays through pixel centres."""
     ys, xs = np.mgrid[0:H, 0:W]
-    o, d = cameras.rays(cameras.flatten_poses([C2W]), cameras.focal_length(W, ANGLE), W, H,
+    o, d = cameras.rays(cameras.flatten_poses([C2W]), cameras.flatten_intrinsics(cameras.pinhole(W, H, ANGLE)),
                         mi.UInt32(np.zeros(W * H, np.uint32)),
                         mi.Point2f(mi.Float(xs.ravel() + 0.5), mi.Float(ys.ravel() + 0.5)))
     return volume.render_rays(f, o, d, near, far, samples, mi.Color3f(1.0))

@@ -1,0 +1,108 @@
+"""Small captures made by Mitsuba, so that their truth is known: an object on a textured
+table inside a textured room open to the sky, seen by a distorted portrait camera (the
+``opencv`` sensor), written as 8-bit JPEGs without alpha with per-frame exposure, and
+described by a transforms.json in Instant-NGP's layout or in nerfstudio's."""
+import json
+
+import imageio.v3 as iio
+import mitsuba as mi
+import numpy as np
+
+from mi_nerf import cameras, images, sensor
+
+W, H = 72, 128                       # portrait, 9:16
+INTRINSICS = np.array([98.0, 97.2, 37.3, 61.1, 0.05, -0.08, 0.0, 1e-3, -1.2e-3])
+CENTRE = np.array([3.0, 1.0, -2.0])  # the object, in the capture's coordinates (Y-up)
+UP = np.array([0.0, 1.0, 0.0])
+FRAMES = 10
+# nerfstudio's usual orientation fix: its transforms are A @ the capture's (COLMAP's) poses.
+APPLIED = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+
+def _diffuse(texture_scale=None, rgb=(0.6, 0.6, 0.6), rgb2=(0.2, 0.25, 0.3)):
+    if texture_scale is None:
+        reflectance = {"type": "rgb", "value": list(rgb)}
+    else:
+        reflectance = {"type": "checkerboard", "color0": {"type": "rgb", "value": list(rgb)},
+                       "color1": {"type": "rgb", "value": list(rgb2)},
+                       "to_uv": mi.ScalarTransform4f().scale([texture_scale, texture_scale, 1.0])}
+    return {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": reflectance}}
+
+
+def scene_dict() -> dict:
+    """The room (walls 3 m from the object), the table and the object, Y-up, off the origin."""
+    t = mi.ScalarTransform4f
+    c = CENTRE.tolist()
+    shapes = {
+        "floor": {"type": "rectangle", "to_world": t().translate([c[0], 0.0, c[2]]) @ t().rotate([1, 0, 0], -90)
+                  @ t().scale(3.0), "bsdf": _diffuse(6, (0.5, 0.45, 0.4))},
+        "table": {"type": "cube", "to_world": t().translate([c[0], 0.7, c[2]]) @ t().scale([0.6, 0.05, 0.4]),
+                  "bsdf": _diffuse(8, (0.7, 0.5, 0.3), (0.3, 0.2, 0.1))},
+        "ball": {"type": "sphere", "center": [c[0] - 0.12, 0.93, c[2]], "radius": 0.18,
+                 "bsdf": _diffuse(None, (0.8, 0.15, 0.1))},
+        "box": {"type": "cube", "to_world": t().translate([c[0] + 0.2, 0.88, c[2] + 0.05]) @ t().scale(0.13),
+                "bsdf": _diffuse(None, (0.1, 0.3, 0.8))},
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 1.0}},
+    }
+    for k, (axis, angle, offset) in enumerate([((0, 1, 0), 0, (0, 1.5, -3)), ((0, 1, 0), 180, (0, 1.5, 3)),
+                                               ((0, 1, 0), 90, (-3, 1.5, 0)), ((0, 1, 0), -90, (3, 1.5, 0))]):
+        shapes[f"wall{k}"] = {"type": "rectangle", "bsdf": _diffuse(4, (0.75, 0.75, 0.7), (0.35, 0.4, 0.45)),
+                              "to_world": t().translate([c[0] + offset[0], offset[1], c[2] + offset[2]])
+                              @ t().rotate(list(axis), angle) @ t().scale([3.0, 1.5, 1.0])}
+    return {"type": "scene", "integrator": {"type": "path", "max_depth": 3}, **shapes}
+
+
+def poses(count: int = FRAMES) -> np.ndarray:
+    """(count, 4, 4) OpenGL camera-to-world poses orbiting the object at 1.4 m, Y-up."""
+    out = []
+    for i in range(count):
+        phi = 2.0 * np.pi * i / count
+        eye = CENTRE + [1.4 * np.cos(phi), 0.35 + 0.25 * np.sin(3 * phi), 1.4 * np.sin(phi)]
+        out.append(cameras.look_at(eye, target=CENTRE + [0.0, -0.05, 0.0], up=UP))
+    return np.stack(out)
+
+
+def exposures(count: int = FRAMES) -> np.ndarray:
+    """Each frame's exposure (a phone adjusts it): a factor on linear radiance."""
+    return 1.0 + 0.2 * np.sin(np.arange(count) * 1.7)
+
+
+def render(folder, spp: int = 4) -> dict:
+    """Render the frames into ``folder/images/frame_<i>.jpg``; returns what was rendered with."""
+    scene = mi.load_dict({**scene_dict(), "sensor": sensor.sensor_dict(np.eye(4), W, H, INTRINSICS, spp=spp)})
+    cam = scene.sensors()[0]
+    (folder / "images").mkdir(parents=True, exist_ok=True)
+    c2w = poses()
+    for i, (pose, exposure) in enumerate(zip(c2w, exposures())):
+        cam.set_view(np.array(cameras.mitsuba_to_world(pose).matrix).reshape(4, 4), INTRINSICS)
+        rgb = np.array(mi.render(scene, sensor=cam, spp=spp, seed=i))[..., :3] * exposure
+        srgb = np.round(np.clip(images.linear_to_srgb(rgb), 0, 1) * 255).astype(np.uint8)
+        iio.imwrite(folder / "images" / f"frame_{i:04d}.jpg", srgb, extension=".jpg", quality=95)
+    return {"poses": c2w, "intrinsics": INTRINSICS}
+
+
+def write_ngp(folder, scale: float = 0.5) -> None:
+    """Instant-NGP's layout: global intrinsics, paths without extensions, scale and offset
+    that put its unit cube about the object, aabb_scale for the room."""
+    offset = 0.5 - scale * CENTRE
+    fx, fy, cx, cy, k1, k2, _, p1, p2 = INTRINSICS.tolist()
+    meta = {"fl_x": fx, "fl_y": fy, "cx": cx, "cy": cy, "w": W, "h": H, "k1": k1, "k2": k2, "p1": p1, "p2": p2,
+            "aabb_scale": 4, "scale": scale, "offset": offset.tolist(),
+            "frames": [{"file_path": f"images/frame_{i:04d}", "transform_matrix": p.tolist()}
+                       for i, p in enumerate(poses())]}
+    (folder / "transforms.json").write_text(json.dumps(meta, indent=1))
+
+
+def write_nerfstudio(folder, test=(1, 5)) -> None:
+    """nerfstudio's layout: OPENCV camera model, per-frame intrinsics, applied_transform, and
+    split file lists."""
+    fx, fy, cx, cy, k1, k2, _, p1, p2 = INTRINSICS.tolist()
+    frames = [{"file_path": f"images/frame_{i:04d}.jpg", "transform_matrix": (APPLIED @ p).tolist(),
+               "fl_x": fx, "fl_y": fy, "cx": cx, "cy": cy, "w": W, "h": H}
+              for i, p in enumerate(poses())]
+    names = [f["file_path"] for f in frames]
+    meta = {"camera_model": "OPENCV", "k1": k1, "k2": k2, "p1": p1, "p2": p2,
+            "applied_transform": APPLIED[:3].tolist(), "frames": frames,
+            "train_filenames": [n for i, n in enumerate(names) if i not in test],
+            "test_filenames": [names[i] for i in test]}
+    (folder / "transforms.json").write_text(json.dumps(meta, indent=1))
