@@ -26,9 +26,16 @@ shares it: up is the cameras' mean up vector; the centre is the box centre of In
 ``scale``/``offset`` where given, else the point closest to every camera's optical axis
 (where the cameras look, as ``colmap2nerf.py`` centres; the cameras' mean position when
 their axes are near parallel); the scale maps Instant-NGP's unit cube onto the field's box
-where given, else the cameras' mean distance from the centre onto ``frame.RADIUS``. The
-sampling range brackets the box from every camera: near = min(2, the nearest camera's
-distance - 1.5), far = max(6, the farthest one's + 1.5), field units.
+where given, else the cameras' mean distance from the centre onto ``frame.RADIUS``.
+
+Everything in view must be modelled, out to the walls of the room: the field's box is
+``aabb_scale`` times the object's (Instant-NGP's meaning: its unit cube, scaled about the
+centre), 1.5 * aabb_scale field units; without an ``aabb_scale``, the smallest power of two
+that holds the cameras and as far again beyond them. The sampling range brackets the box
+from every camera: near = min(2, the nearest camera's distance - 1.5), far = max(6, the
+farthest one's + the box's half diagonal), field units; training keeps the step length of
+the standard range (4 / samples) by taking more steps (``TrainConfig.take_range``), and
+the march leaps over the empty cells.
 
 Every malformed input raises an ``InputError`` naming the file, the frame and the key;
 nothing is written.
@@ -87,7 +94,7 @@ def load_split(path, split: str = "train", background=(1.0, 1.0, 1.0), res: int 
     order = sorted(range(len(frames)), key=lambda k: frames[k]["file_path"])
     applied = applied_transform(meta, source)
     poses = np.stack([pose(frames[k], k, source) for k in range(len(frames))])
-    field_frame, near, far = capture_frame(meta, poses, applied, source)
+    field_frame, near, far, bound = capture_frame(meta, poses, applied, source)
     chosen = split_frames(meta, frames, order, split, source)[:limit]
 
     rgbs, alphas, intrinsics, files = [], [], [], []
@@ -110,7 +117,7 @@ def load_split(path, split: str = "train", background=(1.0, 1.0, 1.0), res: int 
     world = np.linalg.inv(applied) @ poses[chosen]   # in the capture's own coordinates
     return data.Split(images=np.stack(rgbs), alpha=np.stack(alphas), poses=world, files=files,
                       background=tuple(background), frame=field_frame, near=near, far=far,
-                      intrinsics=np.stack(intrinsics))
+                      intrinsics=np.stack(intrinsics), bound=bound, capture=True)
 
 
 def pose(frame: dict, k: int, source) -> np.ndarray:
@@ -241,8 +248,9 @@ def _normal(file_path: str) -> str:
 
 
 def capture_frame(meta: dict, poses: np.ndarray, applied: np.ndarray, source) -> tuple:
-    """(Frame from the capture's own coordinates to the field's, near, far in field units)
-    of all the frames' ``poses`` (N, 4, 4) in the file's coordinates (the module's rule)."""
+    """(Frame from the capture's own coordinates to the field's, near, far, bound in field
+    units) of all the frames' ``poses`` (N, 4, 4) in the file's coordinates (the module's
+    rule)."""
     up = poses[:, :3, 1].mean(0)
     if np.linalg.norm(up) < 1e-6:
         up = np.array([0.0, 0.0, 1.0])
@@ -257,10 +265,17 @@ def capture_frame(meta: dict, poses: np.ndarray, applied: np.ndarray, source) ->
         s = RADIUS / max(float(np.mean(np.linalg.norm(poses[:, :3, 3] - centre, axis=1))), 1e-9)
     in_file = Frame(rotation_to_z(up), centre, s)
     world_to_field = Frame.from_matrix(in_file.matrix @ applied)
-    distance = np.linalg.norm(in_file.poses_to_field(poses)[:, :3, 3], axis=1)
+    eyes = in_file.poses_to_field(poses)[:, :3, 3]
+    if "aabb_scale" in meta:
+        aabb_scale = _number(meta["aabb_scale"], source, None, "aabb_scale", positive=True)
+    else:  # the cameras, and as far again beyond them: the room they stand in
+        aabb_scale = 2.0 ** math.ceil(math.log2(max(2.0 * float(np.abs(eyes).max()) / BOX, 1.0)))
+    bound = BOX * aabb_scale
+    distance = np.linalg.norm(eyes, axis=1)
     near = max(0.05 * RADIUS, min(NEAR, float(distance.min()) - BOX))
-    far = max(FAR, float(distance.max()) + BOX)
-    return world_to_field, near, far
+    # Far enough for the box's farthest corner (for the object's box alone: its sphere).
+    far = max(FAR, float(distance.max()) + (math.sqrt(3.0) * bound if aabb_scale > 1 else BOX))
+    return world_to_field, near, far, bound
 
 
 def look_at_point(poses: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ The file is a zip of ``.npy`` arrays that loads with ``allow_pickle=False``:
                          "frame" the map from the data's coordinates to the field's
                          (``frame.Frame.to_json``; absent: the identity)
     param/<name>         float32 parameter arrays of the field
+    extra/<name>         other trained arrays (optional): extra/exposure, per-image log-gains
     adam/<name>/m, /v    Adam's moment estimates (optional), adam/<name>/t its step count
     occupancy/estimate   the occupancy grid's density estimates and which cells a training
     occupancy/seen       camera sees (optional; the grid's settings are meta["occupancy"])
@@ -36,10 +37,11 @@ FORMAT = "mi-nerf-checkpoint/1"
 
 
 def save(path, field, step: int = 0, optimizer=None, info: dict | None = None, grid=None,
-         render: dict | None = None, frame=None) -> None:
+         render: dict | None = None, frame=None, extra=()) -> None:
     """Write a checkpoint; ``render``: how to render the field (samples, near, far,
     background), the defaults of the ``nerf`` integrator for it; ``frame``: the
-    ``frame.Frame`` of the data it was trained on (None: the identity)."""
+    ``frame.Frame`` of the data it was trained on (None: the identity); ``extra``: names of
+    the optimiser's other parameters to keep with their moments (the exposures)."""
     meta = {"kind": field.kind, "config": field.config(), "step": int(step), "info": info or {},
             "render": render or {}, "frame": frame.to_json() if frame is not None else None,
             "occupancy": grid.config() if grid is not None else None}
@@ -49,8 +51,10 @@ def save(path, field, step: int = 0, optimizer=None, info: dict | None = None, g
             arrays[f"occupancy/{key}"] = value
     for name, value in field.params.items():
         arrays[f"param/{name}"] = value.numpy()
+    for name in extra:
+        arrays[f"extra/{name}"] = optimizer[name].numpy()
     if optimizer is not None:
-        for name in field.params:
+        for name in [*field.params, *extra]:
             t, m, v = adam_moments(optimizer, name)
             arrays[f"adam/{name}/t"] = np.array(int(np.asarray(t.numpy()).reshape(-1)[0]))
             arrays[f"adam/{name}/m"] = m.numpy()
@@ -116,8 +120,11 @@ def load(path, kind: str | None = None, optimizer=None):
 
 
 def attach(optimizer, field, arrays: dict | None = None) -> None:
-    """Register the field's parameters with an Adam optimiser, restoring saved moments."""
-    for name, value in field.params.items():
+    """Register the field's parameters (and the checkpoint's extra ones) with an Adam
+    optimiser, restoring saved moments."""
+    extra = {k[len("extra/"):]: mi.TensorXf(v.astype(np.float32)) for k, v in (arrays or {}).items()
+             if k.startswith("extra/")}
+    for name, value in {**field.params, **extra}.items():
         optimizer[name] = value
         if arrays and f"adam/{name}/m" in arrays:
             set_adam_moments(optimizer, name, int(arrays[f"adam/{name}/t"]),

@@ -179,10 +179,14 @@ def _demo_parser(sub, fmt) -> None:
                        description="Render the scene's dataset (or reuse it), train the hash field for a few "
                                    "minutes, evaluate it and write a report folder with pictures.")
     m.add_argument("--scene", default="lego", help="a scene name from scenes/ or a Mitsuba XML file")
-    m.add_argument("--res", type=_positive_int, default=200, help="image width and height")
+    m.add_argument("--res", type=_positive_int, default=None,
+                   help="image width and height of the rendered dataset (default 200); of given data, the width "
+                        "to train at (default: as stored)")
     m.add_argument("--minutes", type=_positive_float, default=4.0, help="training budget")
     m.add_argument("--out", default="report", help="report folder")
-    m.add_argument("--data", default="data", help="folder that caches datasets and runs")
+    m.add_argument("--data", default="data",
+                   help="folder that caches datasets and runs; or a dataset or a capture (a folder with "
+                        "transforms_train.json or transforms.json) to train on, whose run goes into OUT/run")
 
 
 def _train_parser(sub) -> None:
@@ -266,9 +270,13 @@ def _train_grid_options(t, c) -> None:
                         "(default: on)")
     t.add_argument("--grid-resolution", type=_positive_int,
                    help=f"occupancy grid cells per axis (default: {c.grid_resolution})")
+    t.add_argument("--exposure", action=argparse.BooleanOptionalAction,
+                   help="learn a gain per training image and colour channel, for photos whose exposure and "
+                        "white balance vary (default: on for a capture, off for rendered data)")
     t.add_argument("--bound", type=_positive_float,
-                   help=f"half size of the box of the grid and the hash field, in the field's frame, where a "
-                        f"dataset's aabb is [-1.5, 1.5]^3 (default: {c.bound})")
+                   help="half size of the box of the grid and the hash field, in the field's frame, where a "
+                        "dataset's aabb is [-1.5, 1.5]^3 (default: the dataset's: 1.5, or for a capture "
+                        "1.5 times its aabb_scale, which reaches the room behind the object)")
     t.add_argument("--field-option", dest="field_options", type=_define, action="append",
                    metavar="KEY=VALUE", help="a field hyper-parameter, e.g. levels=8 or log2_table=17 (hash), "
                                              "width=128 (classic)")

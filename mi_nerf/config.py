@@ -16,7 +16,7 @@ import numpy as np
 
 from .errors import InputError
 from .field import FIELDS, make_field
-from .frame import FAR, NEAR
+from .frame import BOX, FAR, NEAR
 from .occupancy import DEFAULT_DECAY, DEFAULT_EMPTY_CHECK, OccupancyGrid
 
 FIELD_DEFAULTS = {
@@ -123,13 +123,16 @@ class TrainConfig:
     checkpoint_every: int = 500
     background: tuple = (1.0, 1.0, 1.0)
     occupancy: bool | None = None    # march through an occupancy grid
-    bound: float = 1.5               # the scene box [-bound, bound]^3 of the grid and the hash field
+    bound: float | None = None       # the box [-bound, bound]^3 of the grid and the hash field,
+                                     # field units; None: the dataset's (1.5, or a capture's
+                                     # box that reaches its background)
     grid_resolution: int = 64
     grid_threshold: float = 1.0      # density below which a cell is empty (per unit)
     grid_every: int = 16             # steps between grid updates
     grid_decay: float = DEFAULT_DECAY  # of the grid's density estimates, per update
     grid_empty_check: float = DEFAULT_EMPTY_CHECK  # fraction of empty cells an update re-checks
     grid_warmup: int = 4             # steps before the first update (all cells occupied)
+    exposure: bool | None = None     # learn a gain per training image (None: for captures)
     grid_carve: bool = True          # empty the cells that images with alpha show background
                                      # through, before training (a visual hull)
 
@@ -137,6 +140,7 @@ class TrainConfig:
         if self.field not in FIELDS:
             raise InputError(f"field must be one of {', '.join(FIELDS)}, not {self.field!r}")
         defaults = FIELD_DEFAULTS[self.field]
+        self._samples_given = self.samples is not None
         for name in ("samples", "lr", "lr_end", "random_background", "occupancy", "stop_transmittance",
                      "batch_samples"):
             if getattr(self, name) is None:
@@ -166,7 +170,7 @@ class TrainConfig:
                                ("stop_transmittance", 0 <= self.stop_transmittance < 1, "in [0, 1)"),
                                ("lr_end", 0 < self.lr_end <= 1, "in (0, 1]"), ("distortion", self.distortion >= 0, ">= 0"),
                                ("distortion_from", 0 <= self.distortion_from <= 1, "in [0, 1]"),
-                               ("bound", self.bound > 0, "positive")):
+                               ("bound", self.bound is None or self.bound > 0, "positive")):
             if not ok:
                 raise InputError(f"{name} must be {rule} (got {getattr(self, name)})")
         if self.distortion and not self.occupancy:
@@ -180,9 +184,16 @@ class TrainConfig:
                 raise InputError(f"{name} must be positive (got {v})")
 
     def take_range(self, split) -> None:
-        """Fill an unset near/far with ``split``'s (field units)."""
+        """Fill an unset near/far and bound with ``split``'s (field units); with a sampling
+        range longer than the standard one, more steps, for the same step length (unless
+        ``samples`` was given)."""
+        standard = self.near is None and self.far is None
         self.near = split.near if self.near is None else self.near
         self.far = split.far if self.far is None else self.far
+        self.bound = split.bound if self.bound is None else self.bound
+        if standard and not self._samples_given and self.far - self.near > FAR - NEAR:
+            self.samples = int(math.ceil(self.samples * (self.far - self.near) / (FAR - NEAR)))
+            self._samples_given = True  # once
 
     def render_settings(self) -> dict:
         """How the trained field is rendered (stored in its checkpoint)."""
@@ -191,7 +202,7 @@ class TrainConfig:
     def new_grid(self):
         if not self.occupancy:
             return None
-        return OccupancyGrid(self.bound, self.grid_resolution, self.grid_threshold, self.grid_decay,
+        return OccupancyGrid(self.bound or BOX, self.grid_resolution, self.grid_threshold, self.grid_decay,
                              self.grid_empty_check)
 
     def new_field(self, split=None):
@@ -199,12 +210,13 @@ class TrainConfig:
         is the one ``split``'s pixels resolve (``finest_resolution``), and is recorded in
         ``field_options`` (the run's config.json then says what it was trained with)."""
         if self.field == "hash" and split is not None and "max_resolution" not in self.field_options:
-            self.field_options = {**self.field_options, "max_resolution": finest_resolution(split, self.bound)}
+            self.field_options = {**self.field_options,
+                                  "max_resolution": finest_resolution(split, self.bound or BOX)}
         options = dict(self.field_options)
         if self.field == "classic":
             options.setdefault("encoding", self.encoding)
         else:
-            options.setdefault("bound", self.bound)  # the field's box is the grid's
+            options.setdefault("bound", self.bound or BOX)  # the field's box is the grid's
         options.setdefault("seed", self.seed)
         try:
             return make_field(self.field, **options)

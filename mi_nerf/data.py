@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import cameras, images
-from .frame import FAR, NEAR, Frame
+from .frame import BOX, FAR, NEAR, Frame
 from .errors import InputError, MissingFileError
 
 
@@ -37,6 +37,8 @@ class Split:
     far: float = FAR
     intrinsics: np.ndarray | None = None  # (N, 9) ``cameras.INTRINSICS`` per view (None:
                                           # the pinhole of ``camera_angle_x``)
+    bound: float = BOX        # the box [-bound, bound]^3 the field models, field units
+    capture: bool = False     # photos (a capture), not renders
 
     def __post_init__(self):
         if self.intrinsics is None:

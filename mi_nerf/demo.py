@@ -23,7 +23,7 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, data, evaluate, frame, groundtruth, images, rundir, scenes, train
+from . import cameras, capture, data, evaluate, frame, groundtruth, images, rundir, scenes, train
 from .errors import ExistsError
 
 TRAIN_VIEWS = 100
@@ -31,20 +31,29 @@ EVAL_VIEWS = 8
 TURNTABLE_FRAMES = 36
 
 
-def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="report", cache="data",
+def run_demo(scene: str = "lego", res: int | None = None, minutes: float = 4.0, out="report", cache="data",
              progress: bool = True) -> dict:
+    """The demo of ``scene`` rendered at ``res`` (default 200) into the cache folder, or, where
+    ``cache`` is itself a dataset or a capture (a folder with transforms_train.json or
+    transforms.json), of that data (at width ``res`` where given), its run in ``out/run``."""
     start = time.perf_counter()
-    path = scenes.resolve(scene)
     cache, out = Path(cache), Path(out)
     if out.exists() and any(out.iterdir()) and not (out / "summary.json").exists():
         raise ExistsError(f"{out} is not empty and holds no demo report; choose another --out")
-    name = f"{path.stem}-{res}"
-    data_dir, run = cache / name, cache / "runs" / f"{name}-hash"
-
-    spec = groundtruth.DatasetSpec(scene=str(path), res=res, train=TRAIN_VIEWS, val=0, test=EVAL_VIEWS,
-                                   spp=128 if res <= 200 else 64)
-    print(f"[1/4] dataset {data_dir} ({spec.train} training views at {res}x{res})")
-    groundtruth.render_dataset(str(path), data_dir, spec, progress=progress)
+    given = capture.find(cache) is not None or (cache / "transforms_train.json").is_file()
+    if given:
+        data_dir, run, name = cache, out / "run", cache.name
+        print(f"[1/4] dataset {data_dir} (given)")
+    else:
+        path = scenes.resolve(scene)
+        res = res or 200
+        name = path.stem
+        data_dir, run = cache / f"{name}-{res}", cache / "runs" / f"{name}-{res}-hash"
+        spec = groundtruth.DatasetSpec(scene=str(path), res=res, train=TRAIN_VIEWS, val=0, test=EVAL_VIEWS,
+                                       spp=128 if res <= 200 else 64)
+        print(f"[1/4] dataset {data_dir} ({spec.train} training views at {res}x{res})")
+        groundtruth.render_dataset(str(path), data_dir, spec, progress=progress)
+        res = None  # rendered at that size
 
     log = rundir.read_log(run)
     done = float(log[-1]["seconds"]) if log else 0.0
@@ -52,7 +61,7 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
     print(f"[2/4] training the hash field in {run} "
           f"({'reusing the finished run' if remaining <= 1 else f'{remaining / 60:.1f} min to go'})")
     if remaining > 1:
-        config = train.TrainConfig(field="hash", minutes=remaining / 60.0)
+        config = train.TrainConfig(field="hash", minutes=remaining / 60.0, res=res)
         train.train(data_dir, run, config, resume=rundir.checkpoint_path(run).exists(), progress=progress)
 
     print("[3/4] evaluating the test views through the nerf integrator")
@@ -68,11 +77,11 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
         shutil.copyfile(run / "eval_test" / f"r_{k}.png", out / f"compare_{k}.png")
     shutil.copyfile(run / "loss.png", out / "loss.png")
     shutil.copyfile(metrics_file, out / "metrics.json")
-    split = data.load_split(data_dir, "test", limit=1)
+    split = data.load_split(data_dir, "test", limit=1, res=rundir.read_config(run).get("res"))
     maps(run, split, out)
     render_seconds = turntable(run, split, out / "turntable.gif", progress)
     last = rundir.read_log(run)[-1]
-    summary = {"scene": path.stem, "res": res, "psnr": m["psnr"], "ssim": m["ssim"],
+    summary = {"scene": name, "res": split.width, "psnr": m["psnr"], "ssim": m["ssim"],
                "train_seconds": float(last["seconds"]), "iterations": int(last["step"]),
                "render_seconds_per_frame": render_seconds, "samples_per_ray": m["samples_per_ray"],
                "occupied": m["occupied"], "params": m["params"], "report": str(out),
@@ -80,21 +89,22 @@ def run_demo(scene: str = "lego", res: int = 200, minutes: float = 4.0, out="rep
                "demo_seconds": time.perf_counter() - start}
     images.atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     images.atomic_write_text(out / "index.html", report_html(summary))
-    print(f"{path.stem} at {res}x{res}: test PSNR {summary['psnr']:.2f} dB, SSIM {summary['ssim']:.3f} after "
+    print(f"{name} at {split.width}x{split.height}: test PSNR {summary['psnr']:.2f} dB, SSIM {summary['ssim']:.3f} after "
           f"{summary['train_seconds']:.0f} s of training ({summary['iterations']} steps); "
           f"{render_seconds:.2f} s per frame; report: {out / 'index.html'}")
     return summary
 
 
-def _scene(run: Path, c2w, split, aovs: str = "") -> mi.Scene:
+def _scene(run: Path, c2w, split, aovs: str = "", intrinsics=None) -> mi.Scene:
     # The integrator renders as the checkpoint was trained (samples, near, far, background).
     return evaluate.nerf_scene(rundir.checkpoint_path(run), c2w, split.width, split.height,
-                               split.camera_angle_x, aovs=aovs)
+                               split.camera_angle_x, aovs=aovs, intrinsics=intrinsics)
 
 
 def maps(run: Path, split: data.Split, out: Path) -> None:
     """Depth (near = bright) and opacity maps of the first test view."""
-    scene = _scene(run, split.poses[0], split, aovs="depth,opacity")
+    scene = _scene(run, split.poses[0], split, aovs="depth,opacity",
+                   intrinsics=None if split.is_pinhole else split.intrinsics[0])
     img = np.array(mi.render(scene), dtype=np.float32)
     depth, opacity = img[..., 3], np.clip(img[..., 4], 0, 1)
     valid = opacity > 0.5
@@ -111,8 +121,7 @@ def maps(run: Path, split: data.Split, out: Path) -> None:
 def turntable(run: Path, split: data.Split, path: Path, progress: bool) -> float:
     """Write an animated GIF of an orbit of novel views; returns seconds per frame."""
     import imageio.v3 as iio
-    # An orbit about the field's centre and up, in the data's coordinates.
-    poses = split.frame.poses_to_world(np.stack(cameras.orbit_poses(TURNTABLE_FRAMES, frame.RADIUS, 25.0)))
+    poses = turntable_poses(split)
     scene = _scene(run, poses[0], split)
     frames, seconds = [], []
     for _, img, s, _ in evaluate.render_views(scene, poses, progress, desc="turntable"):
@@ -121,6 +130,12 @@ def turntable(run: Path, split: data.Split, path: Path, progress: bool) -> float
     with images.atomic_path(path) as tmp:
         iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=80, loop=0)
     return float(np.median(seconds))
+
+
+def turntable_poses(split: data.Split) -> np.ndarray:
+    """(TURNTABLE_FRAMES, 4, 4) an orbit at 25 degrees about the field's centre and up, in
+    the data's coordinates (a capture's own, a scene's own)."""
+    return split.frame.poses_to_world(np.stack(cameras.orbit_poses(TURNTABLE_FRAMES, frame.RADIUS, 25.0)))
 
 
 def device_name() -> str:

@@ -262,7 +262,8 @@ def _shows_background(px, py, z, foreground, g: int):
     sat = np.zeros((h + 1, w + 1), np.int32)
     sat[1:, 1:] = np.cumsum(np.cumsum(foreground, 0, dtype=np.int32), 1, dtype=np.int32)
     shape = (g + 1, g + 1, g + 1)
-    px, py = px.astype(np.float32).reshape(shape), py.astype(np.float32).reshape(shape)
+    # (Clipped first: a point near the camera plane projects beyond float32's range.)
+    px, py = (np.clip(a, -1e9, 1e9).astype(np.float32).reshape(shape) for a in (px, py))
     front = _over_corners(z.reshape(shape), np.minimum) > 0
     with np.errstate(invalid="ignore"):
         lo_x, hi_x = _over_corners(px, np.minimum), _over_corners(px, np.maximum)

@@ -34,7 +34,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, checkpoint, data, march, rundir, volume
+from . import cameras, checkpoint, exposure, data, march, rundir, volume
 from .config import TrainConfig
 from .errors import ExistsError, InputError, MissingFileError
 from .frozen import FrozenFunction
@@ -115,7 +115,8 @@ class RayBatches:
         self.poses = cameras.flatten_poses(split.field_poses)
 
     def draw(self, step: int, rays: int):
-        """(origin, direction, target rgb, jitter seed, background) of ``rays`` rays for ``step``.
+        """(origin, direction, target rgb, jitter seed, background, image index) of ``rays``
+        rays for ``step``.
 
         The background is ``mi.Color3f`` of width 1 (the split's) or ``rays`` (random).
         """
@@ -132,7 +133,7 @@ class RayBatches:
         if self.random_background:
             background = mi.Color3f(rng.next_float32(), rng.next_float32(), rng.next_float32())
             target += dr.gather(mi.Float, self.transparency, pixel) * (background - self.background)
-        return o, d, target, seed, background
+        return o, d, target, seed, background, image
 
 
 @dataclass
@@ -158,6 +159,10 @@ class Trainer:
             optimizer = new_optimizer(config)
             checkpoint.attach(optimizer, self.field)
         self.opt = optimizer
+        # A learned gain per training image (``exposure``): for photos, whose exposure varies.
+        self.exposure = config.exposure if config.exposure is not None else split.capture
+        if self.exposure and exposure.NAME not in optimizer:
+            optimizer[exposure.NAME] = exposure.initial(len(split))
         if grid is None:
             grid = config.new_grid()
             if grid is not None:
@@ -192,12 +197,16 @@ class Trainer:
                 grid.update_every_n_steps(step, field.density, config.grid_every, config.grid_warmup)
         rays = rays or rays_for(config, self.samples_per_ray, progress)
         with phase("drawing rays"):
-            o, d, target, seed, background = self.batches.draw(step, rays)
+            o, d, target, seed, background, image = self.batches.draw(step, rays)
+        params = dict(field.params)
+        if self.exposure:
+            params[exposure.NAME] = opt[exposure.NAME]
         if grid is None:
             with phase("rendering, loss and backward pass"):
                 out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
                                          jitter_seed=seed)
-                loss = _loss_backward(out.rgb, target)
+                rgb = out.rgb * exposure.gains(params[exposure.NAME], image) if self.exposure else out.rgb
+                loss = _loss_backward(rgb, target)
             evaluated = generated = out.generated
         else:
             s, generated = volume.marched_to_stop(field, grid, o, d, config.near, config.far, config.samples,
@@ -207,14 +216,14 @@ class Trainer:
             dr.eval(x, d)
             with phase("loss and backward pass (frozen)"):
                 loss = self._packed_loss[distortion_weight(config, progress)](
-                    field.params, x, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count, target, background)
+                    params, x, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count, target, background, image)
             evaluated = s.total
         loss_value = float(loss.numpy().reshape(-1)[0])
         if not math.isfinite(loss_value):
             raise TrainingDiverged(f"loss became {loss_value} at step {step}")
         with phase("Adam"):
             opt.step()
-            dr.eval(*[opt[k] for k in field.params])
+            dr.eval(*[opt[k] for k in params])
         self.samples_per_ray = generated / rays
         return StepResult(loss_value, rays, evaluated, generated, lr)
 
@@ -224,23 +233,27 @@ class Trainer:
     def _distorted_loss_fn(self, params, *arrays):
         return self._packed_loss_fn(self.config.distortion, params, *arrays)
 
-    def _packed_loss_fn(self, weight, params, x, d, t, delta, ray, valid, offset, count, target, background):
-        """The loss of the rays (unit directions d) of packed samples (positions x), with the
-        distortion loss at ``weight``, and its gradient accumulated into ``params``; frozen
+    def _packed_loss_fn(self, weight, params, x, d, t, delta, ray, valid, offset, count, target, background,
+                        image):
+        """The loss of the rays (unit directions d, of training images ``image``) of packed
+        samples (positions x), with the distortion loss at ``weight``, and its gradient
+        accumulated into ``params`` (the field's, and the exposure's where learned); frozen
         (``frozen.FrozenFunction``, one per weight) in ``__init__``:
         replayed, it launches the recorded kernels of the field, compositing and the
         backward pass without tracing them again."""
         s = march.PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=0)
-        with self.field.using(params):
+        with self.field.using({k: v for k, v in params.items() if k != exposure.NAME}):
             out = volume.shade_packed(self.field, x, d, s, background, self.config.stop_transmittance,
                                       distortion=weight > 0)
-        return _loss_backward(out.rgb, target, out.distortion, weight)
+        rgb = out.rgb * exposure.gains(params[exposure.NAME], image) if exposure.NAME in params else out.rgb
+        return _loss_backward(rgb, target, out.distortion, weight)
 
     def save(self, path, step: int) -> None:
         """Write the checkpoint (field, Adam's state, grid, render settings), atomically."""
         self.field.set_params({k: self.opt[k] for k in self.field.params})
         checkpoint.save(path, self.field, step=step, optimizer=self.opt, grid=self.grid,
-                        render=self.config.render_settings(), frame=self.frame)
+                        render=self.config.render_settings(), frame=self.frame,
+                        extra=[exposure.NAME] if self.exposure else [])
 
 
 def _loss_backward(rgb, target, distortion=None, weight: float = 0.0):

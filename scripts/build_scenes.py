@@ -2,11 +2,7 @@
 
     .venv/bin/python scripts/build_scenes.py
 """
-import mitsuba as mi
-
-mi.set_variant("scalar_rgb")
-
-from mi_nerf import scenes  # noqa: E402
+from mi_nerf import scenes
 
 if __name__ == "__main__":
     for path in scenes.write_all():

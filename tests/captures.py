@@ -52,6 +52,12 @@ def scene_dict() -> dict:
     return {"type": "scene", "integrator": {"type": "path", "max_depth": 3}, **shapes}
 
 
+def camera(size: float = 1) -> tuple:
+    """(width, height, intrinsics) of the camera at ``size`` times the tests' resolution
+    (7.5: a phone's 540x960)."""
+    return int(round(W * size)), int(round(H * size)), np.concatenate([INTRINSICS[:4] * size, INTRINSICS[4:]])
+
+
 def poses(count: int = FRAMES) -> np.ndarray:
     """(count, 4, 4) OpenGL camera-to-world poses orbiting the object at 1.4 m, Y-up."""
     out = []
@@ -62,47 +68,51 @@ def poses(count: int = FRAMES) -> np.ndarray:
     return np.stack(out)
 
 
-def exposures(count: int = FRAMES) -> np.ndarray:
+def exposures(count: int = FRAMES, amplitude: float = 0.2) -> np.ndarray:
     """Each frame's exposure (a phone adjusts it): a factor on linear radiance."""
-    return 1.0 + 0.2 * np.sin(np.arange(count) * 1.7)
+    return 1.0 + amplitude * np.sin(np.arange(count) * 1.7)
 
 
-def render(folder, spp: int = 4) -> dict:
+def render(folder, spp: int = 4, size: float = 1, frames: int = FRAMES, amplitude: float = 0.2) -> dict:
     """Render the frames into ``folder/images/frame_<i>.jpg``; returns what was rendered with."""
-    scene = mi.load_dict({**scene_dict(), "sensor": sensor.sensor_dict(np.eye(4), W, H, INTRINSICS, spp=spp)})
+    w, h, intrinsics = camera(size)
+    scene = mi.load_dict({**scene_dict(), "sensor": sensor.sensor_dict(np.eye(4), w, h, intrinsics, spp=spp)})
     cam = scene.sensors()[0]
     (folder / "images").mkdir(parents=True, exist_ok=True)
-    c2w = poses()
-    for i, (pose, exposure) in enumerate(zip(c2w, exposures())):
-        cam.set_view(np.array(cameras.mitsuba_to_world(pose).matrix).reshape(4, 4), INTRINSICS)
+    c2w = poses(frames)
+    for i, (pose, exposure) in enumerate(zip(c2w, exposures(frames, amplitude))):
+        cam.set_view(np.array(cameras.mitsuba_to_world(pose).matrix).reshape(4, 4), intrinsics)
         rgb = np.array(mi.render(scene, sensor=cam, spp=spp, seed=i))[..., :3] * exposure
         srgb = np.round(np.clip(images.linear_to_srgb(rgb), 0, 1) * 255).astype(np.uint8)
         iio.imwrite(folder / "images" / f"frame_{i:04d}.jpg", srgb, extension=".jpg", quality=95)
-    return {"poses": c2w, "intrinsics": INTRINSICS}
+    return {"poses": c2w, "intrinsics": intrinsics}
 
 
-def write_ngp(folder, scale: float = 0.5) -> None:
+def write_ngp(folder, scale: float = 0.5, size: float = 1, frames: int = FRAMES) -> None:
     """Instant-NGP's layout: global intrinsics, paths without extensions, scale and offset
     that put its unit cube about the object, aabb_scale for the room."""
     offset = 0.5 - scale * CENTRE
-    fx, fy, cx, cy, k1, k2, _, p1, p2 = INTRINSICS.tolist()
-    meta = {"fl_x": fx, "fl_y": fy, "cx": cx, "cy": cy, "w": W, "h": H, "k1": k1, "k2": k2, "p1": p1, "p2": p2,
+    w, h, intrinsics = camera(size)
+    fx, fy, cx, cy, k1, k2, _, p1, p2 = intrinsics.tolist()
+    meta = {"fl_x": fx, "fl_y": fy, "cx": cx, "cy": cy, "w": w, "h": h, "k1": k1, "k2": k2, "p1": p1, "p2": p2,
             "aabb_scale": 4, "scale": scale, "offset": offset.tolist(),
             "frames": [{"file_path": f"images/frame_{i:04d}", "transform_matrix": p.tolist()}
-                       for i, p in enumerate(poses())]}
+                       for i, p in enumerate(poses(frames))]}
     (folder / "transforms.json").write_text(json.dumps(meta, indent=1))
 
 
-def write_nerfstudio(folder, test=(1, 5)) -> None:
+def write_nerfstudio(folder, test=(1, 5), size: float = 1, frames: int = FRAMES) -> None:
     """nerfstudio's layout: OPENCV camera model, per-frame intrinsics, applied_transform, and
-    split file lists."""
-    fx, fy, cx, cy, k1, k2, _, p1, p2 = INTRINSICS.tolist()
-    frames = [{"file_path": f"images/frame_{i:04d}.jpg", "transform_matrix": (APPLIED @ p).tolist(),
-               "fl_x": fx, "fl_y": fy, "cx": cx, "cy": cy, "w": W, "h": H}
-              for i, p in enumerate(poses())]
-    names = [f["file_path"] for f in frames]
+    split file lists (``test``: the held-out frames; None: every 8th, as without lists)."""
+    w, h, intrinsics = camera(size)
+    fx, fy, cx, cy, k1, k2, _, p1, p2 = intrinsics.tolist()
+    test = range(0, frames, 8) if test is None else test
+    entries = [{"file_path": f"images/frame_{i:04d}.jpg", "transform_matrix": (APPLIED @ p).tolist(),
+               "fl_x": fx, "fl_y": fy, "cx": cx, "cy": cy, "w": w, "h": h}
+              for i, p in enumerate(poses(frames))]
+    names = [f["file_path"] for f in entries]
     meta = {"camera_model": "OPENCV", "k1": k1, "k2": k2, "p1": p1, "p2": p2,
-            "applied_transform": APPLIED[:3].tolist(), "frames": frames,
+            "applied_transform": APPLIED[:3].tolist(), "frames": entries,
             "train_filenames": [n for i, n in enumerate(names) if i not in test],
             "test_filenames": [names[i] for i in test]}
     (folder / "transforms.json").write_text(json.dumps(meta, indent=1))

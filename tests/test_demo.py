@@ -36,3 +36,34 @@ def test_demo_report_and_reuse(tmp_path, monkeypatch):
     with pytest.raises(FileExistsError, match="holds no demo report"):
         demo.run_demo(scene="lego", res=24, out=other, cache=tmp_path / "cache", progress=False)
     assert (other / "notes.txt").read_text() == "keep"
+
+
+@pytest.mark.slow
+def test_demo_on_a_capture(tmp_path, monkeypatch):
+    """--data naming a capture: no dataset rendered, the run in the report folder, the
+    turntable orbiting the capture's centre (its frames show the object: not empty)."""
+    import captures
+    import imageio.v3 as iio
+    import numpy as np
+    monkeypatch.setattr(demo, "TURNTABLE_FRAMES", 2)
+    real = demo.train.TrainConfig
+
+    def small(**kwargs):
+        return real(**{**TINY_TRAINING, "iters": 60, **kwargs})
+    monkeypatch.setattr(demo.train, "TrainConfig", small)
+    captures.render(tmp_path / "capture")
+    captures.write_ngp(tmp_path / "capture")
+    s = demo.run_demo(minutes=0.05, out=tmp_path / "report", cache=tmp_path / "capture", progress=False)
+    assert (tmp_path / "report" / "run" / "checkpoint.npz").exists()
+    assert s["scene"] == "capture" and s["res"] == captures.W
+    assert iio.imread(tmp_path / "report" / "turntable.gif").shape[:2] == (2, captures.H)
+    # The turntable orbits the capture's centre (the box Instant-NGP's offset puts about the
+    # object), level about its up (+Y), looking at it.
+    split = demo.data.load_split(tmp_path / "capture", "test")
+    poses = demo.turntable_poses(split)
+    to_centre = captures.CENTRE - poses[:, :3, 3]
+    np.testing.assert_allclose(np.linalg.norm(to_centre, axis=1), 4.0 / split.frame.scale, rtol=1e-6)
+    np.testing.assert_allclose(np.einsum("ni,ni->n", -poses[:, :3, 2], to_centre / np.linalg.norm(
+        to_centre, axis=1, keepdims=True)), 1.0, atol=1e-6)
+    np.testing.assert_allclose(poses[:, 1, 3], poses[0, 1, 3], atol=1e-9)   # level: one height in Y
+    assert sorted(p.name for p in (tmp_path / "capture").iterdir()) == ["images", "transforms.json"]  # untouched

@@ -225,3 +225,20 @@ def test_a_scene_anywhere_trains_as_in_its_own_frame(toys, tmp_path):
         psnr[name] = evaluate.evaluate(tmp_path / name, toys[name], progress=False)["psnr"]
     assert psnr["own"] > 20.0
     assert abs(psnr["odd"] - psnr["own"]) < 0.5, psnr
+
+
+def test_the_odd_lego_is_framed_as_the_lego():
+    """scenes/lego_odd.xml (the lego Y-up, at scale 0.2, at (10, 3, -2)) is framed by its box
+    and its sensor's up: the same cameras relative to the bulldozer as the lego's, fitted."""
+    import mitsuba as mi
+    from mi_nerf import scenes
+    spec = groundtruth.DatasetSpec(scene="x", train=5, val=0, test=2)
+    odd = groundtruth.scene_frame(mi.load_file(str(scenes.resolve("lego_odd"))), spec)
+    own = groundtruth.scene_frame(mi.load_file(str(scenes.resolve("lego"))),
+                                  groundtruth.DatasetSpec(scene="x", train=5, val=0, test=2, framing="fit"))
+    np.testing.assert_allclose(odd[0].up, [0, 1, 0], atol=1e-9)
+    assert odd[0].scale == pytest.approx(own[0].scale / 0.2, rel=1e-5)
+    assert odd[1] == pytest.approx(0.2 * own[1], rel=1e-5) and odd[2] == pytest.approx(0.2 * own[2], rel=1e-5)
+    for split in ("train", "test"):
+        a, b = groundtruth.poses(spec, odd[0])[split], groundtruth.poses(spec, own[0])[split]
+        np.testing.assert_allclose(odd[0].poses_to_field(a), own[0].poses_to_field(b), atol=1e-5)
