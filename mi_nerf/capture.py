@@ -171,6 +171,19 @@ def _number(value, source, k, key, positive=False) -> float:
     return float(value)
 
 
+def _focal(get, key: str, angle_key: str, size: int, source, k) -> float | None:
+    """A focal length in pixels from ``key`` or from the field of view ``angle_key`` across
+    ``size`` pixels; None where neither is given."""
+    if get(key) is not None:
+        return _number(get(key), source, k, key, positive=True)
+    if get(angle_key) is None:
+        return None
+    angle = _number(get(angle_key), source, k, angle_key, positive=True)
+    if not angle < math.pi:
+        raise InputError(f"{source}: frame {k} {angle_key} must be below pi, not {angle!r}")
+    return 0.5 * size / math.tan(0.5 * angle)
+
+
 def frame_intrinsics(meta: dict, frame: dict, k: int, source, width: int, height: int) -> np.ndarray:
     """The ``cameras.INTRINSICS`` row (9,) of frame ``k`` whose image is ``width`` x ``height``."""
     def get(key, default=None):
@@ -192,24 +205,10 @@ def frame_intrinsics(meta: dict, frame: dict, k: int, source, width: int, height
     if model != "OPENCV" and any(coefficients):
         raise InputError(f"{source}: frame {k} camera_model {model} has no distortion, but "
                          f"{', '.join(c for c, v in zip(COEFFICIENTS, coefficients) if v)} is given")
-    if get("fl_x") is not None:
-        fx = _number(get("fl_x"), source, k, "fl_x", positive=True)
-    elif get("camera_angle_x") is not None:
-        angle = _number(get("camera_angle_x"), source, k, "camera_angle_x", positive=True)
-        if not angle < math.pi:
-            raise InputError(f"{source}: frame {k} camera_angle_x must be below pi, not {angle!r}")
-        fx = 0.5 * width / math.tan(0.5 * angle)
-    else:
+    fx = _focal(get, "fl_x", "camera_angle_x", width, source, k)
+    if fx is None:
         raise InputError(f"{source}: frame {k} has no focal length (fl_x or camera_angle_x)")
-    if get("fl_y") is not None:
-        fy = _number(get("fl_y"), source, k, "fl_y", positive=True)
-    elif get("camera_angle_y") is not None:
-        angle = _number(get("camera_angle_y"), source, k, "camera_angle_y", positive=True)
-        if not angle < math.pi:
-            raise InputError(f"{source}: frame {k} camera_angle_y must be below pi, not {angle!r}")
-        fy = 0.5 * height / math.tan(0.5 * angle)
-    else:
-        fy = fx
+    fy = _focal(get, "fl_y", "camera_angle_y", height, source, k) or fx
     cx = _number(get("cx", 0.5 * width), source, k, "cx")
     cy = _number(get("cy", 0.5 * height), source, k, "cy")
     return np.array([fx, fy, cx, cy, *coefficients], np.float64)

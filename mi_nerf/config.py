@@ -191,7 +191,7 @@ class TrainConfig:
         self.near = split.near if self.near is None else self.near
         self.far = split.far if self.far is None else self.far
         self.bound = split.bound if self.bound is None else self.bound
-        if standard and not self._samples_given and self.far - self.near > FAR - NEAR:
+        if standard and not self._samples_given and self.far - self.near > (FAR - NEAR) * (1.0 + 1e-6):
             self.samples = int(math.ceil(self.samples * (self.far - self.near) / (FAR - NEAR)))
             self._samples_given = True  # once
 

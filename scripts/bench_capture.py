@@ -1,15 +1,18 @@
-"""A capture's figures: the room capture of the tests (tests/captures.py: an object on a
-table in a textured room, a distorted 9:16 phone camera, JPEGs with per-frame exposure,
-Instant-NGP's layout) at a larger size, trained with and without the levers of a capture.
+"""The capture benchmark: the room capture of the tests (tests/captures.py: an object on a
+table in a textured room, a distorted 9:16 phone camera, JPEGs with per-frame exposure
+changes) at a phone's 540x960, in Instant-NGP's layout and in nerfstudio's, trained with the
+defaults and without the per-frame exposure.
 
-    python scripts/bench_capture.py OUT [--size 2 --frames 40 --spp 32 --minutes 2]
+    python scripts/bench_capture.py OUT [--size 7.5 --frames 60 --spp 16 --held-out-spp 64
+                                         --res 270 --minutes 10 --configs ...]
 
-Each configuration trains in a fresh process (``mi-nerf train``) for the same budget and is
-scored on the held-out frames (every 8th) through the ``opencv`` sensor (``mi-nerf eval``).
-Writes OUT/capture.md (the table) and OUT/capture.json.
+Each configuration trains in a fresh process (``mi-nerf train CAPTURE RUN --res 270
+--minutes 10``) and is scored on the held-out frames (every 8th) through the ``opencv``
+sensor (``mi-nerf eval``). Writes OUT/capture.md (the table) and OUT/capture.json.
 """
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -21,42 +24,55 @@ sys.path.insert(0, str(ROOT / "tests"))
 import mi_nerf  # noqa: E402,F401
 import captures  # noqa: E402
 
+# name -> (layout, extra options of mi-nerf train)
 CONFIGS = {
-    "object box only": ["--bound", "1.5", "--no-exposure"],
-    "room box (aabb_scale 4)": ["--no-exposure"],
-    "room box + exposure (default)": [],
+    "ngp": ("ngp", []),
+    "ngp-no-exposure": ("ngp", ["--no-exposure"]),
+    "nerfstudio": ("nerfstudio", []),
+    "ngp-object-box": ("ngp", ["--bound", "1.5"]),
 }
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 p.add_argument("out")
-p.add_argument("--size", type=int, default=2, help="times the tests' 72x128")
-p.add_argument("--frames", type=int, default=40)
-p.add_argument("--spp", type=int, default=32)
-p.add_argument("--minutes", type=float, default=2.0)
-p.add_argument("--configs", default=",".join(CONFIGS))
+p.add_argument("--size", type=float, default=7.5, help="times the tests' 72x128 (7.5: 540x960)")
+p.add_argument("--frames", type=int, default=60)
+p.add_argument("--spp", type=int, default=16)
+p.add_argument("--held-out-spp", type=int, default=64, help="samples per pixel of the held-out frames")
+p.add_argument("--res", type=int, default=270, help="the width to train and evaluate at")
+p.add_argument("--minutes", type=float, default=10.0)
+p.add_argument("--configs", default="ngp,ngp-no-exposure,nerfstudio")
 args = p.parse_args()
 out = Path(args.out)
-data = out / "capture"
-if not (data / "transforms.json").exists():
+ngp, ns = out / "capture", out / "capture_ns"
+if not (ngp / "transforms.json").exists():
     t0 = time.perf_counter()
-    captures.render(data, spp=args.spp, size=args.size, frames=args.frames)
-    captures.write_ngp(data, size=args.size, frames=args.frames)
-    print(f"rendered {args.frames} frames in {time.perf_counter() - t0:.0f} s")
+    captures.render(ngp, spp=args.spp, size=args.size, frames=args.frames, held_out_spp=args.held_out_spp)
+    captures.write_ngp(ngp, size=args.size, frames=args.frames)
+    print(f"rendered {args.frames} frames in {time.perf_counter() - t0:.0f} s", flush=True)
+if not (ns / "transforms.json").exists():
+    ns.mkdir(parents=True, exist_ok=True)
+    if not (ns / "images").exists():
+        os.symlink((ngp / "images").resolve(), ns / "images")
+    captures.write_nerfstudio(ns, test=None, size=args.size, frames=args.frames)
 rows = []
 for name in args.configs.split(","):
-    run = out / name.replace(" ", "_").replace("(", "").replace(")", "").replace("+", "and")
+    layout, extra = CONFIGS[name]
+    data, run = (ngp if layout == "ngp" else ns), out / name
     if not (run / "metrics.json").exists():
-        subprocess.run(["mi-nerf", "train", str(data), str(run), "--minutes", str(args.minutes), *CONFIGS[name]],
-                       check=True)
+        t0 = time.perf_counter()
+        subprocess.run(["mi-nerf", "train", str(data), str(run), "--res", str(args.res), "--minutes", str(args.minutes),
+                        *extra], check=True)
         subprocess.run(["mi-nerf", "eval", str(run), str(data)], check=True)
     m = json.loads((run / "metrics.json").read_text())
-    log = (run / "train_log.csv").read_text().splitlines()
-    rows.append({"config": name, "psnr": m["psnr"], "ssim": m["ssim"], "steps": int(log[-1].split(",")[0]),
-                 "seconds_per_view": m["seconds_per_view_after_first"], "samples_per_ray": m["samples_per_ray"]})
-    print(rows[-1])
-lines = ["| configuration | test PSNR (dB) | SSIM | steps | render s/view | samples/ray |", "|---|---|---|---|---|---|"]
-lines += [f"| {r['config']} | {r['psnr']:.2f} | {r['ssim']:.3f} | {r['steps']} | {r['seconds_per_view']:.2f} | "
-          f"{r['samples_per_ray']:.1f} |" for r in rows]
+    last = (run / "train_log.csv").read_text().splitlines()[-1].split(",")
+    rows.append({"config": name, "layout": layout, "options": " ".join(extra), "psnr": m["psnr"], "ssim": m["ssim"],
+                 "views": m["views"], "steps": int(last[0]), "seconds_per_view": m["seconds_per_view_after_first"],
+                 "samples_per_ray": m["samples_per_ray"]})
+    print(rows[-1], flush=True)
+lines = ["| configuration | layout | options | held-out PSNR (dB) | SSIM | steps | render s/view | samples/ray |",
+         "|---|---|---|---|---|---|---|---|"]
+lines += [f"| {r['config']} | {r['layout']} | {r['options'] or 'defaults'} | {r['psnr']:.2f} | {r['ssim']:.3f} | "
+          f"{r['steps']} | {r['seconds_per_view']:.2f} | {r['samples_per_ray']:.1f} |" for r in rows]
 (out / "capture.md").write_text("\n".join(lines) + "\n")
 (out / "capture.json").write_text(json.dumps(rows, indent=2))
 print("\n".join(lines))

@@ -73,8 +73,11 @@ def exposures(count: int = FRAMES, amplitude: float = 0.2) -> np.ndarray:
     return 1.0 + amplitude * np.sin(np.arange(count) * 1.7)
 
 
-def render(folder, spp: int = 4, size: float = 1, frames: int = FRAMES, amplitude: float = 0.2) -> dict:
-    """Render the frames into ``folder/images/frame_<i>.jpg``; returns what was rendered with."""
+def render(folder, spp: int = 4, size: float = 1, frames: int = FRAMES, amplitude: float = 0.2,
+           held_out_spp: int | None = None) -> dict:
+    """Render the frames into ``folder/images/frame_<i>.jpg``; returns what was rendered with.
+    ``held_out_spp``: the samples per pixel of every 8th frame (the held-out ones), for
+    cleaner ground truth to score against."""
     w, h, intrinsics = camera(size)
     scene = mi.load_dict({**scene_dict(), "sensor": sensor.sensor_dict(np.eye(4), w, h, intrinsics, spp=spp)})
     cam = scene.sensors()[0]
@@ -82,7 +85,8 @@ def render(folder, spp: int = 4, size: float = 1, frames: int = FRAMES, amplitud
     c2w = poses(frames)
     for i, (pose, exposure) in enumerate(zip(c2w, exposures(frames, amplitude))):
         cam.set_view(np.array(cameras.mitsuba_to_world(pose).matrix).reshape(4, 4), intrinsics)
-        rgb = np.array(mi.render(scene, sensor=cam, spp=spp, seed=i))[..., :3] * exposure
+        n = held_out_spp if held_out_spp and i % 8 == 0 else spp
+        rgb = np.array(mi.render(scene, sensor=cam, spp=n, seed=i))[..., :3] * exposure
         srgb = np.round(np.clip(images.linear_to_srgb(rgb), 0, 1) * 255).astype(np.uint8)
         iio.imwrite(folder / "images" / f"frame_{i:04d}.jpg", srgb, extension=".jpg", quality=95)
     return {"poses": c2w, "intrinsics": intrinsics}

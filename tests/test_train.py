@@ -316,3 +316,23 @@ def test_resume_with_no_steps_left_says_so(tiny_dataset, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "has trained 20 steps already: --iters 10 leaves nothing to do" in err
     assert (run / "checkpoint.npz").read_bytes() == before
+
+
+def test_the_range_and_box_come_from_the_data():
+    """Unset near, far and bound take the split's; a longer range takes more steps for the
+    same step length, unless the samples were given; given values stay."""
+    from mi_nerf import data
+    split = data.Split(images=np.zeros((1, 2, 2, 3), np.float32), alpha=np.ones((1, 2, 2), np.float32),
+                       poses=np.eye(4)[None], camera_angle_x=0.7, near=0.5, far=12.5, bound=6.0)
+    c = train.TrainConfig()
+    c.take_range(split)
+    assert (c.near, c.far, c.bound, c.samples) == (0.5, 12.5, 6.0, 256 * 3)
+    c.take_range(split)
+    assert c.samples == 256 * 3                      # once
+    given = train.TrainConfig(samples=100, bound=2.0)
+    given.take_range(split)
+    assert (given.samples, given.bound) == (100, 2.0)
+    standard = train.TrainConfig()
+    standard.take_range(data.Split(images=split.images, alpha=split.alpha, poses=split.poses, camera_angle_x=0.7,
+                                   near=2.0 * (1 + 1e-9), far=6.0 * (1 + 1e-9)))
+    assert (standard.samples, standard.bound) == (256, 1.5)
