@@ -179,7 +179,7 @@ def _demo_parser(sub, fmt) -> None:
                        description="Render the scene's dataset (or reuse it), train the hash field for a few "
                                    "minutes, evaluate it and write a report folder with pictures.")
     m.add_argument("--scene", default="lego", help="a scene name from scenes/ or a Mitsuba XML file")
-    m.add_argument("--res", type=_positive_int, default=None,
+    m.add_argument("--res", type=_positive_int, default=argparse.SUPPRESS,
                    help="image width and height of the rendered dataset (default 200); of given data, the width "
                         "to train at (default: as stored)")
     m.add_argument("--minutes", type=_positive_float, default=4.0, help="training budget")
@@ -292,7 +292,7 @@ def cmd_bench(args):
 
 def cmd_demo(args):
     from .demo import run_demo
-    run_demo(scene=args.scene, res=args.res, minutes=args.minutes, out=args.out, cache=args.data)
+    run_demo(scene=args.scene, res=getattr(args, "res", None), minutes=args.minutes, out=args.out, cache=args.data)
 
 
 def cmd_dataset(args):
