@@ -74,9 +74,13 @@ def undistort(xd, yd, k, steps: int = UNDISTORT_STEPS):
     return x, y
 
 
-def project(intrinsics, c2w, points):
+def project(intrinsics, c2w, points, size=None):
     """(u, v, depth) of world ``points`` (N, 3) in a camera (float64 numpy): the forward model,
-    distortion included. ``depth`` is along the view axis (positive in front)."""
+    distortion included. ``depth`` is along the view axis (positive in front).
+
+    With ``size`` = (width, height) and distortion, points whose undistorted radius lies
+    beyond 1.05 times that of the image's farthest corner get u = v = NaN: out there the
+    distortion polynomial folds back, and would put them inside the image."""
     fx, fy, cx, cy, *k = np.asarray(intrinsics, np.float64)
     c2w = np.asarray(c2w, np.float64)
     p = (np.asarray(points, np.float64) - c2w[:3, 3]) @ c2w[:3, :3]   # camera frame, -Z forward
@@ -84,7 +88,13 @@ def project(intrinsics, c2w, points):
     with np.errstate(divide="ignore", invalid="ignore"):
         x, y = p[:, 0] / depth, -p[:, 1] / depth
         xd, yd = distort(x, y, k)
-    return fx * xd + cx, fy * yd + cy, depth
+        u, v = fx * xd + cx, fy * yd + cy
+        if size is not None and any(k):
+            cu, cv = np.array([0.0, size[0], 0.0, size[0]]), np.array([0.0, 0.0, size[1], size[1]])
+            corner_x, corner_y = undistort((cu - cx) / fx, (cv - cy) / fy, k)
+            beyond = x * x + y * y > 1.05 ** 2 * float(np.max(corner_x ** 2 + corner_y ** 2))
+            u, v = np.where(beyond, np.nan, u), np.where(beyond, np.nan, v)
+    return u, v, depth
 
 
 def focal_length(width: int, camera_angle_x: float) -> float:

@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cameras, data, images
+from . import data, images
 from .errors import InputError, MissingFileError
 from .frame import BOX, FAR, NEAR, RADIUS, Frame, check_similarity, rotation_to_z
 
@@ -153,10 +153,9 @@ def image_path(source: Path, file_path: str, k: int) -> Path:
     base = source.parent / file_path
     if base.suffix and base.is_file():
         return base
-    for ext in EXTENSIONS:
-        candidate = base.with_name(base.name + ext)
-        if candidate.is_file():
-            return candidate
+    found = data.with_extension(base, EXTENSIONS)
+    if found is not None:
+        return found
     raise MissingFileError(f"{source}: frame {k} file_path {file_path!r}: no such image "
                            f"({base}{'' if base.suffix else ' with .png, .jpg, .jpeg or .exr'})")
 

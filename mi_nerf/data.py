@@ -59,6 +59,12 @@ class Split:
                                                                 len(self)), rtol=1e-6, atol=1e-6))
 
     @property
+    def sensor_intrinsics(self) -> np.ndarray | None:
+        """(N, 9) the views' intrinsics where they need the ``opencv`` sensor (a real camera),
+        None where Mitsuba's ``perspective`` renders them (``is_pinhole``)."""
+        return None if self.is_pinhole else self.intrinsics
+
+    @property
     def field_poses(self) -> np.ndarray:
         """(N, 4, 4) the poses in the field's frame (what training sees)."""
         return self.frame.poses_to_field(self.poses)
@@ -80,15 +86,22 @@ class Split:
         return len(self.images)
 
 
+def with_extension(base: Path, extensions) -> Path | None:
+    """``base`` with the first of ``extensions`` that names a file, or None."""
+    for ext in extensions:
+        p = base.with_name(base.name + ext)
+        if p.is_file():
+            return p
+    return None
+
+
 def _frame_image(folder: Path, transforms: Path, k: int, file_path: str, prefer_exr: bool) -> Path:
     base = folder / file_path
     if base.suffix.lower() in (".png", ".exr", ".jpg", ".jpeg"):
         return base
-    exts = (".exr", ".png") if prefer_exr else (".png", ".exr")
-    for ext in exts:
-        p = base.with_name(base.name + ext)
-        if p.is_file():
-            return p
+    found = with_extension(base, (".exr", ".png") if prefer_exr else (".png", ".exr"))
+    if found is not None:
+        return found
     raise MissingFileError(f"{transforms}: frame {k} names {file_path!r}, but neither "
                             f"{base.name}.png nor {base.name}.exr exists in {base.parent}")
 

@@ -103,8 +103,9 @@ def _scene(run: Path, c2w, split, aovs: str = "", intrinsics=None) -> mi.Scene:
 
 def maps(run: Path, split: data.Split, out: Path) -> None:
     """Depth (near = bright) and opacity maps of the first test view."""
+    intrinsics = split.sensor_intrinsics
     scene = _scene(run, split.poses[0], split, aovs="depth,opacity",
-                   intrinsics=None if split.is_pinhole else split.intrinsics[0])
+                   intrinsics=None if intrinsics is None else intrinsics[0])
     img = np.array(mi.render(scene), dtype=np.float32)
     depth, opacity = img[..., 3], np.clip(img[..., 4], 0, 1)
     valid = opacity > 0.5

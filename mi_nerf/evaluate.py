@@ -52,7 +52,7 @@ def render_views(scene: mi.Scene, poses, progress: bool = True, desc: str = "ren
     params = mi.traverse(sensor)
     for i, c2w in enumerate(progress_bar(poses, desc=desc, unit="view", disable=not progress)):
         if intrinsics is not None:
-            sensor.set_view(np.array(cameras.mitsuba_to_world(c2w).matrix, np.float64).reshape(4, 4), intrinsics[i])
+            sensor.set_view(cameras.mitsuba_to_world(c2w), intrinsics[i])
         else:
             params["to_world"] = cameras.mitsuba_to_world(c2w)
             params.update()
@@ -75,7 +75,7 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
     truth = data.load_split(data_dir, split, background=background, res=res, limit=views)
     # A real camera (its own principal point, focal lengths, distortion) renders through the
     # opencv sensor, on the frame's own pixels.
-    intrinsics = None if truth.is_pinhole else truth.intrinsics
+    intrinsics = truth.sensor_intrinsics
     scene = nerf_scene(ckpt, truth.poses[0], truth.width, truth.height, truth.camera_angle_x,
                        intrinsics=None if intrinsics is None else intrinsics[0], samples=samples)
     samples = scene.integrator().samples

@@ -65,7 +65,6 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
-import numpy as np
 
 from . import checkpoint as ckpt
 from . import march, volume
@@ -125,10 +124,8 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise InputError(f"nerf integrator: chunk must be at least 1 (got {self.chunk})")
         self.grid = grid if bool(props.get("occupancy", True)) else None
         # The scene's transform places the data's coordinates (those the field was trained
-        # from: its checkpoint's frame); field -> scene is to_world @ frame^-1.
-        to_world = np.array(getattr(props.get("to_world"), "matrix", np.eye(4)) if "to_world" in props else np.eye(4),
-                            np.float64).reshape(4, 4)
-        self.placement = (Placement(to_world @ self.frame.inverse)
+        # from: its checkpoint's frame).
+        self.placement = (Placement(props.get("to_world", None), self.frame)
                           if "to_world" in props or not self.frame.is_identity else None)
         self.surfaces = props.get("surfaces", None)
         if self.surfaces is not None and not isinstance(self.surfaces, mi.SamplingIntegrator):

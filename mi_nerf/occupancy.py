@@ -125,11 +125,7 @@ class OccupancyGrid:
         corner_seen = np.zeros(len(corners), bool)
         carved = np.zeros((g, g, g), bool)
         for k, c2w in enumerate(np.asarray(poses, np.float64)):
-            px, py, z = cameras.project(intrinsics[k], c2w, corners)
-            # Far outside the view the distortion polynomial folds back into the image:
-            # only points within the undistorted image's reach count.
-            inside = _within_view(intrinsics[k], c2w, corners, width, height)
-            px, py = np.where(inside, px, np.nan), np.where(inside, py, np.nan)
+            px, py, z = cameras.project(intrinsics[k], c2w, corners, size=(width, height))
             with np.errstate(invalid="ignore"):
                 corner_seen |= (z > 0) & (px >= 0) & (px <= width) & (py >= 0) & (py <= height)
             if alpha is not None:
@@ -278,17 +274,3 @@ def _shows_background(px, py, z, foreground, g: int):
     out[inside] = (sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0]) == 0
     return out
 
-
-def _within_view(intrinsics, c2w, points, width: int, height: int) -> np.ndarray:
-    """(N,) bool: the points' undistorted normalised radius is within 1.05 times that of
-    the image's farthest corner (all True without distortion)."""
-    fx, fy, cx, cy, *k = np.asarray(intrinsics, np.float64)
-    if not np.any(k):
-        return np.ones(len(points), bool)
-    u, v = np.array([0.0, width, 0.0, width]), np.array([0.0, 0.0, height, height])
-    x, y = cameras.undistort((u - cx) / fx, (v - cy) / fy, k)
-    reach = 1.05 * float(np.max(x * x + y * y)) ** 0.5
-    p = (np.asarray(points, np.float64) - c2w[:3, 3]) @ c2w[:3, :3]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.hypot(p[:, 0], p[:, 1]) / -p[:, 2]
-    return r <= reach

@@ -29,11 +29,15 @@ class Placement:
     Args:
         to_world: a Mitsuba transform (scalar, as XML gives it) or a 4x4 matrix; None
             for the identity.
+        frame: the ``frame.Frame`` of the field's training data (None: the identity): the
+            field's frame maps to the scene by to_world @ frame^-1 (field -> data -> scene).
     """
 
-    def __init__(self, to_world=None):
+    def __init__(self, to_world=None, frame=None):
         m = np.eye(4) if to_world is None else np.array(getattr(to_world, "matrix", to_world), np.float64)
         m = m.reshape(4, 4)
+        if frame is not None:
+            m = m @ frame.inverse
         if not np.all(np.isfinite(m)) or not np.allclose(m[3], [0, 0, 0, 1]):
             raise InputError("nerf integrator: to_world must be a finite affine transform")
         if abs(np.linalg.det(m[:3, :3])) < 1e-12:

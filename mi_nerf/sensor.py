@@ -41,18 +41,18 @@ class OpenCVSensor(mi.Sensor):
             if key in ("fl_x", "fl_y") and key not in props:
                 raise InputError(f"opencv sensor: {key} (the focal length in pixels) is required")
             values.append(float(props.get(key, default)))
-        to_world = np.array(props.get("to_world", mi.ScalarTransform4f()).matrix, np.float64).reshape(4, 4)
-        self.set_view(to_world, values)
+        self.set_view(props.get("to_world", mi.ScalarTransform4f()), values)
 
     def set_view(self, to_world, intrinsics) -> None:
-        """Pose (a 4x4 matrix in Mitsuba's camera frame) and ``cameras.INTRINSICS`` row."""
+        """Pose (a Mitsuba transform or 4x4 matrix, Mitsuba's camera frame, as
+        ``cameras.mitsuba_to_world`` gives it) and ``cameras.INTRINSICS`` row."""
         intrinsics = np.asarray(intrinsics, np.float64)
         if intrinsics.shape != (9,) or not np.all(np.isfinite(intrinsics)) or not np.all(intrinsics[:2] > 0):
             raise InputError(f"opencv sensor: need finite intrinsics with positive focal lengths, got {intrinsics.tolist()}")
         self.intrinsics = intrinsics
         self.distorted = bool(np.any(intrinsics[4:]))
         self._k = [dr.opaque(mi.Float, v) for v in intrinsics]
-        m = np.asarray(to_world, np.float64).reshape(4, 4)
+        m = np.array(getattr(to_world, "matrix", to_world), np.float64).reshape(4, 4)
         self._rotation = [dr.opaque(mi.Float, m[i, j]) for i in range(3) for j in range(3)]
         self._origin = [dr.opaque(mi.Float, m[i, 3]) for i in range(3)]
 

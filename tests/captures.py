@@ -84,7 +84,7 @@ def render(folder, spp: int = 4, size: float = 1, frames: int = FRAMES, amplitud
     (folder / "images").mkdir(parents=True, exist_ok=True)
     c2w = poses(frames)
     for i, (pose, exposure) in enumerate(zip(c2w, exposures(frames, amplitude))):
-        cam.set_view(np.array(cameras.mitsuba_to_world(pose).matrix).reshape(4, 4), intrinsics)
+        cam.set_view(cameras.mitsuba_to_world(pose), intrinsics)
         n = held_out_spp if held_out_spp and i % 8 == 0 else spp
         rgb = np.array(mi.render(scene, sensor=cam, spp=n, seed=i))[..., :3] * exposure
         srgb = np.round(np.clip(images.linear_to_srgb(rgb), 0, 1) * 255).astype(np.uint8)

@@ -117,3 +117,20 @@ def test_distorted_rays_project_back_onto_their_pixels(rng):
                          mi.UInt32(np.zeros(n, np.uint32)), mi.Point2f(mi.Float(u), mi.Float(v)))
     d_cam = np.stack([(u - cx) / fx, -(v - cy) / fy, -np.ones(n)], -1) @ c2w[:3, :3].T
     np.testing.assert_allclose(np.array(d0).T, d_cam / np.linalg.norm(d_cam, axis=-1, keepdims=True), atol=1e-5)
+
+
+def test_projection_refuses_points_where_the_distortion_folds_back():
+    """k2 < 0 (and no k3) makes the polynomial turn back beyond the image: a point 62.5
+    degrees off axis would land inside the portrait image; with the image's size it is NaN,
+    and points in view keep their projections."""
+    w, h = PORTRAIT["w"], PORTRAIT["h"]
+    intr = np.array([*PORTRAIT["intrinsics"][:4], 0.05, -0.08, 0.0, 0.0, 0.0])
+    c2w = np.eye(4)
+    far_out = np.array([[np.tan(np.radians(62.5)), 0.0, -1.0]])
+    u, v, _ = cameras.project(intr, c2w, far_out)
+    assert 0 <= u[0] <= w and 0 <= v[0] <= h          # folded back into the image
+    u, v, _ = cameras.project(intr, c2w, far_out, size=(w, h))
+    assert np.isnan(u[0]) and np.isnan(v[0])
+    near_axis = np.array([[0.1, -0.2, -1.0], [0.3, 0.5, -1.0]])
+    np.testing.assert_array_equal(cameras.project(intr, c2w, near_axis, size=(w, h))[0],
+                                  cameras.project(intr, c2w, near_axis)[0])
