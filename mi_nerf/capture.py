@@ -117,7 +117,8 @@ def load_split(path, split: str = "train", background=(1.0, 1.0, 1.0), res: int 
     world = np.linalg.inv(applied) @ poses[chosen]   # in the capture's own coordinates
     return data.Split(images=np.stack(rgbs), alpha=np.stack(alphas), poses=world, files=files,
                       background=tuple(background), frame=field_frame, near=near, far=far,
-                      intrinsics=np.stack(intrinsics), bound=bound, capture=True)
+                      intrinsics=np.stack(intrinsics), bound=bound, capture=True, source=source,
+                      source_frames=list(chosen), applied=applied)
 
 
 def pose(frame: dict, k: int, source) -> np.ndarray:

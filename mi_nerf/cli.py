@@ -124,6 +124,10 @@ def _eval_parser(sub, fmt) -> None:
     e.add_argument("--views", type=_positive_int, default=None, help="only the first N views")
     e.add_argument("--res", type=_positive_int, default=None, help="evaluate at this width")
     e.add_argument("--samples", type=_positive_int, default=None, help="samples per ray (default: training's)")
+    e.add_argument("--pose-steps", type=_count, default=None,
+                   help="for a run trained with --refine-poses: steps of test-time refinement of each held-out "
+                        "view's pose against the trained field before it is scored (default: 200; 0: the given "
+                        "poses, aligned to the refined training poses)")
 
 
 def _render_parser(sub, fmt) -> None:
@@ -277,6 +281,13 @@ def _train_grid_options(t, c) -> None:
                    help="half size of the box of the grid and the hash field, in the field's frame, where a "
                         "dataset's aabb is [-1.5, 1.5]^3 (default: the dataset's: 1.5, or for a capture "
                         "1.5 times its aabb_scale, which reaches the room behind the object)")
+    t.add_argument("--refine-poses", action=argparse.BooleanOptionalAction,
+                   help="learn a correction of every training view's pose with the field (for real poses, "
+                        "which are never exact); the refined poses are written into RUN (default: off)")
+    t.add_argument("--pose-lr", type=_positive_float,
+                   help=f"learning rate of the pose corrections, decayed as --lr (default: {c.pose_lr:g})")
+    t.add_argument("--pose-from", type=float,
+                   help=f"the fraction of the budget before the poses learn (default: {c.pose_from:g})")
     t.add_argument("--field-option", dest="field_options", type=_define, action="append",
                    metavar="KEY=VALUE", help="a field hyper-parameter, e.g. levels=8 or log2_table=17 (hash), "
                                              "width=128 (classic)")
@@ -328,7 +339,8 @@ def cmd_train(args):
 
 def cmd_eval(args):
     from .evaluate import evaluate
-    m = evaluate(args.run, args.data, split=args.split, views=args.views, res=args.res, samples=args.samples)
+    m = evaluate(args.run, args.data, split=args.split, views=args.views, res=args.res, samples=args.samples,
+                 pose_steps=args.pose_steps)
     print(f"{args.run}: {m['split']} split, {m['views']} views at {m['width']}x{m['height']}: "
           f"PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.3f}, {m['seconds_per_view_after_first']:.2f} s per view "
           f"-> {Path(args.run) / 'metrics.json'}")

@@ -134,7 +134,15 @@ class TrainConfig:
     grid_warmup: int = 4             # steps before the first update (all cells occupied)
     exposure: bool | None = None     # learn a gain per training image (None: for captures)
     grid_carve: bool = True          # empty the cells that images with alpha show background
-                                     # through, before training (a visual hull)
+                                     # through, before training (a visual hull; not where
+                                     # poses are refined: it trusts them)
+    refine_poses: bool = False       # learn a pose correction per training view (``poses``)
+    pose_lr: float = 5e-3            # Adam's learning rate of the corrections
+    pose_lr_end: float = 0.01        # their lr at the end of the budget / pose_lr (exponential decay:
+                                     # Adam's steps are ~lr even on pure noise)
+    pose_from: float = 0.1           # the fraction of the budget before the poses learn
+    pose_rotation_penalty: float = 1e-3     # weight of mean |omega|^2 (radians^2)
+    pose_translation_penalty: float = 1e-3  # weight of mean |tau|^2 (field units^2)
 
     def __post_init__(self):
         if self.field not in FIELDS:
@@ -170,7 +178,12 @@ class TrainConfig:
                                ("stop_transmittance", 0 <= self.stop_transmittance < 1, "in [0, 1)"),
                                ("lr_end", 0 < self.lr_end <= 1, "in (0, 1]"), ("distortion", self.distortion >= 0, ">= 0"),
                                ("distortion_from", 0 <= self.distortion_from <= 1, "in [0, 1]"),
-                               ("bound", self.bound is None or self.bound > 0, "positive")):
+                               ("bound", self.bound is None or self.bound > 0, "positive"),
+                               ("pose_lr", self.pose_lr > 0, "positive"),
+                               ("pose_lr_end", 0 < self.pose_lr_end <= 1, "in (0, 1]"),
+                               ("pose_from", 0 <= self.pose_from < 1, "in [0, 1)"),
+                               ("pose_rotation_penalty", self.pose_rotation_penalty >= 0, ">= 0"),
+                               ("pose_translation_penalty", self.pose_translation_penalty >= 0, ">= 0")):
             if not ok:
                 raise InputError(f"{name} must be {rule} (got {getattr(self, name)})")
         if self.distortion and not self.occupancy:

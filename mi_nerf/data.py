@@ -13,7 +13,7 @@ Every malformed input raises an error that names the file (and frame) at fault.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field as dc_field
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +39,10 @@ class Split:
                                           # the pinhole of ``camera_angle_x``)
     bound: float = BOX        # the box [-bound, bound]^3 the field models, field units
     capture: bool = False     # photos (a capture), not renders
+    source: Path | None = None  # the transforms file the views were read from
+    source_frames: list = None  # each view's index in that file's ``frames``
+    applied: np.ndarray = dc_field(default_factory=lambda: np.eye(4))  # the data's coordinates ->
+                              # the file's (nerfstudio's ``applied_transform``)
 
     def __post_init__(self):
         if self.intrinsics is None:
@@ -224,7 +228,26 @@ def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: in
     frame, near, far = read_frame(meta, transforms)
     return Split(images=np.stack(rgbs), alpha=np.stack(alphas), poses=np.stack(poses),
                  camera_angle_x=float(angle), files=files, background=tuple(background),
-                 frame=frame, near=near, far=far)
+                 frame=frame, near=near, far=far, source=transforms, source_frames=list(range(len(frames))))
+
+
+def write_poses(split: Split, poses, path) -> None:
+    """Write ``split``'s transforms file with its views' poses replaced by ``poses`` (N, 4, 4,
+    the data's coordinates) to ``path``, atomically, in the file's own layout and coordinates
+    (refined poses: ``train``); image paths become absolute, so that the file reads from
+    anywhere."""
+    meta = read_json(split.source)
+    frames = meta["frames"]
+    for k, c2w in zip(split.source_frames, np.asarray(poses, np.float64)):
+        frames[k]["transform_matrix"] = (split.applied @ c2w).tolist()
+    def absolute(file_path: str) -> str:
+        return str((split.source.parent / file_path).resolve())
+    for frame in frames:
+        frame["file_path"] = absolute(frame["file_path"])
+    for key in ("train_filenames", "val_filenames", "test_filenames"):   # (nerfstudio's lists)
+        if isinstance(meta.get(key), list):
+            meta[key] = [absolute(n) if isinstance(n, str) else n for n in meta[key]]
+    images.atomic_write_text(path, json.dumps(meta, indent=2))
 
 
 def read_frame(meta: dict, source) -> tuple:

@@ -6,6 +6,7 @@ first ``views``), and writes into the run folder::
 
     metrics.json                 mean psnr / ssim, per-view values, render seconds per view
     eval_<split>/r_<i>.png       ground truth | render | error (|difference| x 4), side by side
+    eval_<split>/transforms*.json  the poses scored on, where they were refined
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import mitsuba as mi
 import numpy as np
 
 from . import cameras, checkpoint, data, images, metrics, rundir
+from . import poses as pose_module
 from . import sensor as opencv_sensor
 from .progress import bar as progress_bar
 
@@ -63,25 +65,40 @@ def render_views(scene: mi.Scene, poses, progress: bool = True, desc: str = "ren
         yield i, img, seconds, scene.integrator().evaluated
 
 
+POSE_STEPS = 200   # test-time pose refinement's steps (of 4 096 rays), for refined runs
+
+
 def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
-             res: int | None = None, samples: int | None = None, progress: bool = True) -> dict:
+             res: int | None = None, samples: int | None = None, progress: bool = True,
+             pose_steps: int | None = None) -> dict:
+    """Render and score ``split``; writes metrics.json and eval_<split>/ into the run.
+
+    A run trained with refined poses (``--refine-poses``) is scored on refined poses: its
+    training views on the poses it learned; held-out views on their given poses mapped into
+    the field's aligned frame, then refined against the frozen field for ``pose_steps``
+    steps (``train.refine_views``; default ``POSE_STEPS``; 0: the aligned poses alone).
+    ``metrics.json`` says which (``poses``)."""
     run = Path(run_dir)
     ckpt = rundir.checkpoint_path(run)
-    meta, _ = checkpoint.read(ckpt)  # fail early, naming the file, if it is missing or broken
+    meta, arrays = checkpoint.read(ckpt)  # fail early, naming the file, if it is missing or broken
     trained = meta.get("render") or {}
     background = tuple(trained.get("background", (1.0, 1.0, 1.0)))
     if res is None and rundir.config_path(run).exists():
         res = rundir.read_config(run).get("res")  # the width it was trained at
     truth = data.load_split(data_dir, split, background=background, res=res, limit=views)
+    view_poses, pose_note = truth.poses, "given"
+    if f"extra/{pose_module.NAME}" in arrays:
+        view_poses, pose_note = _refined_poses(run, ckpt, meta, arrays, truth, split,
+                                               POSE_STEPS if pose_steps is None else pose_steps, progress)
     # A real camera (its own principal point, focal lengths, distortion) renders through the
     # opencv sensor, on the frame's own pixels.
     intrinsics = truth.sensor_intrinsics
-    scene = nerf_scene(ckpt, truth.poses[0], truth.width, truth.height, truth.camera_angle_x,
+    scene = nerf_scene(ckpt, view_poses[0], truth.width, truth.height, truth.camera_angle_x,
                        intrinsics=None if intrinsics is None else intrinsics[0], samples=samples)
     samples = scene.integrator().samples
     out_dir = run / f"eval_{split}"
     per_view = []
-    for i, img, seconds, evaluated in render_views(scene, truth.poses, progress, desc=f"evaluating {split}",
+    for i, img, seconds, evaluated in render_views(scene, view_poses, progress, desc=f"evaluating {split}",
                                                    intrinsics=intrinsics):
         render, gt = np.clip(img[..., :3], 0, 1), truth.images[i]
         per_view.append({"view": i, "file": str(truth.files[i]), "psnr": metrics.psnr(render, gt),
@@ -90,7 +107,7 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
         error = np.clip(np.abs(render - gt) * 4.0, 0, 1)
         images.write_png(out_dir / f"r_{i}.png", np.concatenate([gt, render, error], axis=1))
     result = {
-        "split": split, "views": len(per_view), "width": truth.width, "height": truth.height,
+        "split": split, "views": len(per_view), "width": truth.width, "height": truth.height, "poses": pose_note,
         "samples": samples,
         "field": scene.integrator().field.kind,
         "params": scene.integrator().field.n_params(),
@@ -105,5 +122,21 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
         if len(per_view) > 1 else per_view[0]["seconds"],
         "per_view": per_view,
     }
+    if pose_note != "given" and truth.source is not None:   # the poses scored on, in the data's layout
+        data.write_poses(truth, view_poses, out_dir / truth.source.name)
     images.atomic_write_text(rundir.metrics_path(run), json.dumps(result, indent=2))
     return result
+
+
+def _refined_poses(run, ckpt, meta, arrays, truth, split: str, steps: int, progress: bool) -> tuple:
+    """(poses (N, 4, 4) in the data's coordinates, what they are) to score a refined run on."""
+    frame = checkpoint.frame_of(meta, ckpt)
+    if split == "train":   # the training views' own refined poses, as the field was saved
+        correction = arrays[f"extra/{pose_module.NAME}"].astype(np.float64)[:len(truth)]
+        refined = pose_module.apply(truth.field_poses, correction)
+        return frame.poses_to_world(refined), "refined in training"
+    if steps == 0:
+        return truth.poses, "given, aligned to the refined training poses"
+    from .train import load_config, refine_views
+    poses = refine_views(ckpt, truth, load_config(run), steps, progress=progress)
+    return poses, f"given, aligned to the refined training poses, then {steps} steps of test-time refinement"

@@ -34,8 +34,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, checkpoint, exposure, data, march, rundir, volume
+from . import cameras, checkpoint, exposure, data, march, poses, rundir, volume
 from .config import TrainConfig
+from .frame import Frame
 from .errors import ExistsError, InputError, MissingFileError
 from .frozen import FrozenFunction
 from .images import save_figure
@@ -43,6 +44,11 @@ from .metrics import mse_to_psnr
 from .progress import bar as progress_bar
 
 MIN_RAYS, MAX_RAYS = 256, 16384
+PIVOTS = "pose pivots"   # (the frozen loss's input of the views' pivots, not learned)
+# With refined poses, silhouettes carve the grid grown by this fraction of the width: 5% of
+# 400 pixels is ~2 degrees of turn at NeRF-synthetic's field of view. (Not carving at all cost
+# the first 400 steps 35 s instead of 10 on lego at 400x400.)
+CARVE_MARGIN = 0.05
 
 
 class TrainingDiverged(RuntimeError):
@@ -59,6 +65,14 @@ def distortion_weight(config: TrainConfig, progress: float) -> float:
 def learning_rate(config: TrainConfig, progress: float) -> float:
     """The learning rate at ``progress`` in [0, 1] of the budget: lr * lr_end^progress."""
     return config.lr * config.lr_end ** min(max(progress, 0.0), 1.0)
+
+
+def pose_learning_rate(config: TrainConfig, progress: float) -> float:
+    """The pose corrections' learning rate at ``progress``: 0 before ``pose_from`` (the field
+    first), then pose_lr * pose_lr_end^progress."""
+    if progress < config.pose_from:
+        return 0.0
+    return config.pose_lr * config.pose_lr_end ** min(max(progress, 0.0), 1.0)
 
 
 def new_optimizer(config: TrainConfig):
@@ -146,28 +160,42 @@ class StepResult:
 
 
 class Trainer:
-    """The training step: a field, its optimiser and occupancy grid, and the rays to draw."""
+    """The training step: a field, its optimiser and occupancy grid, and the rays to draw.
+
+    With ``learn_field`` false the field and grid stay as they are and only the views' pose
+    corrections learn (``config.refine_poses``): held-out views' poses found against a
+    trained field (``refine_views``)."""
 
     def __init__(self, config: TrainConfig, split: data.Split, field=None, optimizer=None, grid=None,
-                 samples_per_ray: float = math.nan):
+                 samples_per_ray: float = math.nan, learn_field: bool = True):
         self.config = config
         config.take_range(split)
         self.frame = split.frame
+        self.given = split.field_poses          # (N, 4, 4) float64, the poses as given
         self.batches = RayBatches(split, config.seed, config.random_background)
         self.field = field if field is not None else config.new_field(split)
+        self.learn_field = learn_field
         if optimizer is None:
             optimizer = new_optimizer(config)
-            checkpoint.attach(optimizer, self.field)
+            if learn_field:
+                checkpoint.attach(optimizer, self.field)
         self.opt = optimizer
         # A learned gain per training image (``exposure``): for photos, whose exposure varies.
-        self.exposure = config.exposure if config.exposure is not None else split.capture
+        self.exposure = learn_field and (config.exposure if config.exposure is not None else split.capture)
         if self.exposure and exposure.NAME not in optimizer:
             optimizer[exposure.NAME] = exposure.initial(len(split))
+        # A learned pose correction per training image (``poses``).
+        self.refine = bool(config.refine_poses)
+        if self.refine and poses.NAME not in optimizer:
+            optimizer[poses.NAME] = poses.initial(len(split))
+        self.pivots = mi.Float(poses.pivots(self.given).astype(np.float32).reshape(-1))
         if grid is None:
             grid = config.new_grid()
             if grid is not None:
+                # (Poses to be refined may be off: their silhouettes are grown first.)
                 grid.carve(split.field_poses, split.intrinsics, split.width, split.height,
-                           split.alpha if config.grid_carve else None)
+                           split.alpha if config.grid_carve else None,
+                           margin=int(math.ceil(CARVE_MARGIN * split.width)) if self.refine else 0)
         self.grid = grid
         self.samples_per_ray = samples_per_ray  # of the last step: sizes the next one
         # One frozen loss per distortion weight (a recording holds its weight as a constant).
@@ -191,39 +219,50 @@ class Trainer:
         lr = learning_rate(config, progress)
         with phase("learning rate, parameters"):
             opt.set_learning_rate(lr)
-            field.set_params({k: opt[k] for k in field.params})
+            if self.refine:
+                opt.set_learning_rate({poses.NAME: pose_learning_rate(config, progress)})
+            if self.learn_field:
+                field.set_params({k: opt[k] for k in field.params})
         with phase("occupancy update"):
-            if grid is not None:
+            if grid is not None and self.learn_field:
                 grid.update_every_n_steps(step, field.density, config.grid_every, config.grid_warmup)
         rays = rays or rays_for(config, self.samples_per_ray, progress)
         with phase("drawing rays"):
             o, d, target, seed, background, image = self.batches.draw(step, rays)
         params = dict(field.params)
-        if self.exposure:
-            params[exposure.NAME] = opt[exposure.NAME]
+        for name, learned in ((exposure.NAME, self.exposure), (poses.NAME, self.refine)):
+            if learned:
+                params[name] = opt[name]
+        if self.refine:
+            params[PIVOTS] = self.pivots
         if grid is None:
             with phase("rendering, loss and backward pass"):
+                if self.refine:
+                    o, d = poses.correct(params[poses.NAME], self.pivots, o, d, image)
                 out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
                                          jitter_seed=seed)
                 rgb = out.rgb * exposure.gains(params[exposure.NAME], image) if self.exposure else out.rgb
-                loss = _loss_backward(rgb, target)
+                loss = _loss_backward(rgb, target, regulariser=self._pose_penalty(params))
             evaluated = generated = out.generated
         else:
-            s, generated = volume.marched_to_stop(field, grid, o, d, config.near, config.far, config.samples,
-                                                  jitter_seed=seed, stop_transmittance=config.stop_transmittance,
-                                                  phase=phase)
-            x, _ = volume.sample_points(o, d, s)
-            dr.eval(x, d)
+            # The march places samples along the corrected rays (no gradient in the cells'
+            # choice); the frozen loss corrects them again, differentiably, to place them.
+            o_march, d_march = (poses.correct(dr.detach(params[poses.NAME]), self.pivots, o, d, image)
+                                if self.refine else (o, d))
+            s, generated = volume.marched_to_stop(field, grid, o_march, d_march, config.near, config.far,
+                                                  config.samples, jitter_seed=seed,
+                                                  stop_transmittance=config.stop_transmittance, phase=phase)
+            dr.eval(o, d)
             with phase("loss and backward pass (frozen)"):
                 loss = self._packed_loss[distortion_weight(config, progress)](
-                    params, x, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count, target, background, image)
+                    params, o, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count, target, background, image)
             evaluated = s.total
         loss_value = float(loss.numpy().reshape(-1)[0])
         if not math.isfinite(loss_value):
             raise TrainingDiverged(f"loss became {loss_value} at step {step}")
         with phase("Adam"):
             opt.step()
-            dr.eval(*[opt[k] for k in params])
+            dr.eval(*[opt[k] for k in params if k in opt])
         self.samples_per_ray = generated / rays
         return StepResult(loss_value, rays, evaluated, generated, lr)
 
@@ -233,38 +272,91 @@ class Trainer:
     def _distorted_loss_fn(self, params, *arrays):
         return self._packed_loss_fn(self.config.distortion, params, *arrays)
 
-    def _packed_loss_fn(self, weight, params, x, d, t, delta, ray, valid, offset, count, target, background,
+    def _packed_loss_fn(self, weight, params, o, d, t, delta, ray, valid, offset, count, target, background,
                         image):
-        """The loss of the rays (unit directions d, of training images ``image``) of packed
-        samples (positions x), with the distortion loss at ``weight``, and its gradient
-        accumulated into ``params`` (the field's, and the exposure's where learned); frozen
-        (``frozen.FrozenFunction``, one per weight) in ``__init__``:
-        replayed, it launches the recorded kernels of the field, compositing and the
-        backward pass without tracing them again."""
+        """The loss of the rays (origins o, unit directions d, of training images ``image``)
+        of packed samples (distances t), with the distortion loss at ``weight``, and its
+        gradient accumulated into ``params`` (the field's, and the exposure's and the pose
+        corrections' where learned); frozen (``frozen.FrozenFunction``, one per weight) in
+        ``__init__``: replayed, it launches the recorded kernels of the field, compositing
+        and the backward pass without tracing them again."""
         s = march.PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=0)
-        with self.field.using({k: v for k, v in params.items() if k != exposure.NAME}):
+        if poses.NAME in params:
+            o, d = poses.correct(params[poses.NAME], params[PIVOTS], o, d, image)
+        x, _ = volume.sample_points(o, d, s)
+        with self.field.using({k: v for k, v in params.items() if k in self.field.params}):
             out = volume.shade_packed(self.field, x, d, s, background, self.config.stop_transmittance,
                                       distortion=weight > 0)
         rgb = out.rgb * exposure.gains(params[exposure.NAME], image) if exposure.NAME in params else out.rgb
-        return _loss_backward(rgb, target, out.distortion, weight)
+        return _loss_backward(rgb, target, out.distortion, weight, self._pose_penalty(params))
+
+    def _pose_penalty(self, params):
+        if poses.NAME not in params:
+            return None
+        return poses.penalty(params[poses.NAME], self.config.pose_rotation_penalty,
+                             self.config.pose_translation_penalty)
+
+    def refined_poses(self) -> np.ndarray:
+        """(N, 4, 4) the views' poses in the field's frame with their corrections (float64)."""
+        if not self.refine:
+            return self.given
+        return poses.apply(self.given, np.asarray(self.opt[poses.NAME].numpy(), np.float64))
+
+    def aligned_frame(self) -> Frame:
+        """The frame (world -> field) the field lies in: the data's, followed by the similarity
+        that takes the given poses to the refined ones (the gauge the corrections drifted
+        by, ``poses.align``; the data's frame itself without refinement)."""
+        if not (self.refine and self.learn_field):   # (held-out views do not move the field)
+            return self.frame
+        drift = poses.align(self.given, self.refined_poses())
+        return Frame.from_matrix(drift @ self.frame.matrix)
 
     def save(self, path, step: int) -> None:
         """Write the checkpoint (field, Adam's state, grid, render settings), atomically."""
         self.field.set_params({k: self.opt[k] for k in self.field.params})
         checkpoint.save(path, self.field, step=step, optimizer=self.opt, grid=self.grid,
-                        render=self.config.render_settings(), frame=self.frame,
-                        extra=[exposure.NAME] if self.exposure else [])
+                        render=self.config.render_settings(), frame=self.aligned_frame(),
+                        extra=[name for name, on in ((exposure.NAME, self.exposure), (poses.NAME, self.refine)) if on])
+
+    def world_poses(self) -> np.ndarray:
+        """(N, 4, 4) the refined poses in the data's coordinates, as the saved field lies."""
+        return self.aligned_frame().poses_to_world(self.refined_poses())
 
 
-def _loss_backward(rgb, target, distortion=None, weight: float = 0.0):
+# Held-out views against a trained field: the pose lr decays to a tenth (to a hundredth, as in
+# training, they stopped short: on a known field at 48x48, 1.2 degrees left of 2 after 150
+# steps against 0.2 after 300 at a tenth).
+TEST_TIME_LR_END = 0.1
+
+
+def refine_views(checkpoint_path, split: data.Split, config: TrainConfig, steps: int, rays: int = 4096,
+                 progress: bool = False) -> np.ndarray:
+    """(N, 4, 4) the poses of ``split``'s views (the data's coordinates) optimised for ``steps``
+    steps of ``rays`` rays against the frozen field of a checkpoint (test-time pose
+    refinement, as BARF and nerfstudio evaluate refined fields): each view starts at its
+    given pose in the checkpoint's frame, which holds the training poses' alignment."""
+    import dataclasses
+    field, meta, grid = checkpoint.load(checkpoint_path)
+    split = dataclasses.replace(split, frame=checkpoint.frame_of(meta, checkpoint_path))
+    config = dataclasses.replace(config, refine_poses=True, exposure=False, pose_from=0.0, iters=steps,
+                                 minutes=None, epochs=None, pose_lr_end=TEST_TIME_LR_END)
+    trainer = Trainer(config, split, field=field, optimizer=new_optimizer(config), grid=grid, learn_field=False)
+    for step in progress_bar(range(steps), desc="refining poses", unit="it", disable=not progress):
+        trainer.step(step, step / steps, rays=rays)
+    return trainer.world_poses()
+
+
+def _loss_backward(rgb, target, distortion=None, weight: float = 0.0, regulariser=None):
     """The mean squared error (``mi.Float`` of width 1), evaluated, and the backward pass of
-    it plus ``weight`` times the rays' mean ``distortion`` (where given). The MSE alone is
-    returned: what the log's loss and PSNR report."""
+    it plus ``weight`` times the rays' mean ``distortion`` (where given) plus ``regulariser``
+    (width 1, where given). The MSE alone is returned: what the log's loss and PSNR report."""
     # (A sum over a known count: dr.mean's element count cannot be recorded when frozen.)
     mse = dr.sum(dr.square(rgb - target), axis=None) * (1.0 / (3 * dr.width(rgb)))
     loss = mse
     if distortion is not None and weight:
         loss = mse + dr.sum(distortion, axis=None) * (weight / dr.width(rgb))
+    if regulariser is not None:
+        loss = loss + regulariser
     # Evaluate the forward pass first: traced together with the backward pass, its
     # values are recomputed inside each backward kernel (measured 4x slower).
     dr.eval(loss, mse)
@@ -294,11 +386,14 @@ def load_config(run) -> TrainConfig:
 
 
 def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = False,
-          progress: bool = True, split: data.Split | None = None) -> dict:
+          progress: bool = True, split: data.Split | None = None, callback=None) -> dict:
     """Train (or resume) a run; returns a summary dict (steps, seconds, final loss/psnr).
 
     On resume, the run's saved configuration is used, with the stopping criteria (iters,
-    epochs, minutes) of ``config``.
+    epochs, minutes) of ``config``. ``callback(step, trainer)``, where given, runs after
+    every step (a benchmark's probe; its time counts against --minutes). With refined
+    poses, the run holds them as a transforms file of the data's own name and layout
+    (``data.write_poses``).
     """
     run = Path(run_dir)
     ckpt_path = rundir.checkpoint_path(run)
@@ -349,10 +444,12 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
         bar.set_postfix(loss=f"{loss_value:.4g}", psnr=f"{mse_to_psnr(loss_value):.2f}", rays=r.rays,
                         rays_s=f"{r.rays / dt:.0f}", spr=f"{r.evaluated / r.rays:.0f}", occ=f"{occupied:.3f}",
                         refresh=False)
+        if callback is not None:
+            callback(step, trainer)
         if step % config.checkpoint_every == 0:
-            _save(run, trainer, step, rows)
+            _save(run, trainer, step, rows, split)
     bar.close()
-    _save(run, trainer, step, rows)
+    _save(run, trainer, step, rows, split)
     plot_loss(run, rows)
     return {"steps": step, "seconds": elapsed, "loss": loss_value,
             "psnr": mse_to_psnr(loss_value) if math.isfinite(loss_value) else math.nan,
@@ -403,6 +500,8 @@ def _log_row(step: int, elapsed: float, dt: float, r: StepResult, occupied: floa
                 occupied=f"{occupied:.4f}", lr=f"{r.lr:.4g}")
 
 
-def _save(run: Path, trainer: Trainer, step: int, rows: list) -> None:
+def _save(run: Path, trainer: Trainer, step: int, rows: list, split: data.Split) -> None:
     trainer.save(rundir.checkpoint_path(run), step)
+    if trainer.refine and split.source is not None:
+        data.write_poses(split, trainer.world_poses(), run / split.source.name)
     rundir.write_log(run, rows)

@@ -153,3 +153,23 @@ def test_nerfstudio_lists_must_name_frames(rendered, tmp_path):
     (folder / "transforms.json").write_text(json.dumps(meta))
     with pytest.raises(InputError, match="test_filenames names 'images/frame_0099.jpg', which is no frame"):
         capture.load_split(folder, "test")
+
+
+@pytest.mark.parametrize("layout", ["ngp", "ns"])
+def test_written_poses_read_back_in_the_captures_coordinates(rendered, tmp_path, layout, rng):
+    """``data.write_poses`` (refined poses) keeps the file's layout: nerfstudio's
+    applied_transform, Instant-NGP's scale and offset, the held-out frames as they were."""
+    from mi_nerf import poses
+    train = data.load_split(rendered / layout, "train")
+    moved = poses.perturb(train.poses, 1.0, 0.01, rng)
+    out = tmp_path / "transforms.json"
+    data.write_poses(train, moved, out)
+    again = data.load_split(out, "train")
+    np.testing.assert_allclose(again.poses, moved, atol=1e-9)
+    np.testing.assert_allclose(again.images, train.images)
+    np.testing.assert_allclose(data.load_split(out, "test").poses, data.load_split(rendered / layout, "test").poses,
+                               atol=1e-12)
+    written = json.loads(out.read_text())
+    source = json.loads((rendered / layout / "transforms.json").read_text())
+    lists = ("frames", "train_filenames", "val_filenames", "test_filenames")
+    assert {k: v for k, v in written.items() if k not in lists} == {k: v for k, v in source.items() if k not in lists}
