@@ -286,6 +286,15 @@ def _train_grid_options(t, c) -> None:
                         "which are never exact); the refined poses are written into RUN (default: off)")
     t.add_argument("--pose-lr", type=_positive_float,
                    help=f"learning rate of the pose corrections, decayed as --lr (default: {c.pose_lr:g})")
+    t.add_argument("--pose-lr-end", type=_positive_float,
+                   help=f"the pose corrections' learning rate at the end of the budget relative to --pose-lr "
+                        f"(default: {c.pose_lr_end:g})")
+    t.add_argument("--pose-rotation-penalty", type=float,
+                   help=f"weight of the views' mean squared turn (radians^2) in the loss "
+                        f"(default: {c.pose_rotation_penalty:g})")
+    t.add_argument("--pose-translation-penalty", type=float,
+                   help=f"weight of the views' mean squared translation (field units^2) in the loss "
+                        f"(default: {c.pose_translation_penalty:g})")
     t.add_argument("--pose-from", type=float,
                    help=f"the fraction of the budget before the poses learn (default: {c.pose_from:g})")
     t.add_argument("--field-option", dest="field_options", type=_define, action="append",

@@ -100,7 +100,7 @@ class OccupancyGrid:
         index, inside = self.cell(x)
         return inside & dr.gather(mi.Bool, self.occupied, index, inside)
 
-    def carve(self, poses, intrinsics, width: int, height: int, alpha=None, margin: int = 0) -> int:
+    def carve(self, poses, intrinsics, width: int, height: int, alpha=None) -> int:
         """Empty, for good, every cell that the training images show cannot hold content.
 
         - Cells no camera sees (Instant-NGP culls them too): no training ray passes through
@@ -115,8 +115,7 @@ class OccupancyGrid:
 
         ``poses``: (N, 4, 4) OpenGL camera-to-world; ``intrinsics``: (N, 9) per view
         (``cameras.INTRINSICS``, distortion included), or one focal length in pixels for
-        centred pinholes. ``margin``: pixels by which each silhouette is grown first (for
-        poses that may be that far off). Returns the number of cells that stay.
+        centred pinholes. Returns the number of cells that stay.
         """
         if np.ndim(intrinsics) == 0:
             intrinsics = cameras.pinhole(width, height, 2.0 * math.atan(0.5 * width / intrinsics), len(poses))
@@ -130,8 +129,7 @@ class OccupancyGrid:
             with np.errstate(invalid="ignore"):
                 corner_seen |= (z > 0) & (px >= 0) & (px <= width) & (py >= 0) & (py <= height)
             if alpha is not None:
-                foreground = _grown(np.asarray(alpha[k]) >= BACKGROUND_ALPHA, margin)
-                carved |= _shows_background(px, py, z, foreground, g)
+                carved |= _shows_background(px, py, z, np.asarray(alpha[k]) >= BACKGROUND_ALPHA, g)
         # A cell is seen when one of its corners is (indexed (x, y, z)).
         cell = _over_corners(corner_seen.reshape(g + 1, g + 1, g + 1), np.logical_or) & ~carved
         seen = np.ascontiguousarray(cell.transpose(2, 1, 0)).reshape(-1)  # flat index (z * g + y) * g + x
@@ -249,20 +247,6 @@ def _over_corners(a, op):
     a = op(a[:-1], a[1:])
     a = op(a[:, :-1], a[:, 1:])
     return op(a[:, :, :-1], a[:, :, 1:])
-
-
-def _grown(mask: np.ndarray, r: int) -> np.ndarray:
-    """A boolean image (H, W) dilated by a (2r + 1)^2 square."""
-    for axis in (0, 1):
-        out = mask.copy()
-        n = mask.shape[axis]
-        for s in range(1, min(r, n - 1) + 1):
-            lo, hi = [slice(None)] * 2, [slice(None)] * 2
-            lo[axis], hi[axis] = slice(s, None), slice(None, n - s)
-            out[tuple(lo)] |= mask[tuple(hi)]
-            out[tuple(hi)] |= mask[tuple(lo)]
-        mask = out
-    return mask
 
 
 def _shows_background(px, py, z, foreground, g: int):

@@ -45,10 +45,6 @@ from .progress import bar as progress_bar
 
 MIN_RAYS, MAX_RAYS = 256, 16384
 PIVOTS = "pose pivots"   # (the frozen loss's input of the views' pivots, not learned)
-# With refined poses, silhouettes carve the grid grown by this fraction of the width: 5% of
-# 400 pixels is ~2 degrees of turn at NeRF-synthetic's field of view. (Not carving at all cost
-# the first 400 steps 35 s instead of 10 on lego at 400x400.)
-CARVE_MARGIN = 0.05
 
 
 class TrainingDiverged(RuntimeError):
@@ -192,10 +188,10 @@ class Trainer:
         if grid is None:
             grid = config.new_grid()
             if grid is not None:
-                # (Poses to be refined may be off: their silhouettes are grown first.)
+                # (Silhouettes carve only where the poses are trusted: grown by 5% for poses
+                # 2 degrees off, they cost 0.17 degrees and 1.1 dB at 2 minutes.)
                 grid.carve(split.field_poses, split.intrinsics, split.width, split.height,
-                           split.alpha if config.grid_carve else None,
-                           margin=int(math.ceil(CARVE_MARGIN * split.width)) if self.refine else 0)
+                           split.alpha if config.grid_carve and not self.refine else None)
         self.grid = grid
         self.samples_per_ray = samples_per_ray  # of the last step: sizes the next one
         # One frozen loss per distortion weight (a recording holds its weight as a constant).

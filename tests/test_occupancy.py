@@ -201,15 +201,3 @@ def test_updates_follow_the_schedule():
     assert done == [16, 32] and grid.updates == 2 and len(seeds) == 2
     assert grid.occupied_fraction() == 0.0  # an empty field empties the grid
 
-
-def test_silhouettes_grow_by_the_margin():
-    """``_grown``: a pixel becomes a (2r + 1)^2 square, clipped at the image's edges."""
-    from mi_nerf.occupancy import _grown
-    m = np.zeros((9, 12), bool)
-    m[4, 5] = m[0, 11] = True
-    g = _grown(m, 2)
-    want = np.zeros_like(m)
-    want[2:7, 3:8] = True
-    want[0:3, 9:12] = True
-    np.testing.assert_array_equal(g, want)
-    np.testing.assert_array_equal(_grown(m, 0), m)
