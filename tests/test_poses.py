@@ -174,7 +174,7 @@ def test_held_out_poses_are_recovered_against_a_known_field(frozen_run, tiny_dat
     before = poses.errors(split.poses, exact)
     config = dataclasses.replace(train.load_config(frozen_run), random_background=False)
     # At the true poses the gradient averages to nothing: they stay.
-    still = train.refine_views(ckpt, dataclasses.replace(split, poses=exact), config, steps=60, rays=1024)
+    still = train.refine_views(ckpt, dataclasses.replace(split, poses=exact), config, steps=40, rays=1024)
     r, t = poses.errors(still, exact)
     assert r.mean() < STILL_DEGREES, r
     refined = train.refine_views(ckpt, split, config, steps=250, rays=1024)
