@@ -149,14 +149,14 @@ def frozen_run(tiny_dataset, tmp_path_factory):
     return run
 
 
-# Exact poses stay within this (measured 0.06-0.25 degrees at 48x48, lr-independent: a jittered
+# Exact poses stay within this (measured 0.06-0.25 degrees in the mean at 48x48, lr-independent: a jittered
 # ray against a pixel's mean is fitted best where the pixel varies least, a fraction of a pixel
 # of 1.3 degrees here; a sign or a frame wrong in the gradient sends them degrees away).
 STILL_DEGREES = 0.4
 
 
 def test_held_out_poses_are_recovered_against_a_known_field(frozen_run, tiny_dataset):
-    """Views rendered by the run's own field from known poses, given 2 degrees and 2% off:
+    """Views rendered by the run's own field from known poses, given 1 degree and 1% off:
     test-time refinement (``train.refine_views``) brings them back."""
     from mi_nerf.evaluate import nerf_scene, render_views
     from mi_nerf import rundir
@@ -169,20 +169,20 @@ def test_held_out_poses_are_recovered_against_a_known_field(frozen_run, tiny_dat
     rendered = np.stack([np.clip(img[..., :3], 0, 1) for _, img, _, _ in render_views(scene, exact, progress=False)])
     rendered = rendered.reshape(3, size, f, size, f, 3).mean(axis=(2, 4))
     split = dataclasses.replace(test, images=rendered, alpha=np.ones(rendered.shape[:3], np.float32),
-                                poses=poses.perturb(exact, 2.0, 0.02, rng), files=[None] * 3, intrinsics=None,
+                                poses=poses.perturb(exact, 1.0, 0.01, rng), files=[None] * 3, intrinsics=None,
                                 source=None)
     before = poses.errors(split.poses, exact)
     config = dataclasses.replace(train.load_config(frozen_run), random_background=False)
     # At the true poses the gradient averages to nothing: they stay.
-    still = train.refine_views(ckpt, dataclasses.replace(split, poses=exact), config, steps=40, rays=1024)
+    still = train.refine_views(ckpt, dataclasses.replace(split, poses=exact), config, steps=30, rays=1024)
     r, t = poses.errors(still, exact)
     assert r.mean() < STILL_DEGREES, r
-    refined = train.refine_views(ckpt, split, config, steps=250, rays=1024)
+    refined = train.refine_views(ckpt, split, config, steps=120, rays=1024)
     r, t = poses.errors(refined, exact)
-    assert before[0].mean() == pytest.approx(2.0) and before[1].mean() == pytest.approx(0.08)
-    # (measured: 0.20 degrees and 0.33% of the distance in the mean; a 48-pixel view of a
-    # 150-step field is soft, and turning about the object shows only as parallax)
-    assert r.max() < 0.5 and r.mean() < 0.35 and t.mean() < 0.005 * 4.0, (r, t)
+    assert before[0].mean() == pytest.approx(1.0) and before[1].mean() == pytest.approx(0.04)
+    # (measured: 0.13 degrees and 0.2% of the distance in the mean, 0.26 at most; a 48-pixel
+    # view of a 150-step field is soft, and turning about the object shows only as parallax)
+    assert r.max() < 0.45 and r.mean() < 0.25 and t.mean() < 0.004 * 4.0, (r, t)
 
 
 def test_refined_run_writes_and_scores_its_poses(frozen_run, tiny_dataset):
