@@ -285,7 +285,8 @@ def _train_grid_options(t, c) -> None:
                    help="learn a correction of every training view's pose with the field (for real poses, "
                         "which are never exact); the refined poses are written into RUN (default: off)")
     t.add_argument("--pose-lr", type=_positive_float,
-                   help=f"learning rate of the pose corrections, decayed as --lr (default: {c.pose_lr:g})")
+                   help=f"learning rate of the pose corrections, decayed to --pose-lr-end times it over the budget "
+                        f"(default: {c.pose_lr:g})")
     t.add_argument("--pose-lr-end", type=_positive_float,
                    help=f"the pose corrections' learning rate at the end of the budget relative to --pose-lr "
                         f"(default: {c.pose_lr_end:g})")

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import time
+import dataclasses
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -58,9 +59,14 @@ def distortion_weight(config: TrainConfig, progress: float) -> float:
     return config.distortion if progress >= config.distortion_from else 0.0
 
 
+def _exponential(start: float, ratio: float, progress: float) -> float:
+    """start * ratio^progress, progress clamped to [0, 1]: the schedules over the budget."""
+    return start * ratio ** min(max(progress, 0.0), 1.0)
+
+
 def learning_rate(config: TrainConfig, progress: float) -> float:
     """The learning rate at ``progress`` in [0, 1] of the budget: lr * lr_end^progress."""
-    return config.lr * config.lr_end ** min(max(progress, 0.0), 1.0)
+    return _exponential(config.lr, config.lr_end, progress)
 
 
 def pose_learning_rate(config: TrainConfig, progress: float) -> float:
@@ -68,7 +74,7 @@ def pose_learning_rate(config: TrainConfig, progress: float) -> float:
     first), then pose_lr * pose_lr_end^progress."""
     if progress < config.pose_from:
         return 0.0
-    return config.pose_lr * config.pose_lr_end ** min(max(progress, 0.0), 1.0)
+    return _exponential(config.pose_lr, config.pose_lr_end, progress)
 
 
 def new_optimizer(config: TrainConfig):
@@ -82,7 +88,7 @@ def batch_samples(config: TrainConfig, progress: float) -> float:
     """Samples the step at ``progress`` in [0, 1] of the budget aims at:
     batch_samples * batch_growth^progress (with ``batch_samples``; a large batch late in the
     budget, as a learning rate decays, averages the gradient's noise)."""
-    return config.batch_samples * config.batch_growth ** min(max(progress, 0.0), 1.0)
+    return _exponential(config.batch_samples, config.batch_growth, progress)
 
 
 def rays_for(config: TrainConfig, samples_per_ray: float, progress: float) -> int:
@@ -184,7 +190,7 @@ class Trainer:
         self.refine = bool(config.refine_poses)
         if self.refine and poses.NAME not in optimizer:
             optimizer[poses.NAME] = poses.initial(len(split))
-        self.pivots = mi.Float(poses.pivots(self.given).astype(np.float32).reshape(-1))
+        self.pivots = mi.Float(poses.pivots(self.given).astype(np.float32).reshape(-1)) if self.refine else None
         if grid is None:
             grid = config.new_grid()
             if grid is not None:
@@ -331,7 +337,6 @@ def refine_views(checkpoint_path, split: data.Split, config: TrainConfig, steps:
     steps of ``rays`` rays against the frozen field of a checkpoint (test-time pose
     refinement, as BARF and nerfstudio evaluate refined fields): each view starts at its
     given pose in the checkpoint's frame, which holds the training poses' alignment."""
-    import dataclasses
     field, meta, grid = checkpoint.load(checkpoint_path)
     split = dataclasses.replace(split, frame=checkpoint.frame_of(meta, checkpoint_path))
     config = dataclasses.replace(config, refine_poses=True, exposure=False, pose_from=0.0, iters=steps,
