@@ -198,7 +198,9 @@ def lego_odd() -> str:
 def _lego() -> "_Builder":
     b = _Builder(max_depth=8)
     _palette(b, ["yellow", "black", "grey", "lightgrey", "red", "blue"])
-    b.bsdf('<bsdf type="dielectric" id="window"><float name="int_ior" value="1.5"/></bsdf>')
+    # The cab's windows are tinted plastic, not glass: the benchmark measures the field, and no
+    # field here models refraction (the `glass` scene keeps that case, with its own figure).
+    b.plastic("window", (0.06, 0.09, 0.12))
     p, h = 0.2, 1.2
     zb = -3.0  # bottom of the tracks, in brick heights (z = zb * h * p)
     for side in (-1, 1):  # tracks: long black bricks, grey wheels outside

@@ -12,7 +12,7 @@
   <bsdf type="plastic" id="lightgrey"><rgb name="diffuse_reflectance" value="0.6, 0.6, 0.62"/><float name="int_ior" value="1.49"/></bsdf>
   <bsdf type="plastic" id="red"><rgb name="diffuse_reflectance" value="0.6, 0.03, 0.02"/><float name="int_ior" value="1.49"/></bsdf>
   <bsdf type="plastic" id="blue"><rgb name="diffuse_reflectance" value="0.02, 0.12, 0.5"/><float name="int_ior" value="1.49"/></bsdf>
-  <bsdf type="dielectric" id="window"><float name="int_ior" value="1.5"/></bsdf>
+  <bsdf type="plastic" id="window"><rgb name="diffuse_reflectance" value="0.06, 0.09, 0.12"/><float name="int_ior" value="1.49"/></bsdf>
   <shape type="cube"><transform name="to_world"><scale value="0.796, 0.199, 0.2388"/><translate value="-0.2, -0.6, -0.48"/></transform><ref id="black"/></shape>
   <shape type="cylinder"><point name="p0" value="-0.9, -0.7, -0.24"/><point name="p1" value="-0.9, -0.7, -0.2"/><float name="radius" value="0.06"/><ref id="black"/></shape>
   <shape type="disk"><transform name="to_world"><scale value="0.06"/><translate value="-0.9, -0.7, -0.2"/></transform><ref id="black"/></shape>
