@@ -174,13 +174,14 @@ def test_held_out_poses_are_recovered_against_a_known_field(frozen_run, tiny_dat
     before = poses.errors(split.poses, exact)
     config = dataclasses.replace(train.load_config(frozen_run), random_background=False)
     # At the true poses the gradient averages to nothing: they stay.
-    still = train.refine_views(ckpt, dataclasses.replace(split, poses=exact), config, steps=30, rays=1024)
+    still = train.refine_views(ckpt, dataclasses.replace(split, poses=exact), config, steps=30, rays=512)
     r, t = poses.errors(still, exact)
     assert r.mean() < STILL_DEGREES, r
-    refined = train.refine_views(ckpt, split, config, steps=120, rays=1024)
+    refined = train.refine_views(ckpt, split, config, steps=120, rays=512)
     r, t = poses.errors(refined, exact)
     assert before[0].mean() == pytest.approx(1.0) and before[1].mean() == pytest.approx(0.04)
-    # (measured: 0.13 degrees and 0.2% of the distance in the mean, 0.26 at most; a 48-pixel
+    # (measured: 0.11-0.16 degrees and 0.2-0.3% of the distance in the mean, 0.18-0.24 at most
+    # with 512 rays a step (0.13 with 1 024, at twice the time); a 48-pixel
     # view of a 150-step field is soft, and turning about the object shows only as parallax)
     assert r.max() < 0.45 and r.mean() < 0.25 and t.mean() < 0.004 * 4.0, (r, t)
 
