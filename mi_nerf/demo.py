@@ -49,8 +49,11 @@ def run_demo(scene: str = "lego", res: int | None = None, minutes: float = 4.0, 
         res = res or 200
         name = path.stem
         data_dir, run = cache / f"{name}-{res}", cache / "runs" / f"{name}-{res}-hash"
+        spp = 128 if res <= 200 else 64
+        # The scored views at 8x the samples: 128-spp ground truth is ~35 dB against a clean
+        # render, a ceiling a 30 dB figure would feel.
         spec = groundtruth.DatasetSpec(scene=str(path), res=res, train=TRAIN_VIEWS, val=0, test=EVAL_VIEWS,
-                                       spp=128 if res <= 200 else 64)
+                                       spp=spp, test_spp=8 * spp)
         print(f"[1/4] dataset {data_dir} ({spec.train} training views at {res}x{res})")
         groundtruth.render_dataset(str(path), data_dir, spec, progress=progress)
         res = None  # rendered at that size
