@@ -43,9 +43,26 @@ args = p.parse_args()
 FIELD_OPTIONS = set(inspect.signature(HashField).parameters) - {"bound", "seed"}
 # Keys of the race alone, for ablations of choices that are not settings: ``adam=plain``
 # (Adam's usual beta_2 0.999 and epsilon 1e-8 instead of Instant-NGP's 0.99 and 1e-15),
-# ``weight_decay=W`` (AdamW's decoupled decay of every parameter, Instant-NGP's betas) and
-# ``rays=N`` (N rays per step, not sized by samples).
-RACE_OPTIONS = ("adam", "weight_decay", "rays")
+# ``adam=masked`` (Instant-NGP's constants, and entries without a gradient in a step keep their
+# value and moments: tiny-cuda-nn's sparse updates of the hash table),
+# ``weight_decay=W`` (AdamW's decoupled decay of every parameter, Instant-NGP's betas),
+# ``network_lr=S`` (the networks' learning rate S times the table's, as TensoRF's 1e-3 against
+# 2e-2; the same schedule) and ``rays=N`` (N rays per step, not sized by samples).
+RACE_OPTIONS = ("adam", "weight_decay", "network_lr", "rays")
+
+
+class GroupAdam(mi.ad.Adam):
+    """Instant-NGP's Adam, with every parameter but the hash table at ``scale`` times the
+    learning rate the schedule sets."""
+
+    def __init__(self, lr, scale, **kwargs):
+        super().__init__(lr, **kwargs)
+        self.scale = scale
+
+    def set_learning_rate(self, value=None, /, **kwargs):
+        super().set_learning_rate(value, **kwargs)
+        if isinstance(value, float):
+            super().set_learning_rate({k: value * self.scale for k in self.state if k != "grid"})
 WORDS = {"true": True, "false": False, "none": None}
 
 
@@ -69,15 +86,19 @@ def parse(text):
 
 def trainer(config, race, split):
     """A ``train.Trainer`` of ``config``, with the optimiser the race options ask for."""
-    if "adam" not in race and "weight_decay" not in race:
+    if not {"adam", "weight_decay", "network_lr"} & set(race):
         return train.Trainer(config, split)
     field = config.new_field(split)
-    if "weight_decay" in race:
+    if "network_lr" in race:
+        opt = GroupAdam(config.lr, race["network_lr"], beta_1=0.9, beta_2=0.99, epsilon=1e-15)
+    elif "weight_decay" in race:
         opt = mi.ad.AdamW(lr=config.lr, beta_1=0.9, beta_2=0.99, epsilon=1e-15, weight_decay=race["weight_decay"])
     elif race["adam"] == "plain":
         opt = mi.ad.Adam(lr=config.lr)
+    elif race["adam"] == "masked":
+        opt = mi.ad.Adam(lr=config.lr, beta_1=0.9, beta_2=0.99, epsilon=1e-15, mask_updates=True)
     else:
-        raise SystemExit(f"race: adam={race['adam']} is not known (plain)")
+        raise SystemExit(f"race: adam={race['adam']} is not known (plain, masked)")
     checkpoint.attach(opt, field)
     return train.Trainer(config, split, field=field, optimizer=opt)
 
