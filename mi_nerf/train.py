@@ -77,10 +77,14 @@ def pose_learning_rate(config: TrainConfig, progress: float) -> float:
     return _exponential(config.pose_lr, config.pose_lr_end, progress)
 
 
+# Instant-NGP's Adam constants, the hash field's (``new_optimizer``; the races' variants).
+HASH_ADAM = dict(beta_1=0.9, beta_2=0.99, epsilon=1e-15)
+
+
 def new_optimizer(config: TrainConfig):
-    """Adam; for the hash field with Instant-NGP's settings (beta_2 0.99, epsilon 1e-15)."""
+    """Adam; for the hash field with Instant-NGP's settings (``HASH_ADAM``)."""
     if config.field == "hash":
-        return mi.ad.Adam(lr=config.lr, beta_1=0.9, beta_2=0.99, epsilon=1e-15)
+        return mi.ad.Adam(lr=config.lr, **HASH_ADAM)
     return mi.ad.Adam(lr=config.lr)
 
 

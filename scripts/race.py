@@ -63,6 +63,8 @@ class GroupAdam(mi.ad.Adam):
         super().set_learning_rate(value, **kwargs)
         if isinstance(value, float):
             super().set_learning_rate({k: value * self.scale for k in self.state if k != "grid"})
+
+
 WORDS = {"true": True, "false": False, "none": None}
 
 
@@ -90,13 +92,13 @@ def trainer(config, race, split):
         return train.Trainer(config, split)
     field = config.new_field(split)
     if "network_lr" in race:
-        opt = GroupAdam(config.lr, race["network_lr"], beta_1=0.9, beta_2=0.99, epsilon=1e-15)
+        opt = GroupAdam(config.lr, race["network_lr"], **train.HASH_ADAM)
     elif "weight_decay" in race:
-        opt = mi.ad.AdamW(lr=config.lr, beta_1=0.9, beta_2=0.99, epsilon=1e-15, weight_decay=race["weight_decay"])
+        opt = mi.ad.AdamW(lr=config.lr, weight_decay=race["weight_decay"], **train.HASH_ADAM)
     elif race["adam"] == "plain":
         opt = mi.ad.Adam(lr=config.lr)
     elif race["adam"] == "masked":
-        opt = mi.ad.Adam(lr=config.lr, beta_1=0.9, beta_2=0.99, epsilon=1e-15, mask_updates=True)
+        opt = mi.ad.Adam(lr=config.lr, mask_updates=True, **train.HASH_ADAM)
     else:
         raise SystemExit(f"race: adam={race['adam']} is not known (plain, masked)")
     checkpoint.attach(opt, field)
