@@ -16,9 +16,10 @@ shifts the object across the image. Turned about the camera's own centre instead
 rotation shifts the image as a translation of distance times angle does: the two
 corrections fight along a narrow valley that Adam's per-coordinate steps do not follow (on
 lego at 100x100, 2 degrees and 2% fell to 0.63 degrees and 0.9% in 60 s, and exact poses
-drifted by 0.4 degrees). A small penalty, ``rotation_penalty`` |omega|^2 +
-``translation_penalty`` |tau|^2 averaged over views, keeps the corrections from wandering
-where the images say nothing.
+drifted by 0.4 degrees). A small penalty, ``rotation_penalty`` |omega| +
+``translation_penalty`` |tau| averaged over views (nerfstudio's: norms, not their squares),
+keeps the corrections from wandering where the images say nothing: its pull does not fade
+near zero, so a view stays where it is given unless its images pull harder than the weight.
 
 The scene and all its cameras can move together at no cost (a gauge freedom): refined poses
 are compared with given ones after a similarity that aligns their centres (``align``,
@@ -38,6 +39,9 @@ NAME = "poses"   # the parameter's name in the optimiser and the checkpoint
 # Where exp's closed form loses float32 precision (theta^2 below this), its series:
 # sin(t)/t = 1 - t^2/6 + t^4/120, (1 - cos t)/t^2 = 1/2 - t^2/24 + t^4/720 (error < 1e-12).
 _SERIES_BELOW = 1e-4
+# The penalty's smoothing of |v| at zero (radians, field units): 6e-5 degrees, far below any
+# error that matters.
+_NORM_EPS = 1e-6
 
 
 def initial(views: int) -> mi.TensorXf:
@@ -82,13 +86,20 @@ def correct(correction: mi.TensorXf, pivot: mi.Float, origin, direction, image):
 
 
 def penalty(correction: mi.TensorXf, rotation_weight: float, translation_weight: float) -> mi.Float:
-    """rotation_weight * mean |omega|^2 + translation_weight * mean |tau|^2 (width 1)."""
+    """rotation_weight * mean |omega| + translation_weight * mean |tau| (width 1; radians and
+    field units), each norm smoothed as sqrt(|v|^2 + eps^2) - eps (``_NORM_EPS``): its
+    gradient is v / |v| away from zero and 0 at zero, where |v|'s is undefined (and Dr.Jit's
+    NaN: every correction starts there)."""
     views = correction.shape[0]
     flat = correction.array
     index = dr.arange(mi.UInt32, views) * 6
     c = [dr.gather(mi.Float, flat, index + k) for k in range(6)]
-    rot = dr.sum(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
-    trans = dr.sum(c[3] * c[3] + c[4] * c[4] + c[5] * c[5])
+
+    def norm(x, y, z):
+        return dr.sqrt(x * x + y * y + z * z + _NORM_EPS ** 2) - _NORM_EPS
+
+    rot = dr.sum(norm(c[0], c[1], c[2]))
+    trans = dr.sum(norm(c[3], c[4], c[5]))
     return (rot * rotation_weight + trans * translation_weight) * (1.0 / views)
 
 

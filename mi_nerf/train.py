@@ -343,8 +343,12 @@ def refine_views(checkpoint_path, split: data.Split, config: TrainConfig, steps:
     given pose in the checkpoint's frame, which holds the training poses' alignment."""
     field, meta, grid = checkpoint.load(checkpoint_path)
     split = dataclasses.replace(split, frame=checkpoint.frame_of(meta, checkpoint_path))
+    # No penalty on the corrections' size (as BARF refines test views): against a frozen field
+    # nothing drifts with the pose, and the training weights, whose pull does not fade at zero,
+    # hold a view of a soft field (3 views at 48x48) where it is given.
     config = dataclasses.replace(config, refine_poses=True, exposure=False, pose_from=0.0, iters=steps,
-                                 minutes=None, epochs=None, pose_lr_end=TEST_TIME_LR_END)
+                                 minutes=None, epochs=None, pose_lr_end=TEST_TIME_LR_END,
+                                 pose_rotation_penalty=0.0, pose_translation_penalty=0.0)
     trainer = Trainer(config, split, field=field, optimizer=new_optimizer(config), grid=grid, learn_field=False)
     for step in progress_bar(range(steps), desc="refining poses", unit="it", disable=not progress):
         trainer.step(step, step / steps, rays=rays)

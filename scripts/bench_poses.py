@@ -1,7 +1,7 @@
 """Pose refinement against known pose noise: what ``--refine-poses`` recovers, and its cost.
 
     .venv/bin/python scripts/bench_poses.py DATA OUT [--degrees 0,0.5,2,5] [--fraction-per-degree 0.01]
-        [--minutes 2] [--views 10] [--plain 2]
+        [--minutes 2] [--views 10] [--plain 2] [--set KEY=VALUE,...]
 
 DATA is a NeRF-synthetic-layout dataset (``mi-nerf dataset``). For each rotation in
 --degrees, OUT/data_<deg> is DATA with every training pose turned by that many degrees about
@@ -13,7 +13,9 @@ refinement on the perturbed poses of --plain (and on the exact ones) are the bas
 Every 100 steps the refined poses are aligned to the true ones (``poses.align``) and their
 mean rotation (degrees) and translation (% of the camera distance) errors logged
 (OUT/<run>/pose_errors.csv); each run is evaluated on --views test views with test-time
-refinement (``mi-nerf eval``'s default) and without (--pose-steps 0). Writes OUT/poses.md.
+refinement (``mi-nerf eval``'s default) and without (--pose-steps 0). ``--set`` trains every
+run with those ``TrainConfig`` settings instead of the defaults (a variant to compare, such as
+``pose_rotation_penalty=1``). Writes OUT/poses.md.
 """
 import argparse
 import csv
@@ -25,6 +27,7 @@ import numpy as np
 
 import mi_nerf  # noqa: F401
 from mi_nerf import data, poses
+from mi_nerf.cli import _number as number  # numbers parsed as --field-option parses them
 from mi_nerf.config import TrainConfig
 from mi_nerf.evaluate import evaluate
 from mi_nerf.train import train
@@ -40,7 +43,23 @@ p.add_argument("--plain", default="2", help="rotations (degrees) also trained wi
 p.add_argument("--seed", type=int, default=0)
 p.add_argument("--warmup", type=float, default=None,
                help="minutes of a discarded run of each kind first (default: --minutes: the same array sizes)")
+p.add_argument("--set", default="", metavar="KEY=VALUE,...",
+               help="TrainConfig settings of every run (comma-separated; numbers, true or false)")
 args = p.parse_args()
+
+
+def setting(text):
+    return {"true": True, "false": False}[text.lower()] if text.lower() in ("true", "false") else number(text)
+
+
+SETTINGS = {k: setting(v) for k, _, v in (pair.partition("=") for pair in filter(None, args.set.split(",")))}
+
+
+def config(**kwargs) -> TrainConfig:
+    """The defaults with ``--set``'s settings and ``kwargs``."""
+    return TrainConfig(**{**SETTINGS, **kwargs})
+
+
 out = Path(args.out)
 out.mkdir(parents=True, exist_ok=True)
 source = Path(args.data)
@@ -72,8 +91,8 @@ def error(field_poses) -> tuple:
 for refine in (True, False):
     if (args.minutes if args.warmup is None else args.warmup) > 0:
         import shutil
-        train(source, out / "warmup", TrainConfig(minutes=args.minutes if args.warmup is None else args.warmup,
-                                                            refine_poses=refine), progress=False)
+        train(source, out / "warmup", config(minutes=args.minutes if args.warmup is None else args.warmup,
+                                                refine_poses=refine), progress=False)
         shutil.rmtree(out / "warmup")
 
 rows = []
@@ -96,7 +115,7 @@ for degrees in [float(x) for x in args.degrees.split(",")]:
                 curve.append((step, *error(trainer.refined_poses())))
 
         t0 = time.perf_counter()
-        s = train(folder, run, TrainConfig(minutes=args.minutes, refine_poses=refine), progress=False,
+        s = train(folder, run, config(minutes=args.minutes, refine_poses=refine), progress=False,
                   callback=probe)
         after = error(held["trainer"].refined_poses())
         curve.append((s["steps"], *after))
