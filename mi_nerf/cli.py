@@ -291,10 +291,11 @@ def _train_grid_options(t, c) -> None:
                    help=f"the pose corrections' learning rate at the end of the budget relative to --pose-lr "
                         f"(default: {c.pose_lr_end:g})")
     t.add_argument("--pose-rotation-penalty", type=float,
-                   help=f"weight of the views' mean turn (radians) in the loss "
+                   help=f"weight of the views' mean turn (radians) in the loss, reached at the end of the budget "
+                        f"(rising from 0 where the poses start) "
                         f"(default: {c.pose_rotation_penalty:g})")
     t.add_argument("--pose-translation-penalty", type=float,
-                   help=f"weight of the views' mean translation (field units) in the loss "
+                   help=f"weight of the views' mean translation (field units) in the loss, rising as the turn's "
                         f"(default: {c.pose_translation_penalty:g})")
     t.add_argument("--pose-from", type=float,
                    help=f"the fraction of the budget before the poses learn (default: {c.pose_from:g})")

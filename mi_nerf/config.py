@@ -141,8 +141,9 @@ class TrainConfig:
     pose_lr_end: float = 0.01        # their lr at the end of the budget / pose_lr (exponential decay:
                                      # Adam's steps are ~lr even on pure noise)
     pose_from: float = 0.1           # the fraction of the budget before the poses learn
-    pose_rotation_penalty: float = 1e-2     # weight of mean |omega| (radians)
-    pose_translation_penalty: float = 1e-3  # weight of mean |tau| (field units)
+    pose_rotation_penalty: float = 1e-2     # weight of mean |omega| (radians), at the end of the
+    pose_translation_penalty: float = 1e-3  # budget; of mean |tau| (field units). Both rise from 0
+                                            # where the poses start (``train.pose_penalty_share``)
 
     def __post_init__(self):
         if self.field not in FIELDS:

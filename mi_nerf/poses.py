@@ -20,6 +20,9 @@ drifted by 0.4 degrees). A small penalty, ``rotation_penalty`` |omega| +
 ``translation_penalty`` |tau| averaged over views (nerfstudio's: norms, not their squares),
 keeps the corrections from wandering where the images say nothing: its pull does not fade
 near zero, so a view stays where it is given unless its images pull harder than the weight.
+Training raises the weights from 0 to theirs over the budget (``train.pose_penalty_share``):
+while the field is still a fog, a view's images pull on it weakly, and the full weights would
+hold a large error back.
 
 The scene and all its cameras can move together at no cost (a gauge freedom): refined poses
 are compared with given ones after a similarity that aligns their centres (``align``,

@@ -46,6 +46,7 @@ from .progress import bar as progress_bar
 
 MIN_RAYS, MAX_RAYS = 256, 16384
 PIVOTS = "pose pivots"   # (the frozen loss's input of the views' pivots, not learned)
+PENALTY = "pose penalty"  # (its input of the penalty's share this step, ``pose_penalty_share``)
 
 
 class TrainingDiverged(RuntimeError):
@@ -75,6 +76,14 @@ def pose_learning_rate(config: TrainConfig, progress: float) -> float:
     if progress < config.pose_from:
         return 0.0
     return _exponential(config.pose_lr, config.pose_lr_end, progress)
+
+
+def pose_penalty_share(config: TrainConfig, progress: float) -> float:
+    """The share of the pose penalty's weights at ``progress``: rising linearly from 0 where
+    the poses start learning (``pose_from``) to 1 at the end of the budget. Early, while the
+    field is a fog, a view's images pull on it weakly, and the full weights (whose pull does
+    not fade with the error) held 5 degrees of error back; late, they hold back the drift."""
+    return min(max((progress - config.pose_from) / (1.0 - config.pose_from), 0.0), 1.0)
 
 
 # Instant-NGP's Adam constants, the hash field's (``new_optimizer``; the races' variants).
@@ -241,6 +250,7 @@ class Trainer:
                 params[name] = opt[name]
         if self.refine:
             params[PIVOTS] = self.pivots
+            params[PENALTY] = dr.opaque(mi.Float, pose_penalty_share(config, progress))
         if grid is None:
             with phase("rendering, loss and backward pass"):
                 if self.refine:
@@ -299,8 +309,8 @@ class Trainer:
     def _pose_penalty(self, params):
         if poses.NAME not in params:
             return None
-        return poses.penalty(params[poses.NAME], self.config.pose_rotation_penalty,
-                             self.config.pose_translation_penalty)
+        return params[PENALTY] * poses.penalty(params[poses.NAME], self.config.pose_rotation_penalty,
+                                               self.config.pose_translation_penalty)
 
     def refined_poses(self) -> np.ndarray:
         """(N, 4, 4) the views' poses in the field's frame with their corrections (float64)."""

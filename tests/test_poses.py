@@ -237,12 +237,14 @@ def test_refined_run_writes_and_scores_its_poses(frozen_run, tiny_dataset):
 
 
 def test_pose_schedule_and_bad_settings(tiny_dataset, tmp_path):
-    """The poses wait for ``pose_from``, then decay from pose_lr to pose_lr * pose_lr_end;
-    bad settings are refused before anything is written, naming the setting."""
+    """The poses wait for ``pose_from``, then decay from pose_lr to pose_lr * pose_lr_end, and
+    their penalty rises; bad settings are refused before anything is written, naming the setting."""
     c = TrainConfig(refine_poses=True)
     assert train.pose_learning_rate(c, 0.05) == 0.0
     assert train.pose_learning_rate(c, 0.1) == pytest.approx(c.pose_lr * c.pose_lr_end ** 0.1)
     assert train.pose_learning_rate(c, 1.0) == pytest.approx(c.pose_lr * c.pose_lr_end)
+    # The penalty's share rises from 0 where the poses start to 1 at the end.
+    assert [train.pose_penalty_share(c, p) for p in (0.0, 0.1, 0.55, 1.0, 1.2)] == pytest.approx([0, 0, 0.5, 1, 1])
     for bad, match in ((dict(pose_lr=0.0), "pose_lr must be positive"),
                        (dict(pose_from=1.0), r"pose_from must be in \[0, 1\)"),
                        (dict(pose_lr_end=2.0), r"pose_lr_end must be in \(0, 1\]"),
