@@ -27,6 +27,19 @@ from . import data, evaluate, rundir, train
 from .images import atomic_write_text, save_figure
 from .errors import ExistsError, InputError
 
+# Words a setting's value may be besides a number (``settings``).
+WORDS = {"true": True, "false": False, "none": None}
+
+
+def settings(text: str) -> dict:
+    """Comma-separated KEY=VALUE pairs (``scripts/race.py``'s configurations, ``scripts/
+    bench_poses.py --set``) as a dict: true, false and none as Python's, numbers as
+    ``--field-option`` parses them, anything else as text."""
+    from .cli import _number
+    pairs = (pair.partition("=") for pair in filter(None, text.split(",")))
+    return {key: WORDS[v.lower()] if v.lower() in WORDS else _number(v) for key, _, v in pairs}
+
+
 CONFIGS = {
     "classic": dict(field="classic", encoding="frequency"),        # the report's
     "classic-noenc": dict(field="classic", encoding="none"),       # the report's ablation

@@ -27,7 +27,7 @@ import numpy as np
 
 import mi_nerf  # noqa: F401
 from mi_nerf import data, poses
-from mi_nerf.cli import _number as number  # numbers parsed as --field-option parses them
+from mi_nerf.bench import settings
 from mi_nerf.config import TrainConfig
 from mi_nerf.evaluate import evaluate
 from mi_nerf.train import train
@@ -44,15 +44,11 @@ p.add_argument("--seed", type=int, default=0)
 p.add_argument("--warmup", type=float, default=None,
                help="minutes of a discarded run of each kind first (default: --minutes: the same array sizes)")
 p.add_argument("--set", default="", metavar="KEY=VALUE,...",
-               help="TrainConfig settings of every run (comma-separated; numbers, true or false)")
+               help="TrainConfig settings of every run (comma-separated; numbers, true, false or none)")
 args = p.parse_args()
 
 
-def setting(text):
-    return {"true": True, "false": False}[text.lower()] if text.lower() in ("true", "false") else number(text)
-
-
-SETTINGS = {k: setting(v) for k, _, v in (pair.partition("=") for pair in filter(None, args.set.split(",")))}
+SETTINGS = settings(args.set)
 
 
 def config(**kwargs) -> TrainConfig:

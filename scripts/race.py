@@ -25,10 +25,9 @@ from pathlib import Path
 import mitsuba as mi
 
 import mi_nerf  # noqa: F401
-from mi_nerf import checkpoint, data, evaluate, rundir, train
+from mi_nerf import bench, checkpoint, data, evaluate, rundir, train
 from mi_nerf.bench import cpu_ticks, steal_percent
 from mi_nerf.field import HashField
-from mi_nerf.cli import _number as number  # the values of --field-option KEY=VALUE, parsed alike
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("data")
@@ -65,21 +64,13 @@ class GroupAdam(mi.ad.Adam):
             super().set_learning_rate({k: value * self.scale for k in self.state if k != "grid"})
 
 
-WORDS = {"true": True, "false": False, "none": None}
-
-
-def value(text):
-    return WORDS[text.lower()] if text.lower() in WORDS else number(text)
-
-
 def parse(text):
     """(name, settings text, ``TrainConfig``, race options) of one NAME=SETTINGS argument.
     The defaults are resolved for the race's budget, as ``--minutes`` resolves them."""
     name, _, settings = text.partition("=")
     given, options, race = {"minutes": args.minutes}, {}, {}
-    for pair in filter(None, settings.split(",")):
-        key, _, v = pair.partition("=")
-        (race if key in RACE_OPTIONS else options if key in FIELD_OPTIONS else given)[key] = value(v)
+    for key, v in bench.settings(settings).items():
+        (race if key in RACE_OPTIONS else options if key in FIELD_OPTIONS else given)[key] = v
     config = train.TrainConfig(field="hash", field_options=options, **given)
     if "rays" in race:
         config.batch, config.batch_samples = int(race["rays"]), None
