@@ -58,5 +58,9 @@ def test_frozen_training_steps_equal_traced_ones(tiny_dataset, monkeypatch, shad
     loss_b, evaluated_b, params_b = run(traced=False)
     assert evaluated == evaluated_b and len(set(evaluated)) > 2  # the sizes changed
     np.testing.assert_allclose(loss_b, loss_a, rtol=1e-5)
+    # Adam scales each entry's step to ~lr whatever its gradient's size, so a hash entry whose
+    # few gradient terms nearly cancel moves by lr times their rounding, which the summation
+    # order of the scatter-adds sets (a recording's and a trace's kernels differ in it; CI saw
+    # 2.7e-5 on 4 of 17 536 entries). A replay of wrong values moves entries by ~lr.
     for k in params_a:
-        np.testing.assert_allclose(params_b[k], params_a[k], rtol=1e-4, atol=1e-6, err_msg=k)
+        np.testing.assert_allclose(params_b[k], params_a[k], rtol=1e-4, atol=1e-2 * cfg.lr, err_msg=k)
