@@ -1,4 +1,5 @@
-"""Input encodings of the fields: positional (frequency) encoding and no encoding.
+"""Input encodings of the fields: positional (frequency) encoding, the hash grid (with a position
+gradient of its own), spherical harmonics, and no encoding.
 
 The frequency encoding of the report (and of the NeRF paper) maps each coordinate p to
 
@@ -60,6 +61,60 @@ def hash_grid(levels: int, features: int, log2_table: int, base_resolution: int,
     return HashGridEncoding(mi.Float, 3, n_levels=levels, n_features_per_level=features,
                             hashmap_size=2 ** log2_table, base_resolution=base_resolution,
                             per_level_scale=growth, init_scale=1e-4, rng=dr.rng(seed))
+
+
+def hash_grid_features(grid, table, u) -> list:
+    """The features of ``grid`` (``hash_grid``) at points u in [0, 1]^3 (``mi.Vector3f``, (M,)),
+    read from ``table`` (the grid's parameters, flat): levels * features ``mi.Float``.
+
+    Where u carries gradients (pose refinement), their gradient with respect to u comes from
+    the Jacobian J = d features / d u, formed in the same pass as the features from the corner
+    values it has gathered anyway:
+
+        f(u) = sum_c v_c prod_k w_k,c(u),  d f / d u_k = s sum_c v_c (+-1) prod_(j != k) w_j,c
+
+    (s the level's scale, + for a corner above u along k), and evaluated with them; the
+    features are returned as f(u0) + J (u - u0), u0 = u detached: the same values, and a
+    backward pass that reads J instead of gathering every corner of every level again (Dr.Jit's
+    AD of the interpolation weights does that, in random access for the hashed levels: the
+    cost of a refined step, docs/benchmarks.md). Without gradients through u, the grid's own
+    evaluation."""
+    if not dr.grad_enabled(u):
+        held, grid.data = grid.data, table
+        try:
+            return list(grid(u))
+        finally:
+            grid.data = held  # (inside a frozen function an outside array must not lose its last reference)
+    if grid.smooth_weight_gradients or grid.align_corners or grid.dimension != 3:
+        raise NotImplementedError("hash_grid_features: Instant-NGP's layout of 3-D grids only")
+    n = grid.n_features_per_level
+    u0 = mi.Vector3f(dr.detach(u))
+    features, jacobian = [], []
+    for level in range(grid.n_levels):
+        scale = grid._level_scale(level)
+        pos = dr.fma(u0, scale, 0.5)  # vertices at cell corners, half a cell off (Instant-NGP's)
+        base = mi.Vector3u(dr.floor(pos))
+        w1 = pos - mi.Vector3f(base)
+        w = (1.0 - w1, w1)
+        f = [mi.Float(0.0)] * n
+        jac = [[mi.Float(0.0)] * 3 for _ in range(n)]
+        for corner in range(8):
+            o = [(corner >> k) & 1 for k in range(3)]
+            wk = [w[o[k]][k] for k in range(3)]
+            index = grid.indexing_function(base + mi.Vector3u(o), level)
+            v = dr.gather(grid.StorageFloatXf, table, index, shape=(n, dr.width(index)))
+            weight = wk[0] * wk[1] * wk[2]
+            # d weight / d u_k: the other two dimensions' weights, signed, times the scale
+            dw = [(scale if o[k] else -scale) * wk[(k + 1) % 3] * wk[(k + 2) % 3] for k in range(3)]
+            for i in range(n):
+                f[i] = dr.fma(v[i], weight, f[i])
+                vi = dr.detach(v[i])
+                jac[i] = [dr.fma(vi, dw[k], jac[i][k]) for k in range(3)]
+        features += f
+        jacobian += jac
+    dr.schedule(jacobian)  # (with the features: one pass over the corners)
+    du = u - u0
+    return [f + j[0] * du[0] + j[1] * du[1] + j[2] * du[2] for f, j in zip(features, jacobian)]
 
 
 def spherical_harmonics(d, degree: int) -> list:

@@ -239,12 +239,7 @@ class HashField(Field):
         p = self.params
         u = (mi.Vector3f(x) + self.bound) * (0.5 / self.bound)
         inside = dr.all((u >= 0.0) & (u <= 1.0))
-        # The encoding reads its table from ``grid.data``: lend it this call's parameter, and
-        # put back what was there (inside a frozen function, dropping the last reference to
-        # an outside array would free it, which cannot be recorded).
-        table, self.grid.data = self.grid.data, p["grid"].array
-        features = list(self.grid(dr.clip(u, 0.0, 1.0)))
-        self.grid.data = table
+        features = encoding.hash_grid_features(self.grid, p["grid"].array, dr.clip(u, 0.0, 1.0))
         if _per_sample(p, x):  # rendering, the density pre-pass, grid updates: one kernel
             out = mlp.per_sample(p, ["density0", "density1"], features)
             log_density = out[0]

@@ -1,6 +1,8 @@
-"""The frequency encoding against its formula, evaluated in float64 numpy."""
+"""The frequency encoding against its formula, evaluated in float64 numpy; the hash encoding's
+position gradient (a Jacobian formed in its forward pass) against Dr.Jit's AD and differences."""
 import math
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -36,3 +38,64 @@ def test_far_positions_keep_accuracy(rng):
 def test_identity_is_raw_input():
     got = encoding.identity(mi.Vector3f([0.5], [-2.0], [3.0]))
     assert [float(g[0]) for g in got] == [0.5, -2.0, 3.0]
+
+
+def _hash_features(grid, table, u, ours: bool):
+    """Features, and the gradients of sum_i g_i . f_i with respect to u and the table, by
+    ``hash_grid_features`` (ours) or by Dr.Jit's AD through the grid's own evaluation."""
+    u, table = mi.Vector3f(u), mi.Float(table)
+    dr.enable_grad(u, table)
+    if ours:
+        f = encoding.hash_grid_features(grid, table, u)
+    else:
+        held, grid.data = grid.data, table
+        f = list(grid(u))
+        grid.data = held
+    g = np.cos(np.arange(len(f) * dr.width(u))).reshape(len(f), -1)  # a fixed upstream gradient
+    dr.backward(sum(dr.sum(fi * mi.Float(gi.astype(np.float32))) for fi, gi in zip(f, g)))
+    return np.array([np.array(fi) for fi in f]), np.array(dr.grad(u)), np.array(dr.grad(table))
+
+
+def test_hash_features_position_gradient_matches_ad_and_differences(rng):
+    """Dense and hashed levels (a 2^10 table from resolution 12 on): the same features as the
+    grid's, gradients as Dr.Jit's AD of its interpolation, and central differences of the
+    features (away from cell faces, where they are trilinear)."""
+    grid = encoding.hash_grid(levels=4, features=2, log2_table=10, base_resolution=4, max_resolution=24, seed=1)
+    table = rng.normal(0.0, 1.0, dr.width(grid.data)).astype(np.float32)
+    u = rng.uniform(0.0, 1.0, (3, 400)).astype(np.float32)
+    f, du, dtable = _hash_features(grid, table, u, ours=True)
+    f_ad, du_ad, dtable_ad = _hash_features(grid, table, u, ours=False)
+    np.testing.assert_array_equal(f, f_ad)
+    np.testing.assert_allclose(du, du_ad, rtol=1e-5, atol=1e-5 * np.abs(du_ad).max())
+    np.testing.assert_allclose(dtable, dtable_ad, rtol=1e-5, atol=1e-6)
+    assert np.abs(du).max() > 1.0  # (not zero by accident)
+
+    # d f / d u_k by central differences, in float64 from float32 features of u +- h e_k
+    h = 1e-3
+    scales = [grid._level_scale(level) for level in range(grid.n_levels)]
+    g = np.cos(np.arange(f.size)).reshape(f.shape)
+    for k in range(3):
+        lo, hi = u.copy(), u.copy()
+        lo[k] -= h
+        hi[k] += h
+        same_cell = np.all([np.floor(lo[k] * s + 0.5) == np.floor(hi[k] * s + 0.5) for s in scales], axis=0)
+        f_lo = _hash_features(grid, table, lo, ours=False)[0].astype(np.float64)
+        f_hi = _hash_features(grid, table, hi, ours=False)[0].astype(np.float64)
+        want = np.sum(g * (f_hi - f_lo) / (2 * h), axis=0)
+        assert same_cell.sum() > 100
+        np.testing.assert_allclose(du[k][same_cell], want[same_cell], rtol=1e-3, atol=2e-3 * np.abs(want).max())
+
+
+def test_hash_features_without_position_gradients_are_the_grids(rng):
+    """Where u carries no gradients: the grid's own evaluation, and its table gradient."""
+    grid = encoding.hash_grid(levels=3, features=2, log2_table=8, base_resolution=4, max_resolution=16, seed=2)
+    table = mi.Float(rng.normal(0.0, 1.0, dr.width(grid.data)).astype(np.float32))
+    dr.enable_grad(table)
+    u = mi.Vector3f(rng.uniform(0.0, 1.0, (3, 50)).astype(np.float32))
+    f = encoding.hash_grid_features(grid, table, u)
+    held, grid.data = grid.data, dr.detach(table)
+    want = list(grid(u))
+    grid.data = held
+    np.testing.assert_array_equal(np.array([np.array(v) for v in f]), np.array([np.array(v) for v in want]))
+    dr.backward(dr.sum(f[0]))
+    assert np.abs(np.array(dr.grad(table))).sum() > 0
