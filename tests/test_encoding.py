@@ -74,14 +74,12 @@ def test_hash_features_position_gradient_matches_ad_and_differences(rng):
     h = 1e-3
     scales = [grid._level_scale(level) for level in range(grid.n_levels)]
     g = np.cos(np.arange(f.size)).reshape(f.shape)
+    shifted = np.concatenate([u + sign * h * np.eye(3, dtype=np.float32)[:, k:k + 1] for k in range(3) for sign in (-1, 1)], axis=1)
+    f_shifted = _hash_features(grid, table, shifted, ours=False)[0].astype(np.float64).reshape(len(f), 6, -1)
     for k in range(3):
-        lo, hi = u.copy(), u.copy()
-        lo[k] -= h
-        hi[k] += h
-        same_cell = np.all([np.floor(lo[k] * s + 0.5) == np.floor(hi[k] * s + 0.5) for s in scales], axis=0)
-        f_lo = _hash_features(grid, table, lo, ours=False)[0].astype(np.float64)
-        f_hi = _hash_features(grid, table, hi, ours=False)[0].astype(np.float64)
-        want = np.sum(g * (f_hi - f_lo) / (2 * h), axis=0)
+        lo, hi = shifted[k, 2 * k * u.shape[1]:(2 * k + 1) * u.shape[1]], shifted[k, (2 * k + 1) * u.shape[1]:(2 * k + 2) * u.shape[1]]
+        same_cell = np.all([np.floor(lo * s + 0.5) == np.floor(hi * s + 0.5) for s in scales], axis=0)
+        want = np.sum(g * (f_shifted[:, 2 * k + 1] - f_shifted[:, 2 * k]) / (2 * h), axis=0)
         assert same_cell.sum() > 100
         np.testing.assert_allclose(du[k][same_cell], want[same_cell], rtol=1e-3, atol=2e-3 * np.abs(want).max())
 
