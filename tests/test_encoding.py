@@ -40,17 +40,20 @@ def test_identity_is_raw_input():
     assert [float(g[0]) for g in got] == [0.5, -2.0, 3.0]
 
 
+def _grids_own(grid, table, u) -> list:
+    """The grid's own evaluation (``drjit.hashgrid``) of u, reading ``table``."""
+    held, grid.data = grid.data, table
+    f = list(grid(u))
+    grid.data = held
+    return f
+
+
 def _hash_features(grid, table, u, ours: bool):
     """Features, and the gradients of sum_i g_i . f_i with respect to u and the table, by
     ``hash_grid_features`` (ours) or by Dr.Jit's AD through the grid's own evaluation."""
     u, table = mi.Vector3f(u), mi.Float(table)
     dr.enable_grad(u, table)
-    if ours:
-        f = encoding.hash_grid_features(grid, table, u)
-    else:
-        held, grid.data = grid.data, table
-        f = list(grid(u))
-        grid.data = held
+    f = encoding.hash_grid_features(grid, table, u) if ours else _grids_own(grid, table, u)
     g = np.cos(np.arange(len(f) * dr.width(u))).reshape(len(f), -1)  # a fixed upstream gradient
     dr.backward(sum(dr.sum(fi * mi.Float(gi.astype(np.float32))) for fi, gi in zip(f, g)))
     return np.array([np.array(fi) for fi in f]), np.array(dr.grad(u)), np.array(dr.grad(table))
@@ -74,10 +77,11 @@ def test_hash_features_position_gradient_matches_ad_and_differences(rng):
     h = 1e-3
     scales = [grid._level_scale(level) for level in range(grid.n_levels)]
     g = np.cos(np.arange(f.size)).reshape(f.shape)
+    # the six point sets u -+ h e_k side by side, evaluated at once: (3, 6 * M) and (F, 6, M)
     shifted = np.concatenate([u + sign * h * np.eye(3, dtype=np.float32)[:, k:k + 1] for k in range(3) for sign in (-1, 1)], axis=1)
     f_shifted = _hash_features(grid, table, shifted, ours=False)[0].astype(np.float64).reshape(len(f), 6, -1)
     for k in range(3):
-        lo, hi = shifted[k, 2 * k * u.shape[1]:(2 * k + 1) * u.shape[1]], shifted[k, (2 * k + 1) * u.shape[1]:(2 * k + 2) * u.shape[1]]
+        lo, hi = shifted.reshape(3, 6, -1)[k, 2 * k:2 * k + 2]
         same_cell = np.all([np.floor(lo * s + 0.5) == np.floor(hi * s + 0.5) for s in scales], axis=0)
         want = np.sum(g * (f_shifted[:, 2 * k + 1] - f_shifted[:, 2 * k]) / (2 * h), axis=0)
         assert same_cell.sum() > 100
@@ -91,9 +95,7 @@ def test_hash_features_without_position_gradients_are_the_grids(rng):
     dr.enable_grad(table)
     u = mi.Vector3f(rng.uniform(0.0, 1.0, (3, 50)).astype(np.float32))
     f = encoding.hash_grid_features(grid, table, u)
-    held, grid.data = grid.data, dr.detach(table)
-    want = list(grid(u))
-    grid.data = held
+    want = _grids_own(grid, dr.detach(table), u)
     np.testing.assert_array_equal(np.array([np.array(v) for v in f]), np.array([np.array(v) for v in want]))
     dr.backward(dr.sum(f[0]))
     assert np.abs(np.array(dr.grad(table))).sum() > 0
