@@ -3,7 +3,7 @@
 Importing the package selects a Mitsuba variant (``MI_NERF_VARIANT``, else the variant
 already set, else ``llvm_ad_rgb``) and registers the ``nerf`` integrator for it.
 """
-from .backend import use_variant
+from .plugins.variant import use_variant
 
 __version__ = "0.1.0"
 

@@ -15,7 +15,8 @@ import mitsuba as mi
 import numpy as np
 
 import mi_nerf  # noqa: F401
-from mi_nerf import encoding, field
+from mi_nerf.fields import encoding
+from mi_nerf import fields
 
 M = 1 << 17
 rng = np.random.default_rng(0)
@@ -125,10 +126,10 @@ def matmul_gflops(layout):
 
 if __name__ == "__main__":
     print("| what | forward (M samples/s) | forward+backward (M samples/s) |\n|---|---|---|")
-    classic = field.ClassicField()
+    classic = fields.ClassicField()
     f, fb = field_rates(classic, 1 << 14)
     print(f"| classic field (8x256, L=10/4), {classic.flops_per_sample() / 1e6:.2f} MFLOP/sample forward | {f / 1e6:.3f} | {fb / 1e6:.3f} |")
-    hashed = field.HashField(max_resolution=512)  # as trained on 400x400 views (config.finest_resolution)
+    hashed = fields.HashField(max_resolution=512)  # as trained on 400x400 views (config.finest_resolution)
     o = hashed.options
     f, fb = field_rates(hashed, M)
     print(f"| hash field ({o['levels']} levels up to {o['max_resolution']}, 2^{o['log2_table']}, "

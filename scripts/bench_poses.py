@@ -26,10 +26,11 @@ from pathlib import Path
 import numpy as np
 
 import mi_nerf  # noqa: F401
-from mi_nerf import data, poses
-from mi_nerf.bench import settings
-from mi_nerf.config import TrainConfig
-from mi_nerf.evaluate import evaluate
+from mi_nerf import data
+from mi_nerf.train import poses
+from mi_nerf.apps.bench import settings
+from mi_nerf.train.config import TrainConfig
+from mi_nerf.apps.evaluate import evaluate
 from mi_nerf.train import train
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -143,7 +144,7 @@ print("\n".join(lines))
 import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-from mi_nerf.images import save_figure  # noqa: E402
+from mi_nerf.data.images import save_figure  # noqa: E402
 fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
 for r in rows:
     if not r["refine"]:

@@ -23,7 +23,10 @@ from pathlib import Path
 import numpy as np
 
 import mi_nerf  # noqa: F401
-from mi_nerf import cameras, data, evaluate, metrics
+from mi_nerf.data import cameras
+from mi_nerf import data
+from mi_nerf.apps import evaluate
+from mi_nerf.train import metrics
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("run")

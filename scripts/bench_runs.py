@@ -17,8 +17,9 @@ import drjit as dr
 import numpy as np
 
 import mi_nerf  # noqa: F401
-from mi_nerf import data, rundir, train
-from mi_nerf.bench import cpu_ticks, steal_percent
+from mi_nerf import data, train
+from mi_nerf.train import rundir
+from mi_nerf.apps.bench import cpu_ticks, steal_percent
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("runs", nargs="+", metavar="RUN")

@@ -2,7 +2,7 @@
 
     .venv/bin/python scripts/build_scenes.py
 """
-from mi_nerf import scenes
+from mi_nerf.data import scenes
 
 if __name__ == "__main__":
     for path in scenes.write_all():

@@ -11,7 +11,7 @@ import argparse
 import csv
 from pathlib import Path
 
-from mi_nerf import bench
+from mi_nerf.apps import bench
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("out")

@@ -25,9 +25,12 @@ from pathlib import Path
 import mitsuba as mi
 
 import mi_nerf  # noqa: F401
-from mi_nerf import bench, checkpoint, data, evaluate, rundir, train
-from mi_nerf.bench import cpu_ticks, steal_percent
-from mi_nerf.field import HashField
+from mi_nerf.apps import bench, evaluate
+from mi_nerf.train import checkpoint, rundir
+from mi_nerf import data, train
+from mi_nerf.apps.bench import cpu_ticks, steal_percent
+from mi_nerf.fields import HashField
+from mi_nerf.train import step
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("data")
@@ -83,13 +86,13 @@ def trainer(config, race, split):
         return train.Trainer(config, split)
     field = config.new_field(split)
     if "network_lr" in race:
-        opt = GroupAdam(config.lr, race["network_lr"], **train.HASH_ADAM)
+        opt = GroupAdam(config.lr, race["network_lr"], **step.HASH_ADAM)
     elif "weight_decay" in race:
-        opt = mi.ad.AdamW(lr=config.lr, weight_decay=race["weight_decay"], **train.HASH_ADAM)
+        opt = mi.ad.AdamW(lr=config.lr, weight_decay=race["weight_decay"], **step.HASH_ADAM)
     elif race["adam"] == "plain":
         opt = mi.ad.Adam(lr=config.lr)
     elif race["adam"] == "masked":
-        opt = mi.ad.Adam(lr=config.lr, mask_updates=True, **train.HASH_ADAM)
+        opt = mi.ad.Adam(lr=config.lr, mask_updates=True, **step.HASH_ADAM)
     else:
         raise SystemExit(f"race: adam={race['adam']} is not known (plain, masked)")
     checkpoint.attach(opt, field)

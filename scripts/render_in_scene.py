@@ -15,7 +15,9 @@ import mitsuba as mi
 import numpy as np
 
 import mi_nerf  # noqa: F401  (selects the variant)
-from mi_nerf import export, images, rundir
+from mi_nerf.apps import export
+from mi_nerf.data import images
+from mi_nerf.train import rundir
 
 RES, SPP = 256, 64
 

@@ -8,7 +8,7 @@ import mitsuba as mi
 import numpy as np
 
 import mi_nerf  # noqa: F401  (selects the variant)
-from mi_nerf import cameras, images, scenes
+from mi_nerf.data import cameras, images, scenes
 
 SIZE, SPP = 160, 64
 

@@ -5,7 +5,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from mi_nerf import field, march
+from mi_nerf import fields
+from mi_nerf.render import march
 
 # The grid the cell field is constant on: G^3 cells over [-BOUND, BOUND]^3.
 G, BOUND = 16, 1.5
@@ -20,7 +21,7 @@ def numpy_composite(sigma, rgb, t, delta, bg):
     return (w[..., None] * rgb).sum(1) + (1 - w.sum(1))[:, None] * bg, (w * t).sum(1), w.sum(1)
 
 
-class Slab(field.Field):
+class Slab(fields.Field):
     """Density ``sigma`` for a <= x < b (along any ray), colour constant: a closed-form field."""
     kind = "slab"
 
@@ -33,7 +34,7 @@ class Slab(field.Field):
         return dr.select(inside, mi.Float(self.sigma), 0.0), mi.Color3f(self.color) + 0 * x.x
 
 
-class Ball(field.Field):
+class Ball(fields.Field):
     """A homogeneous ball: density ``sigma`` inside, zero outside, one sRGB colour."""
     kind = "ball"
 
@@ -49,7 +50,7 @@ class Ball(field.Field):
         return self.density(x), mi.Color3f(self.rgb) + dr.zeros(mi.Color3f, dr.width(x))
 
 
-class CellField(field.Field):
+class CellField(fields.Field):
     """Density constant within each grid cell (values given per cell); colour from position."""
     kind = "cells"
 

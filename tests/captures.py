@@ -8,7 +8,8 @@ import imageio.v3 as iio
 import mitsuba as mi
 import numpy as np
 
-from mi_nerf import cameras, images, sensor
+from mi_nerf.data import cameras, images
+from mi_nerf.plugins import sensor
 
 W, H = 72, 128                       # portrait, 9:16
 INTRINSICS = np.array([98.0, 97.2, 37.3, 61.1, 0.05, -0.08, 0.0, 1e-3, -1.2e-3])

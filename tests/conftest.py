@@ -8,7 +8,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import mi_nerf  # noqa: E402,F401  (sets the variant, registers the integrator)
-from mi_nerf import groundtruth, scenes  # noqa: E402
+from mi_nerf.data import groundtruth, scenes  # noqa: E402
 
 SMALL = dict(width=32, depth=3, skip=0, view_width=16, pos_freqs=4, dir_freqs=2)
 # A hash field small enough to compile and train in seconds.
@@ -17,7 +17,7 @@ TINY_HASH = dict(levels=4, features=2, log2_table=12, base_resolution=4, max_res
 # The same with more channels (7 geometry features, spherical harmonics of degree 2).
 FEATURED_HASH = dict(TINY_HASH, geo_features=7, sh_degree=2)
 # Training of that field in a few seconds: a 16^3 grid and one ray count for every step.
-# (``batch_samples=1`` sizes every step at the fewest rays, ``train.MIN_RAYS`` = 256: Dr.Jit
+# (``batch_samples=1`` sizes every step at the fewest rays, ``schedule.MIN_RAYS`` = 256: Dr.Jit
 # compiles kernels anew for new array sizes, and with the default 2^15 samples per step the
 # ray count follows each scene's samples per ray, up to 16 384 rays a step from images of a
 # few thousand pixels, so that every test compiled its own kernels.)

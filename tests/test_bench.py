@@ -3,7 +3,7 @@ import csv
 import pytest
 
 from conftest import TINY_TRAINING
-from mi_nerf import bench
+from mi_nerf.apps import bench
 
 
 def test_pareto_front():

@@ -5,7 +5,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_nerf import cameras
+from mi_nerf.data import cameras
 
 ANGLE = cameras.DEFAULT_CAMERA_ANGLE_X
 

@@ -9,7 +9,10 @@ import numpy as np
 import pytest
 
 import captures
-from mi_nerf import cameras, capture, cli, data, frame, sensor
+from mi_nerf.data import cameras, capture, frame
+from mi_nerf.apps import cli
+from mi_nerf import data
+from mi_nerf.plugins import sensor
 from mi_nerf.errors import InputError
 
 
@@ -159,7 +162,7 @@ def test_nerfstudio_lists_must_name_frames(rendered, tmp_path):
 def test_written_poses_read_back_in_the_captures_coordinates(rendered, tmp_path, layout, rng):
     """``data.write_poses`` (refined poses) keeps the file's layout: nerfstudio's
     applied_transform, Instant-NGP's scale and offset, the held-out frames as they were."""
-    from mi_nerf import poses
+    from mi_nerf.train import poses
     train = data.load_split(rendered / layout, "train")
     moved = poses.perturb(train.poses, 1.0, 0.01, rng)
     out = tmp_path / "transforms.json"

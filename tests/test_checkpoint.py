@@ -5,11 +5,12 @@ import numpy as np
 import pytest
 
 from conftest import FEATURED_HASH, SMALL
-from mi_nerf import checkpoint, field
+from mi_nerf.train import checkpoint
+from mi_nerf import fields
 
 
 def test_checkpoint_round_trip(tmp_path, rng):
-    f = field.ClassicField(**SMALL, seed=3)
+    f = fields.ClassicField(**SMALL, seed=3)
     path = tmp_path / "c.npz"
     checkpoint.save(path, f, step=12, info={"note": "x"})
     g, meta, grid = checkpoint.load(path)
@@ -23,7 +24,7 @@ def test_checkpoint_round_trip(tmp_path, rng):
 
 
 def test_checkpoint_errors_name_the_file(tmp_path):
-    f = field.ClassicField(**SMALL)
+    f = fields.ClassicField(**SMALL)
     path = tmp_path / "c.npz"
     checkpoint.save(path, f)
     with pytest.raises(ValueError, match=r"c.npz holds a 'classic' field, not 'hash'"):
@@ -43,7 +44,7 @@ def test_checkpoint_errors_name_the_file(tmp_path):
 
 
 def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
-    f = field.ClassicField(**SMALL)
+    f = fields.ClassicField(**SMALL)
     path = tmp_path / "c.npz"
     checkpoint.save(path, f, step=1)
     good = path.read_bytes()
@@ -60,15 +61,15 @@ def test_checkpoint_write_is_atomic(tmp_path, monkeypatch):
 def test_checkpoints_from_before_deferred_shading_load_as_per_sample(tmp_path):
     """A checkpoint written before the ``shading`` option existed has per-sample shading."""
     import json
-    from mi_nerf import checkpoint
-    f = field.HashField(**FEATURED_HASH, shading="sample")
+    from mi_nerf.train import checkpoint
+    f = fields.HashField(**FEATURED_HASH, shading="sample")
     checkpoint.save(tmp_path / "c.npz", f)
     meta, arrays = checkpoint.read(tmp_path / "c.npz")
     del meta["config"]["shading"]
     arrays["meta"] = np.array(json.dumps(meta))
     np.savez(tmp_path / "old.npz", **arrays)
     g, _, _ = checkpoint.load(tmp_path / "old.npz")
-    assert g.config()["shading"] == "sample" and not g.deferred
+    assert g.config()["shading"] == "sample" and g.shading == "sample"
     x = mi.Point3f(0.1, 0.2, 0.3)
     d = mi.Vector3f(0, 0, 1)
     np.testing.assert_array_equal(np.array(g(x, d)[1]), np.array(f(x, d)[1]))

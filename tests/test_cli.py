@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from conftest import SMALL, TINY_HASH
-from mi_nerf import checkpoint, cli, field, images
+from mi_nerf.train import checkpoint
+from mi_nerf.apps import cli
+from mi_nerf import fields
+from mi_nerf.data import images
 from mi_nerf.errors import InputError
 
 
@@ -81,7 +84,7 @@ def test_bad_option_values_are_rejected(capsys, tmp_path):
 
 def test_render_scene_with_nerf_integrator(tmp_path):
     ckpt = tmp_path / "f.npz"
-    checkpoint.save(ckpt, field.ClassicField(**SMALL))
+    checkpoint.save(ckpt, fields.ClassicField(**SMALL))
     xml = tmp_path / "s.xml"
     xml.write_text(f"""<scene version="3.0.0">
   <default name="res" value="8"/>
@@ -101,7 +104,7 @@ def test_render_scene_with_nerf_integrator(tmp_path):
 def test_example_scene_renders_a_checkpoint_over_the_sky(tmp_path):
     """scenes/nerf_example.xml: a novel camera, the environment seen through the field."""
     ckpt = tmp_path / "f.npz"
-    f = field.HashField(**TINY_HASH)
+    f = fields.HashField(**TINY_HASH)
     checkpoint.save(ckpt, f)
     out = tmp_path / "x.exr"
     assert cli.main(["render", "scenes/nerf_example.xml", str(out), "-D", f"checkpoint={ckpt}",
@@ -120,7 +123,7 @@ def test_unknown_field_option_is_a_user_error(tiny_dataset, tmp_path, capsys):
 def test_scene_with_the_field_placed_on_a_floor_renders(tmp_path):
     """scenes/nerf_in_scene.xml: the field moved by to_world, shapes and sky by a nested path tracer."""
     ckpt = tmp_path / "f.npz"
-    checkpoint.save(ckpt, field.HashField(**TINY_HASH))
+    checkpoint.save(ckpt, fields.HashField(**TINY_HASH))
     out = tmp_path / "s.exr"
     assert cli.main(["render", "scenes/nerf_in_scene.xml", str(out), "-D", f"checkpoint={ckpt}",
                      "-D", "res=8", "-D", "spp=2"]) == 0

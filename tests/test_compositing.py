@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from analytic import Slab, numpy_composite, packed
-from mi_nerf import compositing, sampler, volume
+from mi_nerf.render import compositing, sampler, volume
 
 
 def render_slab(sigma, a, b, samples, near=0.0, far=4.0):

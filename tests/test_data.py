@@ -4,7 +4,8 @@ import json
 import numpy as np
 import pytest
 
-from mi_nerf import data, images
+from mi_nerf import data
+from mi_nerf.data import images
 
 
 def test_downscale_box_filters(tiny_dataset):

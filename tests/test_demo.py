@@ -4,7 +4,7 @@ import json
 import pytest
 
 from conftest import TINY_TRAINING
-from mi_nerf import demo
+from mi_nerf.apps import demo
 
 
 @pytest.mark.slow

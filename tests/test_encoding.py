@@ -7,7 +7,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_nerf import encoding
+from mi_nerf.fields import encoding
 
 
 def reference(p, n_freqs):

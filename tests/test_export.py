@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from conftest import TINY_TRAINING
-from mi_nerf import cameras, cli, data, evaluate, export, groundtruth, images, train
+from mi_nerf.data import cameras, groundtruth, images
+from mi_nerf.apps import cli, evaluate, export
+from mi_nerf import data, train
 from analytic import Ball
 
 RES = 64  # silhouette images

@@ -6,7 +6,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_nerf import checkpoint, exposure
+from mi_nerf.train import checkpoint, exposure
 
 
 def test_gains_are_the_normalised_exponentials(rng):

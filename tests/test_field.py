@@ -8,24 +8,26 @@ import numpy as np
 import pytest
 
 from conftest import FEATURED_HASH, SMALL, TINY_TRAINING
-from mi_nerf import field, mlp, train, volume
+from mi_nerf import fields, train
+from mi_nerf.fields import mlp
+from mi_nerf.render import volume
 
 
 def test_report_architecture_parameter_count():
-    f = field.ClassicField()
+    f = fields.ClassicField()
     # 63 -> 256, 4 x (256 -> 256), (256 + 63) -> 256, 2 x (256 -> 256), 256 -> 1 + 256,
     # (256 + 27) -> 128, 128 -> 3: weights plus biases.
     expected = (63 * 256 + 256) + 4 * (256 * 256 + 256) + (319 * 256 + 256) + 2 * (256 * 256 + 256) \
         + (256 * 257 + 257) + (283 * 128 + 128) + (128 * 3 + 3)
     assert f.n_params() == expected
     assert f.params["layer5.weight_input"].shape == (256, 63)
-    none = field.ClassicField(encoding="none")
+    none = fields.ClassicField(encoding="none")
     assert none.params["layer0.weight"].shape == (256, 3)
     assert none.params["view.weight_dir"].shape == (128, 3)
 
 
 def test_outputs_are_valid(rng):
-    f = field.ClassicField(**SMALL)
+    f = fields.ClassicField(**SMALL)
     x = mi.Point3f(rng.uniform(-1.5, 1.5, (3, 100)).astype(np.float32))
     d = dr.normalize(mi.Vector3f(rng.normal(size=(3, 100)).astype(np.float32)))
     sigma, rgb = f(x, d)
@@ -41,7 +43,7 @@ def _render_loss(f, o, d, weights):
 
 @pytest.mark.parametrize("encoding", ["frequency", "none"])
 def test_gradients_match_finite_differences(rng, encoding):
-    f = field.ClassicField(encoding=encoding, width=16, depth=3, skip=0, view_width=8, pos_freqs=3,
+    f = fields.ClassicField(encoding=encoding, width=16, depth=3, skip=0, view_width=8, pos_freqs=3,
                            dir_freqs=2, seed=7)
     # Raise the densities so that opacity and depth depend on the weights noticeably.
     f.params["sigma_feature.bias"] = mi.TensorXf(f.params["sigma_feature.bias"].numpy() + np.array(
@@ -62,7 +64,7 @@ def test_gradients_match_finite_differences(rng, encoding):
         for sign in (1, -1):
             pert = base.copy()
             pert[idx] += sign * eps
-            g = field.ClassicField(**f.config())
+            g = fields.ClassicField(**f.config())
             g.set_params({k: mi.TensorXf(v.numpy()) for k, v in f.params.items()})
             g.set_params({name: mi.TensorXf(pert.astype(np.float32))})
             values.append(float(_render_loss(g, o, d, weights).numpy()[0]))
@@ -73,17 +75,17 @@ def test_gradients_match_finite_differences(rng, encoding):
 
 def test_bad_field_configuration():
     with pytest.raises(ValueError, match="encoding"):
-        field.ClassicField(encoding="fourier")
+        fields.ClassicField(encoding="fourier")
     with pytest.raises(ValueError, match="unknown field 'mystery'"):
-        field.make_field("mystery")
-    f = field.ClassicField(**SMALL)
+        fields.make_field("mystery")
+    f = fields.ClassicField(**SMALL)
     with pytest.raises(ValueError, match="shape"):
         f.set_params({"rgb.bias": mi.TensorXf(np.zeros((4, 1), np.float32))})
 
 
 # ---------------------------------------------------------------------- the hash field
 def test_density_zero_outside_the_box_and_colours_valid(rng):
-    f = field.HashField(**FEATURED_HASH)
+    f = fields.HashField(**FEATURED_HASH)
     x = mi.Point3f(np.array([[0.1, 0.2, 0.3], [1.6, 0, 0], [0, -2.0, 0], [0, 0, 1.49]], np.float32).T)
     sigma, rgb = f(x, dr.normalize(mi.Vector3f(1, 2, 3)))
     s = np.array(sigma)
@@ -96,7 +98,7 @@ def test_density_zero_outside_the_box_and_colours_valid(rng):
 
 @pytest.mark.parametrize("shading", ["sample", "deferred"])
 def test_hash_gradients_match_finite_differences(rng, shading):
-    f = field.HashField(**FEATURED_HASH, shading=shading, seed=3)
+    f = fields.HashField(**FEATURED_HASH, shading=shading, seed=3)
     grid = f.params["grid"].numpy().copy()
     f.set_params({"grid": mi.TensorXf(rng.normal(0, 0.5, grid.shape).astype(np.float32))})
     o = mi.Point3f(np.array([[0.0, 4.0, 0.3], [3.5, 1.0, 1.0], [-2.0, -3.0, 1.5]], np.float32).T)
@@ -119,7 +121,7 @@ def test_hash_gradients_match_finite_differences(rng, shading):
         ad = float(f.params[name].grad.numpy()[idx])
         vals = []
         for sign in (1, -1):
-            g = field.HashField(**f.config())
+            g = fields.HashField(**f.config())
             g.set_params({k: mi.TensorXf(v.numpy().copy()) for k, v in f.params.items()})
             pert = g.params[name].numpy().copy()
             pert[idx] += sign * 1e-2
@@ -133,8 +135,8 @@ def test_deferred_shading_is_diffuse_plus_opacity_times_a_residual(rng):
     """shade(acc, O, d) = C_d + O r(acc, d) with |r| < 1; a sample alone is shaded as an
     opaque ray (O = 1) would shade it; the channels are the density MLP's outputs 1..3+F
     through a sigmoid."""
-    f = field.HashField(**FEATURED_HASH, shading="deferred", seed=2)
-    assert f.deferred and not f.two_part and f.n_channels == 3 + FEATURED_HASH["geo_features"]
+    f = fields.HashField(**FEATURED_HASH, shading="deferred", seed=2)
+    assert f.shading == "deferred" and f.n_channels == 3 + FEATURED_HASH["geo_features"]
     m = 50
     acc = tuple(mi.Float(v) for v in rng.random((f.n_channels, m)).astype(np.float32))
     d = dr.normalize(mi.Vector3f(rng.normal(size=(3, m)).astype(np.float32)))
@@ -160,7 +162,7 @@ def test_geometry_without_gradients_matches_the_tensor_products(rng, shading):
     """Without gradients the density MLP runs per sample (cooperative vectors); its outputs
     equal a float64 numpy evaluation of the network on the same encoding, and the tensor
     products that run when the parameters track gradients."""
-    f = field.HashField(**FEATURED_HASH, shading=shading, seed=4)
+    f = fields.HashField(**FEATURED_HASH, shading=shading, seed=4)
     m = 300
     x = mi.Point3f(rng.uniform(-1.4, 1.4, (3, m)).astype(np.float32))
     sigma, out = f.geometry(x)

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from mi_nerf import cameras, frame
+from mi_nerf.data import cameras, frame
 from mi_nerf.errors import InputError
-from mi_nerf.frame import Frame
+from mi_nerf.data.frame import Frame
 
 
 @pytest.mark.parametrize("up", [(0, 0, 1), (0, 1, 0), (0, -1, 0), (1, 0, 0), (0, 0, -1), (0.3, -0.5, 0.8),

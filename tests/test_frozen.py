@@ -5,14 +5,16 @@ import numpy as np
 import pytest
 
 from conftest import FEATURED_HASH
-from mi_nerf import field, frozen, train
+from mi_nerf import fields, train
+from mi_nerf.fields import frozen
+from mi_nerf import data
 
 
 def test_frozen_density_equals_the_traced_one(rng, monkeypatch):
     """``density`` replays one recording per width: the same values as tracing, at widths met
     before and new ones, and after the parameters change."""
     monkeypatch.setattr(frozen.FrozenFunction, "RECORD_AFTER", 0)  # record at once
-    f = field.HashField(**FEATURED_HASH, seed=5)
+    f = fields.HashField(**FEATURED_HASH, seed=5)
     for m in (1024, 1280, 1024, 3000, 1280):
         x = mi.Point3f(rng.uniform(-1.6, 1.6, (3, m)).astype(np.float32))
         np.testing.assert_array_equal(np.array(f.density(x)), np.array(f._density(f.params, x)))
@@ -44,7 +46,7 @@ def test_frozen_training_steps_equal_traced_ones(tiny_dataset, monkeypatch, shad
     monkeypatch.setattr(frozen.FrozenFunction, "RECORD_AFTER", 0)
     cfg = train.TrainConfig(field="hash", field_options=FEATURED_HASH | {"shading": shading}, samples=32, batch=256, batch_samples=2048,
                             grid_resolution=16, grid_warmup=2, grid_every=2)
-    split = train.data.load_split(tiny_dataset, "train")
+    split = data.load_split(tiny_dataset, "train")
 
     def run(traced):
         t = train.Trainer(cfg, split)

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from mi_nerf import cameras, data, groundtruth, images
+from mi_nerf.data import cameras, groundtruth, images
+from mi_nerf import data
 
 PROBE = (0.35, -0.25, 0.4)  # centre of the bright sphere
 
@@ -217,7 +218,8 @@ def test_a_scene_anywhere_trains_as_in_its_own_frame(toys, tmp_path):
     world poses through the nerf integrator, which maps them by the checkpoint's frame), the
     odd-placed toy scores as the toy in its own frame."""
     from conftest import TINY_TRAINING
-    from mi_nerf import evaluate, train
+    from mi_nerf.apps import evaluate
+    from mi_nerf import train
     psnr = {}
     for name in ("own", "odd"):
         train.train(toys[name], tmp_path / name, train.TrainConfig(**TINY_TRAINING, samples=32, iters=300),
@@ -231,7 +233,7 @@ def test_the_odd_lego_is_framed_as_the_lego():
     """scenes/lego_odd.xml (the lego Y-up, at scale 0.2, at (10, 3, -2)) is framed by its box
     and its sensor's up: the same cameras relative to the bulldozer as the lego's, fitted."""
     import mitsuba as mi
-    from mi_nerf import scenes
+    from mi_nerf.data import scenes
     spec = groundtruth.DatasetSpec(scene="x", train=5, val=0, test=2)
     odd = groundtruth.scene_frame(mi.load_file(str(scenes.resolve("lego_odd"))), spec)
     own = groundtruth.scene_frame(mi.load_file(str(scenes.resolve("lego"))),

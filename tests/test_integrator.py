@@ -5,7 +5,10 @@ import numpy as np
 import pytest
 
 from conftest import SMALL
-from mi_nerf import cameras, checkpoint, field, images, volume
+from mi_nerf.data import cameras, images
+from mi_nerf.train import checkpoint
+from mi_nerf import fields
+from mi_nerf.render import volume
 
 W, H, ANGLE = 12, 8, 0.7
 C2W = cameras.look_at((3.0, -2.0, 1.2))
@@ -26,7 +29,7 @@ def scene_xml(integrator: str, emitter: str = "") -> str:
 
 @pytest.fixture(scope="module")
 def small_checkpoint(tmp_path_factory):
-    f = field.ClassicField(**SMALL, seed=5)
+    f = fields.ClassicField(**SMALL, seed=5)
     b = f.params["sigma_feature.bias"].numpy().copy()  # .numpy() may view Dr.Jit memory
     b[0, 0] = 0.2  # some density, so that the image is not just background
     f.set_params({"sigma_feature.bias": mi.TensorXf(b)})
@@ -88,7 +91,7 @@ def test_environment_background_needs_an_environment():
 
 def test_checkpoint_says_how_to_render_it(tmp_path):
     """An XML naming only the checkpoint renders with the settings it was trained with."""
-    f = field.ClassicField(**SMALL)
+    f = fields.ClassicField(**SMALL)
     path = tmp_path / "c.npz"
     checkpoint.save(path, f, render=dict(samples=24, near=2.5, far=5.0, background=[0.0, 0.5, 1.0]))
     scene = mi.load_string(scene_xml(f'<integrator type="nerf"><string name="checkpoint" value="{path}"/></integrator>'))
@@ -136,7 +139,7 @@ def test_mitsuba_gradients_match_direct_autodiff(small_checkpoint):
     dr.backward(dr.mean(dr.square(img - target), axis=None))
     ours = {k: params[k].grad.numpy() for k in keys}
 
-    g = field.ClassicField(**f.config())
+    g = fields.ClassicField(**f.config())
     g.set_params({k: mi.TensorXf(v.numpy()) for k, v in f.params.items()})
     for k in keys:
         dr.enable_grad(g.params[k])

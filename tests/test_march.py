@@ -4,7 +4,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_nerf import compositing, march, occupancy, volume
+from mi_nerf.render import compositing, march, occupancy, volume
 from analytic import BOUND, G, CellField, packed, random_rays
 
 

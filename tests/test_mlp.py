@@ -2,7 +2,7 @@
 import mitsuba as mi
 import numpy as np
 
-from mi_nerf import mlp
+from mi_nerf.fields import mlp
 
 
 def test_per_sample_layers_match_numpy(rng):

@@ -6,7 +6,9 @@ import pytest
 
 from analytic import BOUND, CELL, G, CellField, random_rays
 from conftest import TINY_HASH
-from mi_nerf import checkpoint, field, occupancy, volume
+from mi_nerf.train import checkpoint
+from mi_nerf import fields
+from mi_nerf.render import occupancy, volume
 
 
 
@@ -56,7 +58,7 @@ def test_empty_field_is_background_and_evaluates_nothing(rng):
     o, d = random_rays(rng, 100)
     # The waves over the whole march (a field without deferred shading), and the streamed
     # rendering of a deferred hash field through the same empty grid.
-    for fld in (f, field.HashField(**TINY_HASH)):
+    for fld in (f, fields.HashField(**TINY_HASH)):
         out = volume.render_rays(fld, o, d, 2.0, 6.0, 64, mi.Color3f(0.25, 0.5, 0.75), grid=grid)
         assert out.evaluated == out.generated == out.colored == 0
         np.testing.assert_array_equal(np.array(out.rgb).T, np.broadcast_to([0.25, 0.5, 0.75], (100, 3)))
@@ -76,7 +78,7 @@ def test_checkpoint_keeps_the_grid(tmp_path, rng):
     grid = occupancy.OccupancyGrid(BOUND, G, threshold=0.7)
     grid.update(CellField(per_cell).density)
     path = tmp_path / "c.npz"
-    checkpoint.save(path, field.HashField(**TINY_HASH), grid=grid)
+    checkpoint.save(path, fields.HashField(**TINY_HASH), grid=grid)
     _, meta, loaded = checkpoint.load(path)
     assert meta["occupancy"] == grid.config()
     np.testing.assert_array_equal(np.array(loaded.occupied), np.array(grid.occupied))
@@ -86,7 +88,7 @@ def test_checkpoint_keeps_the_grid(tmp_path, rng):
 
 
 def test_cells_no_camera_sees_are_empty_for_good():
-    from mi_nerf import cameras
+    from mi_nerf.data import cameras
     grid = occupancy.OccupancyGrid(BOUND, G)
     # One camera on the +x axis, 4 units out, seeing a square of half-width 0.5 at the origin.
     pose = cameras.look_at((4.0, 0.0, 0.0))
@@ -111,7 +113,7 @@ def test_carving_keeps_every_cell_of_the_object_and_empties_what_images_show_aro
     """A sphere (radius 0.5) seen by three cameras with its exact alpha masks: every cell
     it touches stays; every cell whose pixels in some image surely show background (by the
     cell's angular size and a pixel) goes; an all-background image empties its whole view."""
-    from mi_nerf import cameras
+    from mi_nerf.data import cameras
     radius, dist, width = 0.5, 4.0, 64
     focal = width / 2 / 0.5  # tangent of the half field of view: 0.5
     eyes = [(dist, 0, 0), (0, dist, 0), (0, 0, dist)]

@@ -7,7 +7,9 @@ import pytest
 
 from analytic import Ball
 from conftest import SMALL
-from mi_nerf import cameras, checkpoint, field, frame, images
+from mi_nerf.data import cameras, frame, images
+from mi_nerf.train import checkpoint
+from mi_nerf import fields
 
 W = H = 48
 FOV = 0.6  # radians, horizontal
@@ -162,7 +164,7 @@ def test_a_checkpoints_frame_places_the_field_in_its_datas_coordinates(tmp_path)
     """A checkpoint trained in frame F renders, under the scene's to_world T, as the same
     field with the identity frame under T F^-1 (field -> data -> scene), and without a
     to_world as under F^-1 alone: in the coordinates of the data it was trained on."""
-    f = field.ClassicField(**SMALL, seed=3)
+    f = fields.ClassicField(**SMALL, seed=3)
     b = f.params["sigma_feature.bias"].numpy().copy()
     b[0, 0] = 1.0  # some density
     f.set_params({"sigma_feature.bias": mi.TensorXf(b)})
@@ -185,7 +187,7 @@ def test_a_checkpoints_frame_places_the_field_in_its_datas_coordinates(tmp_path)
 def test_gradients_flow_through_a_scene(tmp_path, spp):
     """d(image . weights)/d(parameter) with a wall behind the field: AD through
     render_backward against central differences."""
-    f = field.ClassicField(**SMALL, seed=3)
+    f = fields.ClassicField(**SMALL, seed=3)
     b = f.params["sigma_feature.bias"].numpy().copy()
     b[0, 0] = 0.5
     f.set_params({"sigma_feature.bias": mi.TensorXf(b)})

@@ -9,8 +9,12 @@ import numpy as np
 import pytest
 
 from conftest import TINY_TRAINING
-from mi_nerf import cameras, data, field, poses, train, volume
-from mi_nerf.config import TrainConfig
+from mi_nerf.data import cameras
+from mi_nerf import data, fields, train
+from mi_nerf.train import poses
+from mi_nerf.render import volume
+from mi_nerf.train.config import TrainConfig
+from mi_nerf.train import schedule, step
 
 
 def _random_rotation(rng, degrees):
@@ -118,7 +122,7 @@ def _small_turn(c2w, degrees):
     return out
 
 
-class Blob(field.Field):
+class Blob(fields.Field):
     """A smooth field: a Gaussian density, colour varying smoothly with position."""
     kind = "blob"
 
@@ -185,9 +189,9 @@ STILL_DEGREES = 0.4
 
 def test_held_out_poses_are_recovered_against_a_known_field(frozen_run, tiny_dataset):
     """Views rendered by the run's own field from known poses, given 1 degree and 1% off:
-    test-time refinement (``train.refine_views``) brings them back."""
-    from mi_nerf.evaluate import nerf_scene, render_views
-    from mi_nerf import rundir
+    test-time refinement (``step.refine_views``) brings them back."""
+    from mi_nerf.apps.evaluate import nerf_scene, render_views
+    from mi_nerf.train import rundir
     ckpt = rundir.checkpoint_path(frozen_run)
     test = data.load_split(tiny_dataset, "test")
     rng = np.random.default_rng(3)
@@ -202,10 +206,10 @@ def test_held_out_poses_are_recovered_against_a_known_field(frozen_run, tiny_dat
     before = poses.errors(split.poses, exact)
     config = dataclasses.replace(train.load_config(frozen_run), random_background=False)
     # At the true poses the gradient averages to nothing: they stay.
-    still = train.refine_views(ckpt, dataclasses.replace(split, poses=exact), config, steps=30, rays=512)
+    still = step.refine_views(ckpt, dataclasses.replace(split, poses=exact), config, steps=30, rays=512)
     r, t = poses.errors(still, exact)
     assert r.mean() < STILL_DEGREES, r
-    refined = train.refine_views(ckpt, split, config, steps=120, rays=512)
+    refined = step.refine_views(ckpt, split, config, steps=120, rays=512)
     r, t = poses.errors(refined, exact)
     assert before[0].mean() == pytest.approx(1.0) and before[1].mean() == pytest.approx(0.04)
     # (measured: 0.11-0.16 degrees and 0.2-0.3% of the distance in the mean, 0.18-0.24 at most
@@ -217,8 +221,8 @@ def test_held_out_poses_are_recovered_against_a_known_field(frozen_run, tiny_dat
 def test_refined_run_writes_and_scores_its_poses(frozen_run, tiny_dataset):
     """The run holds the refined poses in the data's layout; eval scores the training views on
     them and the held-out ones after test-time refinement, and says which."""
-    from mi_nerf import checkpoint, rundir
-    from mi_nerf.evaluate import evaluate
+    from mi_nerf.train import checkpoint, rundir
+    from mi_nerf.apps.evaluate import evaluate
     meta, arrays = checkpoint.read(rundir.checkpoint_path(frozen_run))
     correction = arrays["extra/poses"]
     assert correction.shape == (8, 6) and np.abs(correction).max() > 0
@@ -240,11 +244,11 @@ def test_pose_schedule_and_bad_settings(tiny_dataset, tmp_path):
     """The poses wait for ``pose_from``, then decay from pose_lr to pose_lr * pose_lr_end, and
     their penalty rises; bad settings are refused before anything is written, naming the setting."""
     c = TrainConfig(refine_poses=True)
-    assert train.pose_learning_rate(c, 0.05) == 0.0
-    assert train.pose_learning_rate(c, 0.1) == pytest.approx(c.pose_lr * c.pose_lr_end ** 0.1)
-    assert train.pose_learning_rate(c, 1.0) == pytest.approx(c.pose_lr * c.pose_lr_end)
+    assert schedule.pose_learning_rate(c, 0.05) == 0.0
+    assert schedule.pose_learning_rate(c, 0.1) == pytest.approx(c.pose_lr * c.pose_lr_end ** 0.1)
+    assert schedule.pose_learning_rate(c, 1.0) == pytest.approx(c.pose_lr * c.pose_lr_end)
     # The penalty's share rises from 0 where the poses start to 1 at the end.
-    assert [train.pose_penalty_share(c, p) for p in (0.0, 0.1, 0.55, 1.0, 1.2)] == pytest.approx([0, 0, 0.5, 1, 1])
+    assert [schedule.pose_penalty_share(c, p) for p in (0.0, 0.1, 0.55, 1.0, 1.2)] == pytest.approx([0, 0, 0.5, 1, 1])
     for bad, match in ((dict(pose_lr=0.0), "pose_lr must be positive"),
                        (dict(pose_from=1.0), r"pose_from must be in \[0, 1\)"),
                        (dict(pose_lr_end=2.0), r"pose_lr_end must be in \(0, 1\]"),
@@ -252,7 +256,7 @@ def test_pose_schedule_and_bad_settings(tiny_dataset, tmp_path):
         with pytest.raises(ValueError, match=match):
             train.train(tiny_dataset, tmp_path / "r", TrainConfig(refine_poses=True, **bad), progress=False)
     assert not (tmp_path / "r").exists()
-    from mi_nerf import cli
+    from mi_nerf.apps import cli
     args = cli.build_parser().parse_args(["train", "d", "r", "--refine-poses", "--pose-lr", "0.002"])
     assert args.refine_poses is True and args.pose_lr == 0.002
 
@@ -260,7 +264,7 @@ def test_pose_schedule_and_bad_settings(tiny_dataset, tmp_path):
 def test_a_refined_run_resumes_with_its_corrections(frozen_run, tiny_dataset, tmp_path):
     """--resume goes on from the saved corrections and their Adam moments, not from zero."""
     import shutil
-    from mi_nerf import checkpoint, rundir
+    from mi_nerf.train import checkpoint, rundir
     run = tmp_path / "run"
     shutil.copytree(frozen_run, run)
     before = checkpoint.read(rundir.checkpoint_path(run))[1]

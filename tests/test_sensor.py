@@ -4,7 +4,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_nerf import cameras, sensor
+from mi_nerf.data import cameras
+from mi_nerf.plugins import sensor
 from mi_nerf.errors import InputError
 
 W, H = 45, 80   # portrait, 9:16

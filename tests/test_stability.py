@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from conftest import SMALL, TINY_HASH, TINY_TRAINING
-from mi_nerf import field, groundtruth, occupancy, scenes, train, volume
+from mi_nerf import fields, train
+from mi_nerf.data import groundtruth, scenes
+from mi_nerf.render import occupancy, volume
 from analytic import Slab
 
 
@@ -30,7 +32,7 @@ def test_last_interval_ends_at_far():
 ])
 @pytest.mark.parametrize("kind", ["classic", "hash"])
 def test_hard_rays_are_finite_with_and_without_grid(origin, direction, kind):
-    f = field.ClassicField(**SMALL) if kind == "classic" else field.HashField(**TINY_HASH)
+    f = fields.ClassicField(**SMALL) if kind == "classic" else fields.HashField(**TINY_HASH)
     for k in f.params:
         dr.enable_grad(f.params[k])
     o, d = mi.Point3f(origin), mi.Vector3f(direction)
@@ -52,7 +54,7 @@ def test_far_camera_matches_closed_form():
 
 
 def test_hash_field_far_outside_the_box():
-    f = field.HashField(**TINY_HASH)
+    f = fields.HashField(**TINY_HASH)
     x = mi.Point3f(np.array([[1e3, 0, 0], [-1e6, 1e6, 3], [np.float32(3.4e38), 0, 0]], np.float32).T)
     sigma, rgb = f(x, mi.Vector3f(0, 0, 1))
     assert np.array(sigma).tolist() == [0.0, 0.0, 0.0] and _finite(rgb)
@@ -73,7 +75,8 @@ def hard_datasets(tmp_path_factory):
 @pytest.mark.parametrize("name", ["thin", "glossy", "tiny", "empty", "glass"])
 def test_training_on_hard_scenes(hard_datasets, tmp_path, name):
     """What each hard scene must show after 400 small steps (16x16 images, 6 views)."""
-    from mi_nerf import data, evaluate
+    from mi_nerf import data
+    from mi_nerf.apps import evaluate
     cfg = train.TrainConfig(**TINY_TRAINING, samples=32, iters=400)
     s = train.train(hard_datasets[name], tmp_path / name, cfg, progress=False)
     assert np.isfinite(s["loss"])

@@ -7,7 +7,11 @@ import numpy as np
 import pytest
 
 from conftest import SMALL, TINY_HASH, TINY_TRAINING
-from mi_nerf import checkpoint, config, evaluate, images, rundir, train
+from mi_nerf.train import checkpoint, config, rundir
+from mi_nerf.apps import evaluate
+from mi_nerf.data import images
+from mi_nerf import train
+from mi_nerf.train import schedule, step
 
 FAST = dict(field="classic", field_options=SMALL, samples=24, batch=256, lr=5e-3, checkpoint_every=20)
 
@@ -69,13 +73,13 @@ def test_non_finite_loss_stops_and_keeps_the_checkpoint(tiny_dataset, tmp_path, 
     run = tmp_path / "run"
     train.train(tiny_dataset, run, train.TrainConfig(iters=20, **FAST), progress=False)
     good = (run / "checkpoint.npz").read_bytes()
-    real = train.volume.render_rays
+    real = step.volume.render_rays
 
     def poisoned(*args, **kwargs):
         out = real(*args, **kwargs)
         out.rgb = out.rgb * float("nan")
         return out
-    monkeypatch.setattr(train.volume, "render_rays", poisoned)
+    monkeypatch.setattr(step.volume, "render_rays", poisoned)
     with pytest.raises(train.TrainingDiverged, match="loss became nan at step 20"):
         train.train(tiny_dataset, run, train.TrainConfig(iters=40), resume=True, progress=False)
     assert (run / "checkpoint.npz").read_bytes() == good
@@ -101,7 +105,7 @@ def test_distortion_settings(tiny_dataset, tmp_path):
     # From half-way through the budget (a resumed run switches where its progress says).
     c = train.TrainConfig(field="hash")
     assert c.distortion_from == 0.5
-    assert [train.distortion_weight(c, p) for p in (0.0, 0.49, 0.5, 1.0)] == [0.0, 0.0, 0.002, 0.002]
+    assert [schedule.distortion_weight(c, p) for p in (0.0, 0.49, 0.5, 1.0)] == [0.0, 0.0, 0.002, 0.002]
     for bad, match in ((dict(distortion=-1.0), "distortion must be >= 0"),
                        (dict(distortion_from=1.5), "distortion_from must be in"),
                        (dict(distortion=0.01, occupancy=False), "distortion needs the occupancy grid")):
@@ -116,7 +120,7 @@ def test_every_pixel_of_a_large_split_can_be_drawn():
     n, h, w = 100, 400, 400  # 16 M pixels, more than 2^23
     draws = 1 << 21
     rng = mi.PCG32(size=draws, initstate=mi.UInt64(dr.arange(mi.UInt32, draws)), initseq=mi.UInt64(5))
-    pixel = np.array(train.draw_pixels(rng, n * h * w)).astype(np.int64)
+    pixel = np.array(step.draw_pixels(rng, n * h * w)).astype(np.int64)
     assert pixel.min() >= 0 and pixel.max() < n * h * w
     # Scaling a 23-bit float would give even indices only; the low bits must be uniform.
     low = np.bincount(pixel % 16, minlength=16)
@@ -131,11 +135,11 @@ def test_every_pixel_of_a_large_split_can_be_drawn():
 
 def test_learning_rate_schedule():
     c = train.TrainConfig(field="hash", lr=1e-2, lr_end=0.05)
-    assert train.learning_rate(c, 0.0) == pytest.approx(1e-2)
-    assert train.learning_rate(c, 0.5) == pytest.approx(1e-2 * 0.05 ** 0.5)
-    assert train.learning_rate(c, 1.0) == pytest.approx(5e-4)
-    assert train.learning_rate(c, 3.0) == pytest.approx(5e-4)  # past the budget: stays at the end
-    assert train.learning_rate(train.TrainConfig(field="classic"), 0.7) == 5e-4  # the report's constant rate
+    assert schedule.learning_rate(c, 0.0) == pytest.approx(1e-2)
+    assert schedule.learning_rate(c, 0.5) == pytest.approx(1e-2 * 0.05 ** 0.5)
+    assert schedule.learning_rate(c, 1.0) == pytest.approx(5e-4)
+    assert schedule.learning_rate(c, 3.0) == pytest.approx(5e-4)  # past the budget: stays at the end
+    assert schedule.learning_rate(train.TrainConfig(field="classic"), 0.7) == 5e-4  # the report's constant rate
 
 
 @pytest.mark.slow
@@ -145,17 +149,17 @@ def test_interrupted_run_resumes_its_schedule(tiny_dataset, tmp_path, monkeypatc
                lr=1e-2, lr_end=0.05)
     a, b = tmp_path / "a", tmp_path / "b"
     train.train(tiny_dataset, a, train.TrainConfig(**cfg), progress=False)
-    real, calls = train.learning_rate, []
+    real, calls = schedule.learning_rate, []
 
     def killed(config, progress):
         calls.append(progress)
         if len(calls) == 16:
             raise KeyboardInterrupt
         return real(config, progress)
-    monkeypatch.setattr(train, "learning_rate", killed)
+    monkeypatch.setattr(step, "learning_rate", killed)  # (the step reads it from its module)
     with pytest.raises(KeyboardInterrupt):
         train.train(tiny_dataset, b, train.TrainConfig(**cfg), progress=False)
-    monkeypatch.setattr(train, "learning_rate", real)
+    monkeypatch.setattr(step, "learning_rate", real)
     assert checkpoint.read(b / "checkpoint.npz")[0]["step"] == 10
     train.train(tiny_dataset, b, train.TrainConfig(iters=20), resume=True, progress=False)
     lr = {r: [float(x["lr"]) for x in rundir.read_log(r)] for r in (a, b)}
@@ -194,7 +198,9 @@ def test_script_is_the_library_loop(tiny_dataset, tmp_path):
 @pytest.mark.slow
 def test_bound_sizes_the_field_and_its_grid(tmp_path):
     """A sphere 2.3 units from the origin is learned with bound 3; at 1.5 it lies outside the box."""
-    from mi_nerf import data, evaluate, groundtruth
+    from mi_nerf import data
+    from mi_nerf.apps import evaluate
+    from mi_nerf.data import groundtruth
     import mitsuba as mi
     xml = tmp_path / "far.xml"
     xml.write_text('<scene version="3.0.0"><integrator type="path"><boolean name="hide_emitters" value="true"/></integrator>'
@@ -224,7 +230,8 @@ def test_stop_transmittance_settings(tiny_dataset, tmp_path, monkeypatch):
     """Hash trains with gradients in front of T = 1e-2, classic (with a grid) of T = 1e-4; a
     run saved before the setting existed resumes with 1e-4; the step passes it to the
     pre-pass and to the loss's compositing; bad values are refused."""
-    from mi_nerf import data, volume
+    from mi_nerf import data
+    from mi_nerf.render import volume
     assert train.TrainConfig(field="hash").stop_transmittance == 1e-2
     assert train.TrainConfig(field="classic").stop_transmittance == 1e-4
     old = {k: v for k, v in asdict(train.TrainConfig(field="hash")).items() if k != "stop_transmittance"}
@@ -252,7 +259,8 @@ def test_finest_resolution_follows_the_pixels(tiny_dataset, tmp_path):
     """The hash field's finest level resolves a training pixel at the box centre: 2 * bound *
     focal / distance cells, to the nearest power of two; a new run records it, and an
     explicit one is kept."""
-    from mi_nerf import cameras, data
+    from mi_nerf.data import cameras
+    from mi_nerf import data
     angle = 0.6911112070083618  # lego's camera_angle_x
     pose = np.eye(4)
     pose[:3, 3] = (0.0, -4.0, 0.0)
@@ -280,13 +288,13 @@ def test_batch_grows_over_the_budget(tiny_dataset, tmp_path):
     from mi_nerf import data
     c = train.TrainConfig(field="hash")
     assert c.batch_growth == 8.0 and train.TrainConfig(field="classic").batch_growth == 1.0
-    assert train.batch_samples(c, 0.0) == 2 ** 15
-    assert train.batch_samples(c, 0.5) == pytest.approx(2 ** 15 * 8 ** 0.5)
-    assert train.batch_samples(c, 1.0) == pytest.approx(2 ** 18)
-    assert train.batch_samples(c, 3.0) == pytest.approx(2 ** 18)  # past the budget: stays at the end
+    assert schedule.batch_samples(c, 0.0) == 2 ** 15
+    assert schedule.batch_samples(c, 0.5) == pytest.approx(2 ** 15 * 8 ** 0.5)
+    assert schedule.batch_samples(c, 1.0) == pytest.approx(2 ** 18)
+    assert schedule.batch_samples(c, 3.0) == pytest.approx(2 ** 18)  # past the budget: stays at the end
     # 32 samples per ray: 1 024 rays, then 2^15 * 2.83 / 32 = 2 896 -> 2 048, then 8 192.
-    assert [train.rays_for(c, 32.0, p) for p in (0.0, 0.5, 1.0)] == [1024, 2048, 8192]
-    assert train.rays_for(train.TrainConfig(field="classic"), 10.0, 1.0) == 1024
+    assert [schedule.rays_for(c, 32.0, p) for p in (0.0, 0.5, 1.0)] == [1024, 2048, 8192]
+    assert schedule.rays_for(train.TrainConfig(field="classic"), 10.0, 1.0) == 1024
     # Longer --minutes budgets grow more: 4x per minute, never less than 8x (mi-nerf bench's
     # budget is its schedule's); classic never grows; a saved run keeps its growth.
     growth = lambda **budget: train.TrainConfig(field="hash", **budget).batch_growth  # noqa: E731
@@ -308,7 +316,7 @@ def test_batch_grows_over_the_budget(tiny_dataset, tmp_path):
 
 
 def test_resume_with_no_steps_left_says_so(tiny_dataset, tmp_path, capsys):
-    from mi_nerf import cli
+    from mi_nerf.apps import cli
     run = tmp_path / "run"
     train.train(tiny_dataset, run, train.TrainConfig(iters=20, **FAST), progress=False)
     before = (run / "checkpoint.npz").read_bytes()

@@ -7,7 +7,8 @@ import pytest
 
 from analytic import BOUND, G, packed, random_rays
 from conftest import TINY_HASH
-from mi_nerf import field, march, occupancy, volume
+from mi_nerf import fields
+from mi_nerf.render import march, occupancy, volume
 
 
 @pytest.mark.parametrize("shading", ["sample", "deferred"])
@@ -15,7 +16,7 @@ from mi_nerf import field, march, occupancy, volume
 def test_hash_field_renders_in_waves_as_the_dense_path(rng, shift, shading):
     """Waves of geometry, then colour only where it shows (per sample: weight > 1e-4;
     deferred: rays with content): within 1e-3 of the dense path."""
-    f = field.HashField(**TINY_HASH, shading=shading)
+    f = fields.HashField(**TINY_HASH, shading=shading)
     b = f.params["density1.bias"].numpy().copy()
     b[0] += shift  # a fresh field made translucent (-1) or opaque (+2.5) along these rays
     f.set_params({"density1.bias": b})
@@ -55,7 +56,7 @@ def test_streamed_rendering_is_the_waves_rendering(rng, jittered, monkeypatch):
     loop as the ``waves`` over the whole march (the strategy with gradients), so the same
     image, from fewer samples placed; also with a carved grid, scene surfaces cutting the
     rays (t_max), and one wave width for many waves."""
-    f = field.HashField(**TINY_HASH)
+    f = fields.HashField(**TINY_HASH)
     b = f.params["density1.bias"].numpy().copy()
     b[0] += 2.5  # opaque: rays stop
     f.set_params({"density1.bias": b})
@@ -90,7 +91,7 @@ def test_streamed_rendering_is_the_waves_rendering(rng, jittered, monkeypatch):
 def test_gradients_through_the_waves_match_the_dense_path(rng, shading):
     """The integrator's rendering path (waves, two-part or deferred colour) differentiates
     like the dense one."""
-    f = field.HashField(**TINY_HASH, shading=shading)
+    f = fields.HashField(**TINY_HASH, shading=shading)
     b = f.params["density1.bias"].numpy().copy()
     b[0] -= 1.0  # translucent: every sample shows, nothing is terminated or skipped
     f.set_params({"density1.bias": b})
@@ -150,12 +151,12 @@ def test_densities_in_waves_find_the_same_stop(rng):
 def test_strategies_are_chosen_by_name_and_checked(rng):
     """Without a grid: dense; a deferred field without gradients: streamed; with them, or a
     field composited per sample: waves. A strategy that cannot apply is refused by name."""
-    f = field.HashField(**TINY_HASH)
+    f = fields.HashField(**TINY_HASH)
     grid = occupancy.OccupancyGrid(BOUND, G)
     o, d = random_rays(rng, 64)
     assert volume.choose_strategy(f, None, o, d) == "dense"
     assert volume.choose_strategy(f, grid, o, d) == "streamed"
-    assert volume.choose_strategy(field.HashField(**TINY_HASH, shading="sample"), grid, o, d) == "waves"
+    assert volume.choose_strategy(fields.HashField(**TINY_HASH, shading="sample"), grid, o, d) == "waves"
     dr.enable_grad(f.params["grid"])
     assert volume.choose_strategy(f, grid, o, d) == "waves"
     bg = mi.Color3f(1.0)

@@ -23,9 +23,11 @@ from pathlib import Path
 
 import drjit as dr
 
-from . import data, evaluate, rundir, train
-from .images import atomic_write_text, save_figure
-from .errors import ExistsError, InputError
+from .. import data, train
+from . import evaluate
+from ..train import rundir
+from ..data.images import atomic_write_text, save_figure
+from ..errors import ExistsError, InputError
 
 # Words a setting's value may be besides a number (``settings``).
 WORDS = {"true": True, "false": False, "none": None}

@@ -23,8 +23,11 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, capture, data, evaluate, frame, groundtruth, images, rundir, scenes, train
-from .errors import ExistsError
+from ..data import cameras, capture, frame, groundtruth, images, scenes
+from .. import data, train
+from . import evaluate
+from ..train import rundir
+from ..errors import ExistsError
 
 TRAIN_VIEWS = 100
 EVAL_VIEWS = 8
@@ -112,7 +115,7 @@ def maps(run: Path, split: data.Split, out: Path) -> None:
     img = np.array(mi.render(scene), dtype=np.float32)
     depth, opacity = img[..., 3], np.clip(img[..., 4], 0, 1)
     valid = opacity > 0.5
-    d = depth / np.maximum(opacity, 1e-6)
+    d = images.unpremultiply(depth, opacity)  # expected depth of the rays that hit
     lo, hi = (np.percentile(d[valid], [1, 99]) if valid.any() else (0.0, 1.0))
     shade = np.where(valid, 1.0 - np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1), 0.0)
     import matplotlib

@@ -17,8 +17,8 @@ import json
 import math
 from pathlib import Path
 
-from .errors import InputError, MissingFileError
-from .images import atomic_write_text
+from ..errors import InputError, MissingFileError
+from ..data.images import atomic_write_text
 
 LOG_COLUMNS = ("step", "seconds", "loss", "psnr", "rays_per_s", "samples_per_s", "samples_per_ray",
                "generated_per_ray", "occupied", "lr")

@@ -12,7 +12,7 @@ import os
 
 import mitsuba as mi
 
-from .errors import InputError
+from ..errors import InputError
 
 DEFAULT_VARIANT = "llvm_ad_rgb"
 SUPPORTED_VARIANTS = ("llvm_ad_rgb", "cuda_ad_rgb")

@@ -31,9 +31,9 @@ import mitsuba as mi
 import numpy as np
 
 from . import cameras, images, scenes
-from .errors import ExistsError, InputError, scene_message
+from ..errors import ExistsError, InputError, scene_message
 from .frame import BOX, FAR, NEAR, Frame, fit_box, nearest_axis, parse_up
-from .progress import bar as progress_bar
+from ..progress import bar as progress_bar
 
 SPLITS = ("train", "val", "test")
 FRAMINGS = (None, "auto", "fit", "standard")
@@ -189,7 +189,7 @@ def write_view(png: Path, rgba: np.ndarray, exr: Path | None = None) -> None:
     """Write one film (H, W, 4; linear RGB premultiplied by alpha, as Mitsuba develops it)."""
     alpha = np.clip(rgba[..., 3:4], 0.0, 1.0)
     # NeRF-synthetic PNGs carry straight alpha: undo the film's premultiplication.
-    straight = np.where(alpha > 1e-6, rgba[..., :3] / np.maximum(alpha, 1e-6), 0.0)
+    straight = images.unpremultiply(rgba[..., :3], alpha)
     images.write_png(png, np.concatenate([images.linear_to_srgb(straight), alpha], -1))
     if exr is not None:
         images.write_exr(exr, rgba)

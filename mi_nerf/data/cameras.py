@@ -23,7 +23,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 DEFAULT_CAMERA_ANGLE_X = 0.6911112070083618  # NeRF-synthetic's value (39.6 degrees)
 

@@ -200,9 +200,9 @@ def _train_parser(sub) -> None:
     was given: ``TrainConfig`` alone defines the defaults, and --resume can tell which
     settings the user tried to change.
     """
-    from .field import ENCODINGS, FIELDS
-    from .config import FIELD_DEFAULTS, TrainConfig, describe
-    from .volume import STOP_TRANSMITTANCE
+    from ..fields import ENCODINGS, FIELDS
+    from ..train.config import FIELD_DEFAULTS, TrainConfig, describe
+    from ..render.volume import STOP_TRANSMITTANCE
     c = TrainConfig()
     t = sub.add_parser("train", help="train a field on a dataset",
                        description="Train a radiance field on DATA/transforms_train.json; write "
@@ -266,7 +266,7 @@ def _train_parser(sub) -> None:
 
 def _train_grid_options(t, c) -> None:
     """``mi-nerf train``'s options of the occupancy grid, the scene box and the field."""
-    from .config import describe
+    from ..train.config import describe
     t.add_argument("--occupancy", action=argparse.BooleanOptionalAction,
                    help=f"march through an occupancy grid (default: {describe('occupancy')})")
     t.add_argument("--grid-carve", action=argparse.BooleanOptionalAction,
@@ -318,7 +318,7 @@ def cmd_demo(args):
 
 
 def cmd_dataset(args):
-    from . import groundtruth, scenes
+    from ..data import groundtruth, scenes
     spec = groundtruth.DatasetSpec(scene=str(scenes.resolve(args.scene)), res=args.res, train=args.train,
                                    val=args.val, test=args.test, spp=args.spp, test_spp=args.test_spp, seed=args.seed,
                                    exr=args.exr, up=args.up,
@@ -328,8 +328,8 @@ def cmd_dataset(args):
 
 
 def cmd_train(args):
-    from .errors import InputError
-    from .train import TrainConfig, train
+    from ..errors import InputError
+    from ..train import TrainConfig, train
     given = {k: v for k, v in vars(args).items()
              if v is not None and k not in ("data", "run", "resume", "command", "variant")}
     if "field_options" in given:
@@ -360,8 +360,8 @@ def cmd_eval(args):
 def cmd_render(args):
     import mitsuba as mi
     import numpy as np
-    from . import images
-    from .errors import InputError, MissingFileError, scene_message
+    from ..data import images
+    from ..errors import InputError, MissingFileError, scene_message
     path = Path(args.scene)
     if not path.is_file():
         raise MissingFileError(f"scene file {path} does not exist")
@@ -382,7 +382,8 @@ def cmd_render(args):
 
 
 def cmd_export(args):
-    from . import export, rundir
+    from . import export
+    from ..train import rundir
     run = Path(args.run)
     ckpt = run if run.suffix == ".npz" else rundir.checkpoint_path(run)
     info = export.export(ckpt, args.out, res=args.res, threshold=args.threshold)
@@ -398,9 +399,9 @@ COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "rende
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from .backend import use_variant
-    from .errors import UserError, user_cause
-    from .train import TrainingDiverged
+    from ..plugins.variant import use_variant
+    from ..errors import UserError, user_cause
+    from ..train import TrainingDiverged
     try:
         use_variant(args.variant)
         COMMANDS[args.command](args)

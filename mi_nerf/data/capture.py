@@ -1,4 +1,4 @@
-"""Captures: Instant-NGP's and nerfstudio's ``transforms.json``, read into a ``data.Split``.
+"""Captures: Instant-NGP's and nerfstudio's ``transforms.json``, read into a ``split.Split``.
 
 One file holds every frame of a capture (from a phone, COLMAP's ``colmap2nerf.py`` or
 ``ns-process-data``):
@@ -47,8 +47,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import data, images
-from .errors import InputError, MissingFileError
+from . import images
+from .split import Split, check_pose, downscale, over_background, read_json, with_extension
+from ..errors import InputError, MissingFileError
 from .frame import BOX, FAR, NEAR, RADIUS, Frame, check_similarity, rotation_to_z
 
 FILE = "transforms.json"
@@ -69,7 +70,7 @@ def find(path) -> Path | None:
 
 
 def load_split(path, split: str = "train", background=(1.0, 1.0, 1.0), res: int | None = None,
-               limit: int | None = None) -> data.Split:
+               limit: int | None = None) -> Split:
     """Read ``split`` of the capture at ``path`` (a folder with transforms.json, or the file).
 
     Args:
@@ -81,7 +82,7 @@ def load_split(path, split: str = "train", background=(1.0, 1.0, 1.0), res: int 
     source = find(path)
     if source is None:
         raise MissingFileError(f"{path} holds no {FILE} (nor transforms_<split>.json)")
-    meta = data.read_json(source)
+    meta = read_json(source)
     frames = meta.get("frames")
     if not isinstance(frames, list) or not frames:
         raise InputError(f"{source}: 'frames' must be a non-empty list")
@@ -104,18 +105,18 @@ def load_split(path, split: str = "train", background=(1.0, 1.0, 1.0), res: int 
         intr = frame_intrinsics(meta, frames[k], k, source, rgba.shape[1], rgba.shape[0])
         if res:
             factor = rgba.shape[1] / res
-            rgba = data.downscale(rgba, res, file)
+            rgba = downscale(rgba, res, file)
             intr[:4] /= factor
         if rgbs and rgba.shape[:2] != rgbs[0].shape[:2]:
             raise InputError(f"image {file} is {rgba.shape[1]}x{rgba.shape[0]}, but {files[0]} is "
                              f"{rgbs[0].shape[1]}x{rgbs[0].shape[0]}: all images of a split must match")
-        rgb, alpha = data.composite(rgba, file, background)
+        rgb, alpha = over_background(rgba, file, background)
         rgbs.append(rgb)
         alphas.append(alpha)
         intrinsics.append(intr)
         files.append(file)
     world = np.linalg.inv(applied) @ poses[chosen]   # in the capture's own coordinates
-    return data.Split(images=np.stack(rgbs), alpha=np.stack(alphas), poses=world, files=files,
+    return Split(images=np.stack(rgbs), alpha=np.stack(alphas), poses=world, files=files,
                       background=tuple(background), frame=field_frame, near=near, far=far,
                       intrinsics=np.stack(intrinsics), bound=bound, capture=True, source=source,
                       source_frames=list(chosen), applied=applied)
@@ -130,7 +131,7 @@ def pose(frame: dict, k: int, source) -> np.ndarray:
         c2w = np.vstack([c2w, [0.0, 0.0, 0.0, 1.0]])
     if c2w.shape != (4, 4):
         raise InputError(f"{source}: frame {k} transform_matrix has shape {c2w.shape}, expected (4, 4)")
-    data.check_pose(c2w, source, k)
+    check_pose(c2w, source, k)
     return c2w
 
 
@@ -154,7 +155,7 @@ def image_path(source: Path, file_path: str, k: int) -> Path:
     base = source.parent / file_path
     if base.suffix and base.is_file():
         return base
-    found = data.with_extension(base, EXTENSIONS)
+    found = with_extension(base, EXTENSIONS)
     if found is not None:
         return found
     raise MissingFileError(f"{source}: frame {k} file_path {file_path!r}: no such image "

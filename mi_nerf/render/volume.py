@@ -11,7 +11,7 @@ ray, and they are composited per ray (``compositing.composite_packed``). Both pa
 place the same samples (the grid only removes some), so where the grid is full they
 agree exactly, and elsewhere up to the densities of the culled samples.
 
-A field with deferred shading (``field.deferred``) is composited in two parts: its
+A field with deferred shading (``field.shading == "deferred"``) is composited in two parts: its
 per-sample ``channels`` along each ray like colours, then ``field.shade`` once per ray.
 
 Early termination (with a grid): rays stop once their transmittance falls below
@@ -36,8 +36,9 @@ from dataclasses import replace
 import drjit as dr
 import mitsuba as mi
 
-from . import compositing, march, mlp, sampler
-from .field import tracks_gradients
+from . import compositing, march, sampler
+from ..fields import mlp
+from ..fields import tracks_gradients
 
 STOP_TRANSMITTANCE = 1e-4
 MIN_WEIGHT = 1e-4
@@ -63,7 +64,7 @@ def choose_strategy(field, grid, origin, direction) -> str:
     streamed for a deferred field when nothing tracks gradients, else waves."""
     if grid is None:
         return "dense"
-    if field.deferred and not tracks_gradients(field.params, origin, direction):
+    if field.shading == "deferred" and not tracks_gradients(field.params, origin, direction):
         return "streamed"
     return "waves"
 
@@ -102,7 +103,7 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
         return _render_dense(field, origin, direction, near, far, samples, background, jitter_seed,
                              jitter_offset, t_max)
     if strategy == "streamed":
-        if not field.deferred or tracks_gradients(field.params, origin, direction):
+        if field.shading != "deferred" or tracks_gradients(field.params, origin, direction):
             raise ValueError("the 'streamed' strategy renders deferred fields without gradients")
         out, evaluated, colored = _deferred_streamed(field, grid, origin, direction, near, far, samples,
                                                      background, jitter_seed, jitter_offset, stop_transmittance,
@@ -112,7 +113,7 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
         s = march.march(grid, origin, direction, near, far, samples, jitter_seed, jitter_offset, t_max)
         generated = s.total
         x, d = sample_points(origin, direction, s)
-        if field.deferred:
+        if field.shading == "deferred":
             out, evaluated, colored = _deferred_in_waves(field, x, direction, s, waves, stop_transmittance,
                                                          background)
         else:
@@ -124,7 +125,7 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
         x, _ = sample_points(origin, direction, s)
         out = shade_packed(field, x, direction, s, background, stop_transmittance)
         evaluated = s.total
-        colored = dr.width(origin) if field.deferred else s.total
+        colored = dr.width(origin) if field.shading == "deferred" else s.total
     out.evaluated, out.generated, out.colored = evaluated, generated, colored
     return out
 
@@ -144,7 +145,7 @@ def shade_packed(field, x, direction, s, background, stop_transmittance=STOP_TRA
 def _sample_values(field, x, sample_directions):
     """(sigma, the values a ray composites) at positions x: a deferred field's ``channels``,
     or the rgb of the others at the directions ``sample_directions()``."""
-    if field.deferred:
+    if field.shading == "deferred":
         sigma, out = field.geometry(x)
         return sigma, field.channels(out)
     sigma, rgb = field(x, sample_directions())
@@ -154,7 +155,7 @@ def _sample_values(field, x, sample_directions):
 def _ray_color(field, acc, opacity, direction, background):
     """The rays' rgb from their composited values: shaded once per ray (deferred) or the
     composited colour, over the background."""
-    rgb = field.shade(acc, opacity, direction) if field.deferred else mi.Color3f(*acc)
+    rgb = field.shade(acc, opacity, direction) if field.shading == "deferred" else mi.Color3f(*acc)
     return rgb + (1.0 - opacity) * background
 
 
@@ -202,7 +203,7 @@ def _render_dense(field, origin, direction, near, far, samples, background, jitt
     out = compositing.Composited(rgb=_ray_color(field, acc, opacity, direction, background), depth=depth,
                                  opacity=opacity, weights=w)
     out.evaluated = out.generated = n_rays * samples
-    out.colored = n_rays if field.deferred else n_rays * samples
+    out.colored = n_rays if field.shading == "deferred" else n_rays * samples
     return out
 
 
@@ -271,10 +272,10 @@ def _scatter(target, value, src, valid):
 
 def _evaluate_in_waves(field, x, d, s: march.PackedSamples, waves: int, stop: float):
     """(sigma, rgb, evaluations, colour evaluations) of packed samples, skipping those
-    behind opaque content; the colour of a ``two_part`` field only where it shows."""
+    behind opaque content; the colour of a field with ``shading == "sample"`` only where it shows."""
     size = dr.width(s.t)
     sigma, rgb = dr.zeros(mi.Float, size), dr.zeros(mi.Color3f, size)
-    two_part = field.two_part
+    two_part = field.shading == "sample"
     geo = [dr.zeros(mi.Float, size) for _ in range(1 + field.n_channels)] if two_part else []
 
     def evaluate(src, valid):

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import MissingFileError
+from ..errors import MissingFileError
 
-SCENE_DIR = Path(__file__).resolve().parent.parent / "scenes"
+SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
 SCENE_BOX = 1.5  # every scene fits in [-SCENE_BOX, SCENE_BOX]^3
 
 

@@ -29,8 +29,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import cameras
-from .errors import InputError
+from ..data import cameras
+from ..errors import InputError
 from .march import padded_indices
 
 

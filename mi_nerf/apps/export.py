@@ -32,8 +32,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import images
-from .errors import InputError
+from ..data import images
+from ..errors import InputError
 
 FORMATS = (".ply", ".vol")
 DEFAULT_RES = {".ply": 256, ".vol": 128}   # lattice points along the longest side
@@ -169,7 +169,7 @@ def write_vol(path, data: np.ndarray) -> None:
 def export(checkpoint_path, out, res: int | None = None, threshold: float | None = None) -> dict:
     """Write ``out`` (.ply or .vol; and for a volume ``*_albedo.vol``) and ``out``.xml, a scene
     that renders it. Returns a summary (files, lattice, counts)."""
-    from . import checkpoint
+    from ..train import checkpoint
     out = Path(out)
     if out.suffix not in FORMATS:
         raise InputError(f"export: {out} is neither .ply (mesh) nor .vol (volume)")

@@ -20,7 +20,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 
 class Placement:

@@ -14,10 +14,10 @@ from dataclasses import dataclass, field as dc_field, fields
 
 import numpy as np
 
-from .errors import InputError
-from .field import FIELDS, make_field
-from .frame import BOX, FAR, NEAR
-from .occupancy import DEFAULT_DECAY, DEFAULT_EMPTY_CHECK, OccupancyGrid
+from ..errors import InputError
+from ..fields import FIELDS, make_field
+from ..data.frame import BOX, FAR, NEAR
+from ..render.occupancy import DEFAULT_DECAY, DEFAULT_EMPTY_CHECK, OccupancyGrid
 
 FIELD_DEFAULTS = {
     "classic": dict(

@@ -15,7 +15,7 @@ import imageio.v3 as iio
 import numpy as np
 import OpenEXR
 
-from .errors import InputError, MissingFileError
+from ..errors import InputError, MissingFileError
 
 
 @contextmanager
@@ -57,6 +57,12 @@ def srgb_to_linear(x: np.ndarray) -> np.ndarray:
 def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0.0, None)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def unpremultiply(values: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """Values premultiplied by ``alpha`` (broadcastable) divided by it again: straight values,
+    0 where alpha is (nearly) 0."""
+    return np.where(alpha > 1e-6, values / np.maximum(alpha, 1e-6), 0.0)
 
 
 def write_png(path, image: np.ndarray) -> None:

@@ -27,11 +27,11 @@ import mitsuba as mi
 import numpy as np
 
 from .config import LEGACY_OPTIONS
-from .field import make_field
-from .frame import Frame
-from .images import atomic_path
-from .occupancy import OccupancyGrid
-from .errors import InputError, MissingFileError
+from ..fields import make_field
+from ..data.frame import Frame
+from ..data.images import atomic_path
+from ..render.occupancy import OccupancyGrid
+from ..errors import InputError, MissingFileError
 
 FORMAT = "mi-nerf-checkpoint/1"
 

@@ -1,89 +1,37 @@
-"""Training a field on posed images: random rays across all training views, Adam, MSE.
+"""The training step: random rays across all training views, rendered through the field,
+an Adam step on the mean squared error.
 
-Each step draws pixels uniformly over every pixel of every training image, jitters the
-ray inside its pixel (the ground truth integrates the pixel's area), renders the rays
-through ``volume.render_rays`` with jittered stratified samples, and takes an Adam step
-on the mean squared error (the report's SSD divided by 3 * rays, which only rescales the
-gradient Adam normalises anyway). ``Trainer.step`` is that step; ``train`` runs it in a
-run folder (``rundir``) with checkpoints, a log and a budget.
-
-How many rays a step draws: ``batch`` for the classic field (the report's 1024). For the
-hash field, whose samples per ray follow the occupancy grid (over 100 while the grid is
-still full, ~25 once it is pruned), the step instead aims at a number of samples placed
-(as Instant-NGP keeps its samples per step fixed): ``batch_samples`` at the start of the
-budget, growing exponentially to ``batch_growth`` times that at its end (the function
-``batch_samples``): early steps are many and cheap, late ones average more rays. The ray
-count follows the samples per ray of the step before, rounded down to a power of two
-between 256 and 16 384 rays, so that only a few array sizes (and kernels) occur.
-
-The learning rate decays exponentially over the budget, from ``lr`` to ``lr * lr_end``
-(``learning_rate``); the budget is --iters (or --epochs) steps, or --minutes of training.
-
-What a run is trained with, and each field's defaults, is ``config.TrainConfig``.
-A folder that already holds a run is refused unless ``resume`` is set. A NaN or Inf loss
-stops training with an error and leaves the last good checkpoint in place.
+Each step draws pixels uniformly over every pixel of every training image (``RayBatches``),
+jitters the ray inside its pixel (the ground truth integrates the pixel's area), renders the
+rays through ``render.volume`` with jittered stratified samples, and takes an Adam step on
+the mean squared error (the report's SSD divided by 3 * rays, which only rescales the
+gradient Adam normalises anyway). With the occupancy grid the loss and its backward pass
+are a frozen function (``fields.frozen``): replayed, not traced again. How many rays, and
+at which learning rate, is ``schedule``'s; ``loop.train`` runs the steps in a run folder.
 """
 from __future__ import annotations
 
-import math
-import time
 import dataclasses
-from dataclasses import asdict, dataclass
-from pathlib import Path
+import math
+from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, checkpoint, exposure, data, march, poses, rundir, volume
+from . import checkpoint, exposure, poses
 from .config import TrainConfig
-from .frame import Frame
-from .errors import ExistsError, InputError, MissingFileError
-from .frozen import FrozenFunction
-from .images import save_figure
-from .metrics import mse_to_psnr
-from .progress import bar as progress_bar
-
-MIN_RAYS, MAX_RAYS = 256, 16384
-PIVOTS = "pose pivots"   # (the frozen loss's input of the views' pivots, not learned)
-PENALTY = "pose penalty"  # (its input of the penalty's share this step, ``pose_penalty_share``)
+from .schedule import distortion_weight, learning_rate, pose_learning_rate, pose_penalty_share, rays_for
+from ..data import Split
+from ..data import cameras
+from ..data.frame import Frame
+from ..fields.frozen import FrozenFunction
+from ..progress import bar as progress_bar
+from ..render import march, volume
 
 
 class TrainingDiverged(RuntimeError):
     pass
-
-
-def distortion_weight(config: TrainConfig, progress: float) -> float:
-    """The distortion loss's weight at ``progress`` in [0, 1] of the budget: 0 before
-    ``distortion_from`` (on ship, applied from the start it cost 0.3 dB at 2 000 steps, from
-    half-way nothing; the field still ends as sharp), ``distortion`` after."""
-    return config.distortion if progress >= config.distortion_from else 0.0
-
-
-def _exponential(start: float, ratio: float, progress: float) -> float:
-    """start * ratio^progress, progress clamped to [0, 1]: the schedules over the budget."""
-    return start * ratio ** min(max(progress, 0.0), 1.0)
-
-
-def learning_rate(config: TrainConfig, progress: float) -> float:
-    """The learning rate at ``progress`` in [0, 1] of the budget: lr * lr_end^progress."""
-    return _exponential(config.lr, config.lr_end, progress)
-
-
-def pose_learning_rate(config: TrainConfig, progress: float) -> float:
-    """The pose corrections' learning rate at ``progress``: 0 before ``pose_from`` (the field
-    first), then pose_lr * pose_lr_end^progress."""
-    if progress < config.pose_from:
-        return 0.0
-    return _exponential(config.pose_lr, config.pose_lr_end, progress)
-
-
-def pose_penalty_share(config: TrainConfig, progress: float) -> float:
-    """The share of the pose penalty's weights at ``progress``: rising linearly from 0 where
-    the poses start learning (``pose_from``) to 1 at the end of the budget. Early, while the
-    field is a fog, a view's images pull on it weakly, and the full weights (whose pull does
-    not fade with the error) held 5 degrees of error back; late, they hold back the drift."""
-    return min(max((progress - config.pose_from) / (1.0 - config.pose_from), 0.0), 1.0)
 
 
 # Instant-NGP's Adam constants, the hash field's (``new_optimizer``; the races' variants).
@@ -95,22 +43,6 @@ def new_optimizer(config: TrainConfig):
     if config.field == "hash":
         return mi.ad.Adam(lr=config.lr, **HASH_ADAM)
     return mi.ad.Adam(lr=config.lr)
-
-
-def batch_samples(config: TrainConfig, progress: float) -> float:
-    """Samples the step at ``progress`` in [0, 1] of the budget aims at:
-    batch_samples * batch_growth^progress (with ``batch_samples``; a large batch late in the
-    budget, as a learning rate decays, averages the gradient's noise)."""
-    return _exponential(config.batch_samples, config.batch_growth, progress)
-
-
-def rays_for(config: TrainConfig, samples_per_ray: float, progress: float) -> int:
-    """Rays of the step at ``progress``: ``batch``, or a power of two giving about
-    ``batch_samples(config, progress)`` samples at ``samples_per_ray``."""
-    if config.batch_samples is None or not samples_per_ray > 0:
-        return config.batch
-    want = batch_samples(config, progress) / samples_per_ray
-    return int(min(max(2 ** math.floor(math.log2(max(want, 1.0))), MIN_RAYS), MAX_RAYS))
 
 
 def draw_pixels(rng, pixels: int):
@@ -131,7 +63,7 @@ class RayBatches:
     in empty space would cost nothing, and would keep empty cells of the grid occupied.
     """
 
-    def __init__(self, split: data.Split, seed: int = 0, random_background: bool = False):
+    def __init__(self, split: Split, seed: int = 0, random_background: bool = False):
         self.n, self.h, self.w = split.images.shape[:3]
         self.seed = seed
         self.intrinsics = cameras.flatten_intrinsics(split.intrinsics)
@@ -181,12 +113,12 @@ class Trainer:
     corrections learn (``config.refine_poses``): held-out views' poses found against a
     trained field (``refine_views``)."""
 
-    def __init__(self, config: TrainConfig, split: data.Split, field=None, optimizer=None, grid=None,
+    def __init__(self, config: TrainConfig, split: Split, field=None, optimizer=None, grid=None,
                  samples_per_ray: float = math.nan, learn_field: bool = True):
         self.config = config
         config.take_range(split)
         self.frame = split.frame
-        self.given = split.field_poses          # (N, 4, 4) float64, the poses as given
+        self.given_poses = split.field_poses    # (N, 4, 4) float64, in the field's frame
         self.batches = RayBatches(split, config.seed, config.random_background)
         self.field = field if field is not None else config.new_field(split)
         self.learn_field = learn_field
@@ -203,7 +135,7 @@ class Trainer:
         self.refine = bool(config.refine_poses)
         if self.refine and poses.NAME not in optimizer:
             optimizer[poses.NAME] = poses.initial(len(split))
-        self.pivots = mi.Float(poses.pivots(self.given).astype(np.float32).reshape(-1)) if self.refine else None
+        self.pivots = mi.Float(poses.pivots(self.given_poses).astype(np.float32).reshape(-1)) if self.refine else None
         if grid is None:
             grid = config.new_grid()
             if grid is not None:
@@ -218,7 +150,7 @@ class Trainer:
                              config.distortion: FrozenFunction(self._distorted_loss_fn)}
 
     @classmethod
-    def resume(cls, config: TrainConfig, split: data.Split, checkpoint_file, samples_per_ray: float = math.nan):
+    def resume(cls, config: TrainConfig, split: Split, checkpoint_file, samples_per_ray: float = math.nan):
         """(the ``Trainer`` of a saved run, its step count): field, Adam's moments and grid
         from ``checkpoint_file`` (a run saved without a grid gets a new one)."""
         opt = new_optimizer(config)
@@ -248,9 +180,9 @@ class Trainer:
         for name, learned in ((exposure.NAME, self.exposure), (poses.NAME, self.refine)):
             if learned:
                 params[name] = opt[name]
-        if self.refine:
-            params[PIVOTS] = self.pivots
-            params[PENALTY] = dr.opaque(mi.Float, pose_penalty_share(config, progress))
+        # Inputs of the pose corrections that are not learned: the views' pivots, the penalty's share.
+        fixed = dict(pivots=self.pivots, penalty_share=dr.opaque(mi.Float, pose_penalty_share(config, progress))
+                     ) if self.refine else {}
         if grid is None:
             with phase("rendering, loss and backward pass"):
                 if self.refine:
@@ -258,7 +190,7 @@ class Trainer:
                 out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
                                          jitter_seed=seed)
                 rgb = out.rgb * exposure.gains(params[exposure.NAME], image) if self.exposure else out.rgb
-                loss = _loss_backward(rgb, target, regulariser=self._pose_penalty(params))
+                loss = _loss_backward(rgb, target, regulariser=self._pose_penalty(params, fixed))
             evaluated = generated = out.generated
         else:
             # The march places samples along the corrected rays (no gradient in the cells'
@@ -271,7 +203,8 @@ class Trainer:
             dr.eval(o, d)
             with phase("loss and backward pass (frozen)"):
                 loss = self._packed_loss[distortion_weight(config, progress)](
-                    params, o, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count, target, background, image)
+                    params, fixed, o, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count, target, background,
+                    image)
             evaluated = s.total
         loss_value = float(loss.numpy().reshape(-1)[0])
         if not math.isfinite(loss_value):
@@ -288,35 +221,36 @@ class Trainer:
     def _distorted_loss_fn(self, params, *arrays):
         return self._packed_loss_fn(self.config.distortion, params, *arrays)
 
-    def _packed_loss_fn(self, weight, params, o, d, t, delta, ray, valid, offset, count, target, background,
-                        image):
+    def _packed_loss_fn(self, weight, params, fixed, o, d, t, delta, ray, valid, offset, count, target,
+                        background, image):
         """The loss of the rays (origins o, unit directions d, of training images ``image``)
         of packed samples (distances t), with the distortion loss at ``weight``, and its
         gradient accumulated into ``params`` (the field's, and the exposure's and the pose
-        corrections' where learned); frozen (``frozen.FrozenFunction``, one per weight) in
+        corrections' where learned; ``fixed``: the corrections' pivots and penalty share, or
+        empty); frozen (``frozen.FrozenFunction``, one per weight) in
         ``__init__``: replayed, it launches the recorded kernels of the field, compositing
         and the backward pass without tracing them again."""
         s = march.PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=0)
         if poses.NAME in params:
-            o, d = poses.correct(params[poses.NAME], params[PIVOTS], o, d, image)
+            o, d = poses.correct(params[poses.NAME], fixed["pivots"], o, d, image)
         x, _ = volume.sample_points(o, d, s)
         with self.field.using({k: v for k, v in params.items() if k in self.field.params}):
             out = volume.shade_packed(self.field, x, d, s, background, self.config.stop_transmittance,
                                       distortion=weight > 0)
         rgb = out.rgb * exposure.gains(params[exposure.NAME], image) if exposure.NAME in params else out.rgb
-        return _loss_backward(rgb, target, out.distortion, weight, self._pose_penalty(params))
+        return _loss_backward(rgb, target, out.distortion, weight, self._pose_penalty(params, fixed))
 
-    def _pose_penalty(self, params):
+    def _pose_penalty(self, params, fixed):
         if poses.NAME not in params:
             return None
-        return params[PENALTY] * poses.penalty(params[poses.NAME], self.config.pose_rotation_penalty,
+        return fixed["penalty_share"] * poses.penalty(params[poses.NAME], self.config.pose_rotation_penalty,
                                                self.config.pose_translation_penalty)
 
     def refined_poses(self) -> np.ndarray:
         """(N, 4, 4) the views' poses in the field's frame with their corrections (float64)."""
         if not self.refine:
-            return self.given
-        return poses.apply(self.given, np.asarray(self.opt[poses.NAME].numpy(), np.float64))
+            return self.given_poses
+        return poses.apply(self.given_poses, np.asarray(self.opt[poses.NAME].numpy(), np.float64))
 
     def aligned_frame(self) -> Frame:
         """The frame (world -> field) the field lies in: the data's, followed by the similarity
@@ -324,7 +258,7 @@ class Trainer:
         by, ``poses.align``; the data's frame itself without refinement)."""
         if not (self.refine and self.learn_field):   # (held-out views do not move the field)
             return self.frame
-        drift = poses.align(self.given, self.refined_poses())
+        drift = poses.align(self.given_poses, self.refined_poses())
         return Frame.from_matrix(drift @ self.frame.matrix)
 
     def save(self, path, step: int) -> None:
@@ -345,7 +279,7 @@ class Trainer:
 TEST_TIME_LR_END = 0.1
 
 
-def refine_views(checkpoint_path, split: data.Split, config: TrainConfig, steps: int, rays: int = 4096,
+def refine_views(checkpoint_path, split: Split, config: TrainConfig, steps: int, rays: int = 4096,
                  progress: bool = False) -> np.ndarray:
     """(N, 4, 4) the poses of ``split``'s views (the data's coordinates) optimised for ``steps``
     steps of ``rays`` rays against the frozen field of a checkpoint (test-time pose
@@ -384,143 +318,3 @@ def _loss_backward(rgb, target, distortion=None, weight: float = 0.0, regularise
     return dr.detach(mse)
 
 
-def plot_loss(run: Path, rows: list) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    if not rows:
-        return
-    steps = [int(r["step"]) for r in rows]
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
-    ax[0].plot(steps, [float(r["loss"]) for r in rows], lw=0.8)
-    ax[0].set(xlabel="iteration", ylabel="MSE loss", yscale="log", title="loss vs iterations")
-    ax[1].plot(steps, [float(r["psnr"]) for r in rows], lw=0.8, color="C1")
-    ax[1].set(xlabel="iteration", ylabel="training PSNR (dB)", title="PSNR vs iterations")
-    save_figure(fig, run / "loss.png")
-
-
-def load_config(run) -> TrainConfig:
-    """The configuration a run folder was started with."""
-    return TrainConfig.from_dict(rundir.read_config(run), rundir.config_path(run))
-
-
-def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = False,
-          progress: bool = True, split: data.Split | None = None, callback=None) -> dict:
-    """Train (or resume) a run; returns a summary dict (steps, seconds, final loss/psnr).
-
-    On resume, the run's saved configuration is used, with the stopping criteria (iters,
-    epochs, minutes) of ``config``. ``callback(step, trainer)``, where given, runs after
-    every step (a benchmark's probe; its time counts against --minutes). With refined
-    poses, the run holds them as a transforms file of the data's own name and layout
-    (``data.write_poses``).
-    """
-    run = Path(run_dir)
-    ckpt_path = rundir.checkpoint_path(run)
-    config = _run_config(run, config, resume)
-    if split is None:
-        split = data.load_split(data_dir, "train", background=config.background, res=config.res)
-    rows = []
-    if resume:
-        trainer, start_step = Trainer.resume(config, split, ckpt_path)
-        rows = rundir.read_log(run, start_step)
-        trainer.samples_per_ray = float(rows[-1].get("generated_per_ray") or math.nan) if rows else math.nan
-    else:
-        trainer, start_step = Trainer(config, split), 0
-        run.mkdir(parents=True, exist_ok=True)
-        rundir.write_config(run, asdict(config))
-    last_step = _last_step(config, trainer.batches.pixels)
-    if resume and start_step >= last_step:
-        raise InputError(f"{run} has trained {start_step} steps already: --iters {config.iters} leaves nothing "
-                         "to do (give more steps, or --minutes)")
-    deadline = time.perf_counter() + 60.0 * config.minutes if config.minutes else math.inf
-
-    elapsed = float(rows[-1]["seconds"]) if rows else 0.0
-    # The schedule runs over the whole budget: a run resumed with the minutes it has left
-    # (or with the same --iters) continues it where it stopped.
-    horizon_s = elapsed + 60.0 * config.minutes if config.minutes else math.inf
-    if config.schedule_minutes:  # a budget spread over several invocations (mi-nerf bench)
-        horizon_s = 60.0 * config.schedule_minutes
-    step, loss_value = start_step, math.nan
-    grid = trainer.grid
-    bar = progress_bar(total=None if math.isinf(last_step) else last_step, initial=start_step,
-                       desc="training", unit="it", disable=not progress)
-    while step < last_step and time.perf_counter() < deadline:
-        t0 = time.perf_counter()
-        try:
-            r = trainer.step(step, max(step / last_step, elapsed / horizon_s))
-        except TrainingDiverged as e:
-            bar.close()
-            raise TrainingDiverged(f"{e}; training stopped, the last good checkpoint is {ckpt_path} "
-                                   "(lower --lr?)") from None
-        loss_value = r.loss
-        step += 1
-        dt = time.perf_counter() - t0
-        elapsed += dt
-        occupied = grid.occupied_fraction() if grid is not None and step % 16 == 0 else (
-            float(rows[-1]["occupied"]) if rows else 1.0)
-        rows.append(_log_row(step, elapsed, dt, r, occupied))
-        bar.update(1)
-        bar.set_postfix(loss=f"{loss_value:.4g}", psnr=f"{mse_to_psnr(loss_value):.2f}", rays=r.rays,
-                        rays_s=f"{r.rays / dt:.0f}", spr=f"{r.evaluated / r.rays:.0f}", occ=f"{occupied:.3f}",
-                        refresh=False)
-        if callback is not None:
-            callback(step, trainer)
-        if step % config.checkpoint_every == 0:
-            _save(run, trainer, step, rows, split)
-    bar.close()
-    _save(run, trainer, step, rows, split)
-    plot_loss(run, rows)
-    return {"steps": step, "seconds": elapsed, "loss": loss_value,
-            "psnr": mse_to_psnr(loss_value) if math.isfinite(loss_value) else math.nan,
-            "checkpoint": str(ckpt_path), "params": trainer.field.n_params(),
-            "param_bytes": 4 * trainer.field.n_params(),
-            "samples_per_ray": float(rows[-1]["samples_per_ray"]) if rows else math.nan,
-            "occupied": grid.occupied_fraction() if grid is not None else 1.0}
-
-
-def _run_config(run: Path, config: TrainConfig | None, resume: bool) -> TrainConfig:
-    """The configuration to train ``run`` with, checked: the saved one with ``config``'s
-    stopping criteria (resume), or ``config`` for a folder that holds no run yet."""
-    if resume:
-        if not rundir.checkpoint_path(run).exists():
-            raise MissingFileError(f"cannot resume: {rundir.checkpoint_path(run)} does not exist")
-        saved = load_config(run)
-        if config is not None:
-            saved.iters, saved.epochs, saved.minutes = config.iters, config.epochs, config.minutes
-        config = saved
-    else:
-        config = config or TrainConfig()
-        if rundir.holds_run(run):
-            raise ExistsError(f"{run} already holds a run; pass --resume to continue it, "
-                              "or choose another folder")
-    config.check()
-    return config
-
-
-def _last_step(config: TrainConfig, pixels: int) -> float:
-    """The step count the budget allows: --iters, --epochs over ``pixels`` training pixels,
-    the report's 3 epochs when no budget is given, inf under --minutes alone."""
-    limits = [math.inf]
-    if config.iters:
-        limits.append(config.iters)
-    if config.epochs:
-        limits.append(math.ceil(config.epochs * pixels / config.batch))
-    if len(limits) == 1 and not config.minutes:
-        limits.append(math.ceil(3 * pixels / config.batch))  # the report's 3 epochs
-    return min(limits)
-
-
-def _log_row(step: int, elapsed: float, dt: float, r: StepResult, occupied: float) -> dict:
-    """The train_log.csv row of a step that took ``dt`` seconds, ``elapsed`` in all."""
-    return dict(step=step, seconds=f"{elapsed:.3f}", loss=f"{r.loss:.6g}", psnr=f"{mse_to_psnr(r.loss):.3f}",
-                rays_per_s=f"{r.rays / dt:.0f}", samples_per_s=f"{r.evaluated / dt:.0f}",
-                samples_per_ray=f"{r.evaluated / r.rays:.1f}",
-                generated_per_ray=repr(r.generated / r.rays),  # exact: sizes the next step
-                occupied=f"{occupied:.4f}", lr=f"{r.lr:.4g}")
-
-
-def _save(run: Path, trainer: Trainer, step: int, rows: list, split: data.Split) -> None:
-    trainer.save(rundir.checkpoint_path(run), step)
-    if trainer.refine and split.source is not None:
-        data.write_poses(split, trainer.world_poses(), run / split.source.name)
-    rundir.write_log(run, rows)

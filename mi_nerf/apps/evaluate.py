@@ -17,10 +17,14 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, checkpoint, data, images, metrics, rundir
-from . import poses as pose_module
-from . import sensor as opencv_sensor
-from .progress import bar as progress_bar
+from ..data import cameras, images
+from .. import data
+from ..train import checkpoint, metrics, rundir
+from ..train import poses as pose_module
+from ..train.loop import load_config
+from ..train.step import refine_views
+from ..plugins import sensor as opencv_sensor
+from ..progress import bar as progress_bar
 
 
 def nerf_scene(checkpoint_path, c2w, width: int, height: int, camera_angle_x: float, aovs: str = "",
@@ -76,7 +80,7 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
     A run trained with refined poses (``--refine-poses``) is scored on refined poses: its
     training views on the poses it learned; held-out views on their given poses mapped into
     the field's aligned frame, then refined against the frozen field for ``pose_steps``
-    steps (``train.refine_views``; default ``POSE_STEPS``; 0: the aligned poses alone).
+    steps (``train.step.refine_views``; default ``POSE_STEPS``; 0: the aligned poses alone).
     ``metrics.json`` says which (``poses``)."""
     run = Path(run_dir)
     ckpt = rundir.checkpoint_path(run)
@@ -137,6 +141,5 @@ def _refined_poses(run, ckpt, meta, arrays, truth, split: str, steps: int, progr
         return frame.poses_to_world(refined), "refined in training"
     if steps == 0:
         return truth.poses, "given, aligned to the refined training poses"
-    from .train import load_config, refine_views
     poses = refine_views(ckpt, truth, load_config(run), steps, progress=progress)
     return poses, f"given, aligned to the refined training poses, then {steps} steps of test-time refinement"

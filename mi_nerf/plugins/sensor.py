@@ -26,8 +26,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import cameras
-from .errors import InputError
+from ..data import cameras
+from ..errors import InputError
 
 
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 BOX = 1.5                 # half size of the field's box
 RADIUS = 4.0              # the cameras' distance from the box centre

@@ -1,0 +1,239 @@
+"""The ``nerf`` integrator: a radiance field rendered by Mitsuba and differentiated by Dr.Jit.
+
+For each camera ray r(t) = o + t d the integrator returns the volume rendering estimate
+
+    C(r) = sum_i T_i alpha_i c(x_i, d) + T_S c_bg,   t_i stratified in [near, far]
+
+(see ``render.compositing``), composited in sRGB like the training images and converted
+to linear radiance, as Mitsuba films expect. The film's alpha is the opacity 1 - T_S (1
+with ``surfaces``, as Mitsuba's own integrators); the AOVs ``depth`` (expected t) and
+``opacity`` are available with ``aovs="depth,opacity"``. This class is the Mitsuba glue
+(parameters, the render calls); the work is ``render.tracing``'s.
+
+.. list-table:: Parameters (XML or ``mi.load_dict``)
+
+   * - checkpoint (string)
+     - a trained field (``.npz``); without it a freshly initialised one
+   * - field (string)
+     - ``classic`` or ``hash`` (default: the checkpoint's, else classic)
+   * - encoding (string)
+     - ``frequency`` (default) or ``none``; fresh classic fields only
+   * - samples (integer)
+     - stratified samples per ray over [near, far]: with an occupancy grid, the step count
+       of the march (dt = (far - near) / samples), of which only those in occupied cells
+       exist (default: the checkpoint's, else 192)
+   * - near, far (float)
+     - the sampling range along the ray, far > near >= 0, field units (default: the
+       checkpoint's, else 2 and 6)
+   * - background (rgb or string)
+     - the colour behind the field, or ``environment``: the scene's environment emitter,
+       seen through the field (default: the checkpoint's, else white)
+   * - jitter (boolean)
+     - jitter pixel positions and samples with the render seed, as in training (false:
+       pixel centres and bin centres, deterministic)
+   * - seed (integer)
+     - initialisation seed of a fresh field (0)
+   * - chunk (integer)
+     - bins per pass (rays x samples), to bound memory (``FieldRenderer.chunk_size``)
+   * - aovs (string)
+     - comma-separated extra channels: ``depth``, ``opacity``
+   * - occupancy (boolean)
+     - march through the checkpoint's occupancy grid, where it has one (true): no sample
+       in empty cells, early termination
+   * - to_world (transform)
+     - places the coordinates of the field's training data in the scene
+       (``render.placement``; default identity): a field trained on a scene's dataset
+       renders back into that scene's XML without one. The field's own box maps to the
+       data's by the checkpoint's ``frame``. With a transform or a frame, each ray samples
+       the field wherever it crosses the box, at the trained step (far - near) / samples
+       in the field's units; near and far no longer bound the range.
+   * - surfaces (integrator)
+     - a nested sampling integrator (e.g. ``path``) that renders the scene's shapes and
+       emitters. Each ray then integrates the field only up to the first shape it hits,
+       and the nested integrator's radiance for that ray (the shape, or the environment)
+       takes the place of ``background``: exact depth order per ray. A scene with shapes
+       and no ``surfaces`` gets Mitsuba's default ``path``; a scene without shapes renders
+       the field alone.
+
+Composition with the scene happens in the field's own space, sRGB, as in training: the
+nested radiance L enters as the background linear_to_srgb(L), so a transparent field
+passes it unchanged (HDR included) and the field alone over white renders as before. The
+nested radiance is a constant for gradients.
+
+``mi.traverse(integrator)`` exposes the field's parameters (``layer0.weight``, ...) as
+differentiable tensors. Gradients (``mi.render`` followed by ``dr.backward``) recompute
+the field chunk by chunk, so memory stays bounded for any image size.
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from ..data.frame import Frame
+from ..errors import InputError
+from ..fields import FIELDS, make_field
+from ..render import tracing
+from ..render.placement import Placement
+from ..train import checkpoint as ckpt
+
+_KNOWN = {"checkpoint", "field", "encoding", "samples", "near", "far", "background", "jitter",
+          "seed", "chunk", "aovs", "occupancy", "to_world", "surfaces"}
+
+
+class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
+    def __init__(self, props: mi.Properties):
+        unknown = sorted(set(props.keys()) - _KNOWN)
+        if unknown:
+            raise InputError(f"nerf integrator: unknown parameter(s) {', '.join(unknown)}; "
+                             f"known: {', '.join(sorted(_KNOWN))}")
+        super().__init__(mi.Properties())
+        field, grid, trained, self.frame = _field(props)
+        # The scene's transform places the data's coordinates (those the field was trained
+        # from: its checkpoint's frame).
+        placement = (Placement(props.get("to_world", None), self.frame)
+                     if "to_world" in props or not self.frame.is_identity else None)
+        self.renderer = tracing.FieldRenderer(
+            field, grid if bool(props.get("occupancy", True)) else None, *_range(props, trained),
+            placement=placement, jitter=bool(props.get("jitter", False)), chunk=_chunk(props),
+            background=_background(props, trained))
+        self.aovs = _aovs(props)
+        self.surfaces = props.get("surfaces", None)
+        if self.surfaces is not None and not isinstance(self.surfaces, mi.SamplingIntegrator):
+            raise InputError("nerf integrator: 'surfaces' must be a sampling integrator (e.g. path), "
+                             f"not {type(self.surfaces).__name__}")
+        self._default_surfaces = None  # Mitsuba's path tracer, for scenes with shapes but no 'surfaces'
+
+    # The renderer's settings, read and set as the integrator's own.
+    field = property(lambda self: self.renderer.field, lambda self, v: setattr(self.renderer, "field", v))
+    grid = property(lambda self: self.renderer.grid, lambda self, v: setattr(self.renderer, "grid", v))
+    samples = property(lambda self: self.renderer.samples)
+    near = property(lambda self: self.renderer.near)
+    far = property(lambda self: self.renderer.far)
+    jitter = property(lambda self: self.renderer.jitter)
+    placement = property(lambda self: self.renderer.placement)
+    background = property(lambda self: self.renderer.background)
+    # Of the last render: samples placed, field evaluations, colour network evaluations.
+    generated = property(lambda self: self.renderer.generated)
+    evaluated = property(lambda self: self.renderer.evaluated)
+    colored = property(lambda self: self.renderer.colored)
+
+    # ------------------------------------------------------------------ Mitsuba interface
+    def aov_names(self):
+        return list(self.aovs)
+
+    def traverse(self, callback):
+        for name, value in self.field.params.items():
+            callback.put(name, value, mi.ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys=[]):
+        pass  # the field reads its parameter tensors directly
+
+    def to_string(self):
+        return (f"NerfIntegrator[field={self.field.kind}, samples={self.samples}, "
+                f"near={self.near}, far={self.far}, params={self.field.n_params()}]")
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        if not develop:
+            raise InputError("nerf integrator: develop=False is not supported")
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        with dr.suspend_grad():
+            ray, weight, pos, behind, spp = self._rays(scene, sensor, seed, spp)
+            radiance, depth, opacity = self.renderer.trace(scene, ray, seed, behind=behind, copies=self._copies(spp))
+            return tracing.develop(sensor.film(), pos, weight, radiance, depth, opacity, self.aovs, behind is not None)
+
+    def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
+        sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        with dr.suspend_grad():
+            ray, weight, pos, behind, spp = self._rays(scene, sensor, seed, spp)  # as in the forward pass
+            n = dr.width(ray.o)
+            # Adjoint of each ray's outputs: differentiate the (linear) film step alone,
+            # then recompute the field chunk by chunk against it (bounded memory).
+            with dr.resume_grad():
+                # Opaque, not literal zeros: Dr.Jit folds min/max of literals, dropping AD.
+                proxies = [dr.opaque(mi.Color3f, 0, n), dr.opaque(mi.Float, 0, n), dr.opaque(mi.Float, 0, n)]
+                dr.enable_grad(proxies)
+                image = tracing.develop(sensor.film(), pos, weight, *proxies, self.aovs, behind is not None)
+                dr.set_grad(image, grad_in)
+                dr.enqueue(dr.ADMode.Backward, image)
+                dr.traverse(dr.ADMode.Backward)
+                adjoint = [dr.grad(p) for p in proxies]  # (dr.grad reads 0 while suspended)
+            dr.eval(adjoint)
+            self.renderer.trace(scene, ray, seed, adjoint=adjoint, behind=behind, copies=self._copies(spp))
+
+    def render_forward(self, scene, params, sensor=0, seed=0, spp=0):
+        raise NotImplementedError("nerf integrator: forward-mode derivatives are not supported; "
+                                  "use dr.backward")
+
+    # ------------------------------------------------------------------ helpers
+    def _rays(self, scene, sensor, seed, spp):
+        """(camera rays, weights, film positions, what lies behind the field or None, spp)."""
+        sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
+        ray, weight, pos, clip = tracing.camera_rays(sensor, sampler, self.jitter)
+        surfaces = self.surfaces
+        if surfaces is None and scene.shapes():
+            if self._default_surfaces is None:  # shapes need something to render them
+                self._default_surfaces = mi.load_dict({"type": "path"})
+            surfaces = self._default_surfaces
+        behind = None if surfaces is None else tracing.surfaces_behind(scene, surfaces, sampler, ray, clip)
+        return ray, weight, pos, behind, spp
+
+    def _copies(self, spp: int) -> int:
+        """Identical consecutive rays: a pixel's samples all go through its centre without jitter."""
+        return 1 if self.jitter else int(spp)
+
+
+def _field(props):
+    """(field, occupancy grid or None, the checkpoint's render settings, its frame)."""
+    kind = props.get("field", None)
+    if kind is not None and kind not in FIELDS:
+        raise InputError(f"nerf integrator: field must be one of {', '.join(FIELDS)}, not {kind!r}")
+    path = props.get("checkpoint", "")
+    if path:
+        field, meta, grid = ckpt.load(path, kind=kind)
+        enc = props.get("encoding", None)
+        if enc is not None and field.config().get("encoding") != enc:
+            raise InputError(f"nerf integrator: checkpoint {path} was trained with encoding "
+                             f"{field.config().get('encoding')!r}, not {enc!r}")
+        return field, grid, meta.get("render") or {}, ckpt.frame_of(meta, path)
+    config = {"seed": int(props.get("seed", 0))}
+    if "encoding" in props:
+        config["encoding"] = props.get("encoding")
+    if "encoding" in config and kind == "hash":
+        raise InputError("nerf integrator: 'encoding' applies to the classic field only")
+    return make_field(kind or "classic", **config), None, {}, Frame.identity()
+
+
+def _range(props, trained: dict) -> tuple:
+    """(samples, near, far): the XML's, else as the checkpoint was trained (its "render" record)."""
+    samples = int(props.get("samples", trained.get("samples", 192)))
+    near = float(props.get("near", trained.get("near", 2.0)))
+    far = float(props.get("far", trained.get("far", 6.0)))
+    if samples < 1:
+        raise InputError(f"nerf integrator: samples must be at least 1 (got {samples})")
+    if not (near >= 0.0 and far > near):
+        raise InputError(f"nerf integrator: need 0 <= near < far (got near={near}, far={far})")
+    return samples, near, far
+
+
+def _background(props, trained: dict):
+    bg = props.get("background", None)
+    if isinstance(bg, str):
+        if bg != "environment":
+            raise InputError(f"nerf integrator: background must be an rgb value or 'environment', not {bg!r}")
+        return "environment"
+    return mi.ScalarColor3f(bg if bg is not None else trained.get("background", 1.0))
+
+
+def _chunk(props) -> int | None:
+    chunk = props.get("chunk", None)
+    if chunk is not None and int(chunk) < 1:
+        raise InputError(f"nerf integrator: chunk must be at least 1 (got {int(chunk)})")
+    return None if chunk is None else int(chunk)
+
+
+def _aovs(props) -> list:
+    aovs = [a.strip() for a in str(props.get("aovs", "")).split(",") if a.strip()]
+    bad = [a for a in aovs if a not in tracing.AOVS]
+    if bad:
+        raise InputError(f"nerf integrator: unknown aovs {', '.join(bad)}; available: {', '.join(tracing.AOVS)}")
+    return aovs

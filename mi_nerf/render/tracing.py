@@ -1,0 +1,212 @@
+"""A field rendered along Mitsuba's camera rays: the work of the ``nerf`` integrator.
+
+``camera_rays`` makes one ray per pixel sample from a Mitsuba sensor (from the camera
+centre, as NeRF counts t), ``surfaces_behind`` asks a nested integrator what lies behind the
+field along each ray, ``FieldRenderer.trace`` renders the field along the rays chunk by
+chunk (``volume.render_rays``) in the field's frame (``placement``), composited over the
+background in sRGB and returned as linear radiance, and ``develop`` splats the result on
+a film. With an adjoint, ``trace`` backpropagates chunk by chunk instead, so memory stays
+bounded for any image size.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+
+from . import march, volume
+from .placement import Placement, box_steps
+from .srgb import linear_to_srgb, srgb_to_linear
+from ..errors import InputError
+
+AOVS = ("depth", "opacity")
+
+
+def camera_rays(sensor, sampler, jitter: bool):
+    """One ray per pixel sample: jittered in the pixel (``jitter``) or at its centre.
+
+    Returns (rays from the camera centre, weights, film positions, clip: the distance
+    from the centre to where Mitsuba's ray starts, on the near-clip plane).
+    """
+    film = sensor.film()
+    size = film.crop_size()
+    spp = sampler.sample_count()
+    idx = dr.arange(mi.UInt32, dr.prod(size) * spp) // spp
+    pos = mi.Vector2u(idx % size[0], idx // size[0])
+    offset = sampler.next_2d() if jitter else mi.Vector2f(0.5)
+    pos_f = mi.Vector2f(pos) + offset
+    scale = dr.rcp(mi.ScalarVector2f(size))
+    ray, weight = sensor.sample_ray(time=0.0, sample1=0.0, sample2=pos_f * scale, sample3=mi.Vector2f(0.5))
+    clip = mi.Float(0.0)
+    if hasattr(sensor, "near_clip"):
+        # Mitsuba starts camera rays on the near-clip plane; NeRF's t counts from the
+        # camera centre, so step back to it (near_clip / cos of the angle to the axis).
+        forward = dr.normalize(sensor.world_transform() @ mi.Vector3f(0, 0, 1))
+        clip = sensor.near_clip() / dr.dot(ray.d, forward)
+        ray.o -= ray.d * clip
+    pos_splat = mi.Vector2f(pos) + mi.Vector2f(film.crop_offset())
+    return ray, weight, pos_splat if film.rfilter().is_box_filter() else pos_splat + offset, clip
+
+
+def surfaces_behind(scene, surfaces, sampler, ray, clip):
+    """What lies behind the field along each ray, from the sampling integrator ``surfaces``:
+    (distance of the first shape from the camera centre, inf where none; its radiance as an
+    sRGB background)."""
+    start = mi.Ray3f(ray.o + ray.d * clip, ray.d, ray.time, ray.wavelengths)
+    hit = scene.ray_intersect(start)
+    t_hit = dr.select(hit.is_valid(), hit.t + clip, dr.inf)
+    radiance = surfaces.sample(scene, sampler, mi.RayDifferential3f(start), None, True)[0]
+    background = linear_to_srgb(mi.Color3f(radiance))
+    dr.eval(t_hit, background)
+    return t_hit, background
+
+
+def develop(film, pos, weight, radiance, depth, opacity, aovs, opaque: bool = False):
+    """The film's image of the rays' radiance (weighted), alpha (the opacity, or 1 where
+    ``opaque``: a scene behind the field) and the ``aovs`` (names in ``AOVS``), splatted at
+    ``pos``."""
+    block = film.create_block()
+    values_of = {"depth": depth, "opacity": opacity}
+    rgb = radiance * weight
+    # The channels of an RGB film's block, in Mitsuba's order: R, G, B, [A,] W, the AOVs
+    # (Mitsuba's ADIntegrator writes them so, in a private helper). The variants are RGB
+    # (plugins.variant.SUPPORTED_VARIANTS); films that lay out their own channels are refused.
+    if mi.has_flag(film.flags(), mi.FilmFlags.Special):
+        raise InputError(f"the nerf integrator renders into RGB films such as hdrfilm, not {film}")
+    alpha = [1.0 if opaque else opacity] if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else []
+    values = [rgb.x, rgb.y, rgb.z, *alpha, 1.0, *[values_of[a] for a in aovs]]
+    block.put(pos, [v + dr.zeros(mi.Float, dr.width(pos)) for v in values])
+    film.put_block(block)
+    return film.develop()
+
+
+@dataclass
+class FieldRenderer:
+    """How a field is rendered along rays: the field and its occupancy grid (or None), the
+    march's ``samples`` steps over [near, far], the field's ``placement`` in the scene (or
+    None: the scene's coordinates are the field's), ``jitter`` (jittered samples, seeded by
+    the render's seed), ``chunk`` (bins per pass; None: ``chunk_size``'s default) and the
+    ``background`` (an rgb, or "environment": the scene's environment emitter).
+
+    ``generated``, ``evaluated`` and ``colored`` count, of the last ``trace``, the samples
+    placed, the field evaluations and the colour network's evaluations (per sample, or per
+    ray for deferred shading)."""
+    field: object
+    grid: object
+    samples: int
+    near: float
+    far: float
+    placement: Placement | None = None
+    jitter: bool = False
+    chunk: int | None = None
+    background: object = (1.0, 1.0, 1.0)
+    generated: int = 0
+    evaluated: int = 0
+    colored: int = 0
+
+    def chunk_size(self, gradients: bool) -> int:
+        """Bins per pass: ``chunk``, or 2^18 for the classic field; for the hash field 2^26,
+        and 2^24 in passes with gradients (its march keeps only the samples in occupied
+        cells, and rendering holds a few per ray at a time; larger passes launch fewer
+        kernels)."""
+        if self.chunk is not None:
+            return self.chunk
+        if self.field.kind != "hash":
+            return 1 << 18
+        return 1 << 24 if gradients else 1 << 26
+
+    def background_of(self, scene, direction):
+        """The sRGB background of rays of unit ``direction``."""
+        if isinstance(self.background, str):
+            env = scene.environment()
+            if env is None:
+                raise InputError("nerf integrator: background='environment', but the scene has no environment emitter")
+            si = dr.zeros(mi.SurfaceInteraction3f, dr.width(direction))
+            si.wi = -direction
+            return linear_to_srgb(mi.Color3f(env.eval(si)))
+        return mi.Color3f(self.background)
+
+    def trace(self, scene, ray, seed=0, adjoint=None, behind=None, copies: int = 1):
+        """Render all rays in chunks of ``chunk_size`` bins: (linear radiance, depth, opacity).
+
+        ``behind``: what ``surfaces_behind`` found (the field ends at the first shape, whose
+        radiance is the background), or None. ``copies``: the rays come in runs of that many
+        identical ones (the samples of a pixel without jitter): the field is traced once per
+        run, and only the background (a nested path tracer's noisy radiance) differs within
+        one. With ``adjoint`` (gradients of the three outputs per ray), backpropagates each
+        chunk into the field parameters instead and returns None.
+        """
+        n = dr.width(ray.o)
+        first = dr.arange(mi.UInt32, n // copies) * copies
+        o, d = dr.gather(mi.Point3f, ray.o, first), dr.gather(mi.Vector3f, ray.d, first)
+        rays = self.field_rays(o, d, None if behind is None else dr.gather(mi.Float, behind[0], first))
+        per_chunk = max(1, self.chunk_size(adjoint is not None) // rays["steps"])
+        seed = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF)
+        outs = None if adjoint else [dr.zeros(mi.Color3f, n), dr.zeros(mi.Float, n), dr.zeros(mi.Float, n)]
+        self.generated = self.evaluated = self.colored = 0
+        for start in range(0, n // copies, per_chunk):
+            m = min(per_chunk, n // copies - start)
+            values, each = self._chunk(scene, rays, d, start, m, copies, seed, behind, adjoint is not None)
+            if adjoint is not None:
+                with dr.resume_grad():
+                    dr.eval(values)  # forward first, not recomputed inside the backward kernels
+                    da = [dr.gather(type(a), a, each) for a in adjoint]
+                    dr.backward_from(dr.sum(dr.dot(values[0], da[0]) + values[1] * da[1] + values[2] * da[2]))
+                continue
+            for buf, value in zip(outs, values):
+                dr.scatter(buf, value, each)
+            dr.eval(outs)
+        return outs
+
+    def _chunk(self, scene, rays, d, start: int, m: int, copies: int, seed, behind, gradients: bool):
+        """The (linear radiance, depth, opacity) of the ``m`` distinct rays from ``start``, each
+        repeated ``copies`` times, and the indices of those copies among all rays."""
+        steps = rays["steps"]
+        idx = dr.arange(mi.UInt32, m) + dr.opaque(mi.UInt32, start)
+        take = {k: (v if isinstance(v, (int, float)) else dr.gather(type(v), v, idx)) for k, v in rays.items()}
+        # Behind a scene, the background differs per copy: composite over black here
+        # and add T * background per copy below (the same sum as compositing does).
+        background = self.background_of(scene, dr.gather(mi.Vector3f, d, idx)) if behind is None else 0.0
+        with dr.resume_grad(when=gradients):
+            out = volume.render_rays(self.field, take["o"], take["d"], take["near"], take["far"], steps,
+                                     mi.Color3f(background), seed if self.jitter else None,
+                                     dr.opaque(mi.UInt32, start * steps), grid=self.grid, t_max=take.get("t_max"))
+            self.evaluated += out.evaluated
+            self.generated += out.generated
+            self.colored += out.colored
+            rgb, depth, opacity = out.rgb, out.depth, out.opacity
+            if self.placement is not None:  # back to scene units, from the camera centre
+                depth = (take["start"] * opacity + depth) / take["scale"]
+            each = dr.arange(mi.UInt32, m * copies) + dr.opaque(mi.UInt32, start * copies)
+            if copies > 1:
+                run = dr.arange(mi.UInt32, m * copies) // copies
+                rgb, depth, opacity = (dr.gather(type(v), v, run) for v in (rgb, depth, opacity))
+            if behind is not None:
+                rgb = rgb + (1.0 - opacity) * dr.gather(mi.Color3f, behind[1], each)
+            return (srgb_to_linear(rgb), depth, opacity), each
+
+    def field_rays(self, o, d, t_hit=None) -> dict:
+        """Camera rays (from the camera centre) in the field's frame: o, d (field units),
+        near, far, steps, and per ray t_max (where the field ends: the box's exit, the first
+        shape at scene distance ``t_hit``), start (field distance of o from the camera
+        centre) and scale (field units per scene unit)."""
+        rays = dict(o=o, d=d, near=self.near, far=self.far, steps=self.samples)
+        scale = 1.0
+        if self.placement is not None:
+            o, d, scale = self.placement.rays(o, d)
+            # Sample the box's chord at the trained step: start each ray where it enters.
+            bound = self.grid.bound if self.grid is not None else self.field.bound
+            dt = (self.far - self.near) / self.samples
+            t_in, t_out = march.box_interval(o, d, bound)
+            hits = t_in <= t_out
+            start = dr.select(hits, dr.maximum(t_in, 0.0), 0.0)
+            steps = box_steps(bound, dt)
+            rays.update(o=mi.Point3f(o + d * start), d=d, near=0.0, far=steps * dt, steps=steps, start=start,
+                        scale=mi.Float(scale) + dr.zeros(mi.Float, dr.width(o)),
+                        t_max=dr.select(hits, t_out - start, -1.0))
+        if t_hit is not None:
+            t_hit = t_hit * scale - rays.get("start", 0.0)
+            rays["t_max"] = dr.minimum(rays["t_max"], t_hit) if "t_max" in rays else t_hit
+        dr.eval({k: v for k, v in rays.items() if not isinstance(v, (int, float))})
+        return rays
