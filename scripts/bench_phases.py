@@ -18,9 +18,9 @@ import time
 import drjit as dr
 
 import mi_nerf  # noqa: F401
+from harness import cpu_ticks, steal_percent
 from mi_nerf import data, train
 from mi_nerf.train import rundir
-from mi_nerf.apps.bench import cpu_ticks, steal_percent
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("run")

@@ -28,8 +28,7 @@ import numpy as np
 import mi_nerf  # noqa: F401
 from mi_nerf import data
 from mi_nerf.train import poses
-from mi_nerf.apps.bench import settings
-from mi_nerf.train.config import TrainConfig
+from mi_nerf.train.config import TrainConfig, parse_settings
 from mi_nerf.apps.evaluate import evaluate
 from mi_nerf.train import train
 
@@ -49,7 +48,7 @@ p.add_argument("--set", default="", metavar="KEY=VALUE,...",
 args = p.parse_args()
 
 
-SETTINGS = settings(args.set)
+SETTINGS = parse_settings(args.set)
 
 
 def config(**kwargs) -> TrainConfig:

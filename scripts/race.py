@@ -18,19 +18,18 @@ images' size. Prints the share of CPU time stolen meanwhile and a markdown table
 """
 import argparse
 import inspect
-import time
 from dataclasses import asdict
 from pathlib import Path
 
 import mitsuba as mi
 
 import mi_nerf  # noqa: F401
-from mi_nerf.apps import bench, evaluate
-from mi_nerf.train import checkpoint, rundir
+from harness import cpu_ticks, steal_percent, take_turns
 from mi_nerf import data, train
-from mi_nerf.apps.bench import cpu_ticks, steal_percent
+from mi_nerf.apps import evaluate
 from mi_nerf.fields import HashField
-from mi_nerf.train import step
+from mi_nerf.train import checkpoint, rundir, step
+from mi_nerf.train.config import parse_settings
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("data")
@@ -72,7 +71,7 @@ def parse(text):
     The defaults are resolved for the race's budget, as ``--minutes`` resolves them."""
     name, _, settings = text.partition("=")
     given, options, race = {"minutes": args.minutes}, {}, {}
-    for key, v in bench.settings(settings).items():
+    for key, v in parse_settings(settings).items():
         (race if key in RACE_OPTIONS else options if key in FIELD_OPTIONS else given)[key] = v
     config = train.TrainConfig(field="hash", field_options=options, **given)
     if "rays" in race:
@@ -104,26 +103,17 @@ for name, *_ in entries:
     if rundir.holds_run(Path(args.out) / name):
         raise SystemExit(f"race: {Path(args.out) / name} already holds a run; choose another OUT")
 split = data.load_split(args.data, "train")
-racers = [dict(name=name, settings=settings, config=config, trainer=trainer(config, race, split), step=0,
-               elapsed=0.0) for name, settings, config, race in entries]
-budget = 60.0 * args.minutes
+racers = [dict(name=name, settings=settings, config=config, trainer=trainer(config, race, split))
+          for name, settings, config, race in entries]
 ticks0 = cpu_ticks()
-while any(r["elapsed"] < budget for r in racers):
-    for r in racers:
-        for _ in range(args.block):
-            if r["elapsed"] >= budget:
-                break
-            t0 = time.perf_counter()
-            r["trainer"].step(r["step"], r["elapsed"] / budget)
-            r["elapsed"] += time.perf_counter() - t0
-            r["step"] += 1
+counts = take_turns([r["trainer"].step for r in racers], 60.0 * args.minutes, args.block)
 print(f"steal: {steal_percent(ticks0, cpu_ticks()):.0f}% of the CPU time while training")
 print("\n| config | settings | steps | test PSNR | SSIM |\n|---|---|---|---|---|")
-for r in racers:
+for r, steps in zip(racers, counts):
     run = Path(args.out) / r["name"]
     run.mkdir(parents=True, exist_ok=True)
     rundir.write_config(run, asdict(r["config"]))
-    r["trainer"].save(rundir.checkpoint_path(run), r["step"])
+    r["trainer"].save(rundir.checkpoint_path(run), steps)
     m = evaluate.evaluate(run, args.data, "test", views=args.views, progress=False)
-    print(f"| {r['name']} | {r['settings'] or 'the defaults'} | {r['step']} | {m['psnr']:.2f} | "
+    print(f"| {r['name']} | {r['settings'] or 'the defaults'} | {steps} | {m['psnr']:.2f} | "
           f"{m['ssim']:.3f} |", flush=True)

@@ -17,6 +17,7 @@ from tqdm import trange
 
 import mi_nerf  # noqa: F401  (selects the variant, registers the integrator)
 from mi_nerf import data, train
+from mi_nerf.train.config import parse_value
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
 p.add_argument("data")
@@ -26,14 +27,7 @@ p.add_argument("--steps", type=int, default=1000)
 p.add_argument("--field-option", action="append", default=[], metavar="KEY=VALUE")
 args = p.parse_args()
 
-def number(text):
-    try:
-        return int(text)
-    except ValueError:
-        return float(text)
-
-
-options = {k: number(v) for k, v in (o.split("=", 1) for o in args.field_option)}
+options = {k: parse_value(v) for k, v in (o.split("=", 1) for o in args.field_option)}
 config = train.TrainConfig(field=args.field, field_options=options, iters=args.steps)  # the library's defaults
 split = data.load_split(args.data, "train", background=config.background)            # images over white
 trainer = train.Trainer(config, split)        # a fresh field, Adam owning its parameters, the grid (hash)

@@ -51,7 +51,7 @@ def test_volume_is_the_density_where_the_scene_puts_it(tmp_path):
     """The exported grid, read by Mitsuba's gridvolume through the XML's to_world, gives the
     field's density at scene points (a ball of density 10, radius 0.5, off centre)."""
     ball = Ball(centre=(0.3, -0.2, 0.1), radius=0.5, sigma=10.0)
-    sigma, albedo, lattice = export.volume(ball, None, 40)
+    sigma, albedo, lattice = export.density_volume(ball, None, 40)
     assert sigma.shape == lattice.shape[::-1] and albedo.shape == sigma.shape + (3,)
     export.write_vol(tmp_path / "b.vol", sigma)
     lo = lattice.lo - 0.5 * lattice.h

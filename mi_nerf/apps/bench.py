@@ -29,19 +29,6 @@ from ..train import rundir
 from ..data.images import atomic_write_text, save_figure
 from ..errors import ExistsError, InputError
 
-# Words a setting's value may be besides a number (``settings``).
-WORDS = {"true": True, "false": False, "none": None}
-
-
-def settings(text: str) -> dict:
-    """Comma-separated KEY=VALUE pairs (``scripts/race.py``'s configurations, ``scripts/
-    bench_poses.py --set``) as a dict: true, false and none as Python's, numbers as
-    ``--field-option`` parses them, anything else as text."""
-    from .cli import _number
-    pairs = (pair.partition("=") for pair in filter(None, text.split(",")))
-    return {key: WORDS[v.lower()] if v.lower() in WORDS else _number(v) for key, _, v in pairs}
-
-
 CONFIGS = {
     "classic": dict(field="classic", encoding="frequency"),        # the report's
     "classic-noenc": dict(field="classic", encoding="none"),       # the report's ablation
@@ -82,20 +69,6 @@ def rss_mb() -> float:
             if line.startswith("VmRSS:"):
                 return int(line.split()[1]) / 1024.0
     return 0.0
-
-
-def cpu_ticks() -> tuple:
-    """(busy, stolen) clock ticks of this machine so far (/proc/stat): the share of CPU
-    time a hypervisor stole from a timed stretch is stolen / (busy + stolen) of their
-    differences (``steal_percent``)."""
-    with open("/proc/stat") as f:
-        v = [int(x) for x in f.readline().split()[1:]]
-    return v[0] + v[1] + v[2], v[7]
-
-
-def steal_percent(before: tuple, after: tuple) -> float:
-    busy, stolen = after[0] - before[0], after[1] - before[1]
-    return 100.0 * stolen / max(1, busy + stolen)
 
 
 def run_bench(data_dir, out, configs=None, points=DEFAULT_POINTS, budget_s: float | None = None,

@@ -8,7 +8,21 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import fields
 from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+
+from . import export
+from .bench import run_bench
+from .demo import run_demo
+from .evaluate import evaluate
+from ..data import groundtruth, images, scenes
+from ..errors import InputError, MissingFileError, UserError, scene_message, user_cause
+from ..plugins.variant import use_variant
+from ..train import TrainingDiverged, rundir, train
+from ..train.config import TrainConfig, help_text, parse_value
 
 
 def _positive_int(text):
@@ -41,15 +55,6 @@ def _rgb(text):
     return tuple(parts)
 
 
-def _number(text):
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
 def _seconds_list(text):
     try:
         values = [float(p) for p in text.split(",")]
@@ -65,6 +70,11 @@ def _define(text):
         raise argparse.ArgumentTypeError(f"expected key=value, got {text!r}")
     k, v = text.split("=", 1)
     return k.strip(), v.strip()
+
+
+# How ``mi-nerf train`` reads a setting's value (``config.setting``'s ``parse``).
+PARSERS = {"int": int, "float": float, "positive_int": _positive_int, "positive_float": _positive_float,
+           "rgb": _rgb}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -194,118 +204,38 @@ def _demo_parser(sub, fmt) -> None:
 
 
 def _train_parser(sub) -> None:
-    """``mi-nerf train``: one option per ``TrainConfig`` setting, whose defaults it shows.
+    """``mi-nerf train``: one option per ``TrainConfig`` setting that has a ``help``, made from
+    that field's documentation (``config.setting``), whose defaults it shows.
 
     Every option defaults to None (not given), so that ``cmd_train`` passes on only what
     was given: ``TrainConfig`` alone defines the defaults, and --resume can tell which
     settings the user tried to change.
     """
-    from ..fields import ENCODINGS, FIELDS
-    from ..train.config import FIELD_DEFAULTS, TrainConfig, describe
-    from ..render.volume import STOP_TRANSMITTANCE
-    c = TrainConfig()
     t = sub.add_parser("train", help="train a field on a dataset",
                        description="Train a radiance field on DATA/transforms_train.json; write "
                                    "checkpoints, train_log.csv and loss.png into RUN.")
     t.add_argument("data")
     t.add_argument("run")
-    t.add_argument("--field", choices=sorted(FIELDS),
-                   help=f"hash: hash grid + occupancy grid (fast on a CPU); classic: the report's 8x256 MLP "
-                        f"(default: {c.field})")
-    t.add_argument("--encoding", choices=ENCODINGS,
-                   help=f"input encoding of the classic field (default: {c.encoding})")
-    t.add_argument("--res", type=_positive_int, help="train at this width (a whole divisor of the images'); "
-                                                     "default: as stored")
-    t.add_argument("--samples", type=_positive_int,
-                   help=f"bins per ray over [near, far]; with the grid, the march's steps, of which only those in "
-                        f"occupied cells are sampled (default: {describe('samples')})")
-    t.add_argument("--batch", type=_positive_int,
-                   help=f"rays per step (classic), rays of the first steps (hash) (default: {c.batch})")
-    t.add_argument("--batch-samples", type=_positive_int,
-                   help=f"samples per step; the ray count follows (default: {describe('batch_samples')})")
-    t.add_argument("--batch-growth", type=_positive_float,
-                   help="samples per step at the end of the budget relative to --batch-samples, grown "
-                        f"exponentially over it (default: {describe('batch_growth')}, or for hash "
-                        f"{FIELD_DEFAULTS['hash']['growth_per_minute']:g} per minute of a longer --minutes budget)")
-    t.add_argument("--lr", type=_positive_float,
-                   help=f"Adam learning rate (default: {describe('lr')})")
-    t.add_argument("--lr-end", type=_positive_float,
-                   help="learning rate at the end of the budget relative to --lr, decayed exponentially "
-                        f"(default: {describe('lr_end')})")
-    t.add_argument("--distortion", type=float,
-                   help="weight of Mip-NeRF 360's distortion loss, which concentrates each ray's weights "
-                        f"(with the occupancy grid; default: {describe('distortion')})")
-    t.add_argument("--distortion-from", type=float,
-                   help="the fraction of the budget from which the distortion loss applies "
-                        f"(default: {c.distortion_from})")
-    t.add_argument("--stop-transmittance", type=float,
-                   help="with the grid, samples behind the point where a ray's transmittance falls below this "
-                        f"get no gradient (default: {describe('stop_transmittance')}; rendering stops at "
-                        f"{STOP_TRANSMITTANCE:g})")
-    t.add_argument("--random-background", action=argparse.BooleanOptionalAction,
-                   help=f"train over a random colour per ray where images have alpha (default: "
-                        f"{describe('random_background')})")
-    t.add_argument("--epochs", type=_positive_float, help="passes over all training pixels")
-    t.add_argument("--iters", type=_positive_int, help="training steps (in all, counting those before --resume)")
-    t.add_argument("--minutes", type=_positive_float,
-                   help="wall-clock budget of this invocation (with none of the three: 3 epochs, as in the report)")
-    t.add_argument("--schedule-minutes", type=_positive_float,
-                   help="minutes of training the learning rate decays over (default: the run's time so far "
-                        "plus --minutes, or --iters steps)")
-    t.add_argument("--near", type=float, help="start of the sampling range along rays, in the field's units "
-                   "(default: the dataset's near through its frame; 2 for NeRF-synthetic data)")
-    t.add_argument("--far", type=float, help="end of the sampling range (default: the dataset's; 6 for NeRF-synthetic)")
-    t.add_argument("--seed", type=int, help=f"(default: {c.seed})")
-    t.add_argument("--background", type=_rgb, help=f"RGB behind the object (default: {' '.join(map(str, c.background))})")
-    t.add_argument("--checkpoint-every", type=_positive_int, help=f"steps between checkpoints (default: {c.checkpoint_every})")
+    for setting in fields(TrainConfig):
+        if setting.metadata.get("help") is None:
+            continue
+        parse = setting.metadata["parse"]
+        option = dict(dest=setting.name, help=help_text(setting).replace("%", "%%"))
+        if parse == "flag":
+            option["action"] = argparse.BooleanOptionalAction
+        elif parse == "key_value":
+            option.update(type=_define, action="append", metavar=setting.metadata["metavar"])
+        elif parse is None:
+            option["choices"] = setting.metadata["choices"]
+        else:
+            option["type"] = PARSERS[parse]
+        t.add_argument(setting.metadata.get("flag") or "--" + setting.name.replace("_", "-"), **option)
     t.add_argument("--resume", action="store_true",
                    help="continue the run in RUN with its own settings; only --iters, --epochs and --minutes "
                         "may be given with it")
-    _train_grid_options(t, c)
-
-
-def _train_grid_options(t, c) -> None:
-    """``mi-nerf train``'s options of the occupancy grid, the scene box and the field."""
-    from ..train.config import describe
-    t.add_argument("--occupancy", action=argparse.BooleanOptionalAction,
-                   help=f"march through an occupancy grid (default: {describe('occupancy')})")
-    t.add_argument("--grid-carve", action=argparse.BooleanOptionalAction,
-                   help="before training, empty the grid cells that images with alpha show background through "
-                        "(default: on)")
-    t.add_argument("--grid-resolution", type=_positive_int,
-                   help=f"occupancy grid cells per axis (default: {c.grid_resolution})")
-    t.add_argument("--exposure", action=argparse.BooleanOptionalAction,
-                   help="learn a gain per training image and colour channel, for photos whose exposure and "
-                        "white balance vary (default: on for a capture, off for rendered data)")
-    t.add_argument("--bound", type=_positive_float,
-                   help="half size of the box of the grid and the hash field, in the field's frame, where a "
-                        "dataset's aabb is [-1.5, 1.5]^3 (default: the dataset's: 1.5, or for a capture "
-                        "1.5 times its aabb_scale, which reaches the room behind the object)")
-    t.add_argument("--refine-poses", action=argparse.BooleanOptionalAction,
-                   help="learn a correction of every training view's pose with the field (for real poses, "
-                        "which are never exact); the refined poses are written into RUN (default: off)")
-    t.add_argument("--pose-lr", type=_positive_float,
-                   help=f"learning rate of the pose corrections, decayed to --pose-lr-end times it over the budget "
-                        f"(default: {c.pose_lr:g})")
-    t.add_argument("--pose-lr-end", type=_positive_float,
-                   help=f"the pose corrections' learning rate at the end of the budget relative to --pose-lr "
-                        f"(default: {c.pose_lr_end:g})")
-    t.add_argument("--pose-rotation-penalty", type=float,
-                   help=f"weight of the views' mean turn (radians) in the loss, reached at the end of the budget "
-                        f"(rising from 0 where the poses start) "
-                        f"(default: {c.pose_rotation_penalty:g})")
-    t.add_argument("--pose-translation-penalty", type=float,
-                   help=f"weight of the views' mean translation (field units) in the loss, rising as the turn's "
-                        f"(default: {c.pose_translation_penalty:g})")
-    t.add_argument("--pose-from", type=float,
-                   help=f"the fraction of the budget before the poses learn (default: {c.pose_from:g})")
-    t.add_argument("--field-option", dest="field_options", type=_define, action="append",
-                   metavar="KEY=VALUE", help="a field hyper-parameter, e.g. levels=8 or log2_table=17 (hash), "
-                                             "width=128 (classic)")
 
 
 def cmd_bench(args):
-    from .bench import run_bench
     configs = [c.strip() for c in args.configs.split(",")] if args.configs else None
     rows = run_bench(args.data, args.out, configs=configs, points=args.points, budget_s=args.budget,
                      views=args.views, eval_res=args.eval_res)
@@ -313,12 +243,10 @@ def cmd_bench(args):
 
 
 def cmd_demo(args):
-    from .demo import run_demo
     run_demo(scene=args.scene, res=getattr(args, "res", None), minutes=args.minutes, out=args.out, cache=args.data)
 
 
 def cmd_dataset(args):
-    from ..data import groundtruth, scenes
     spec = groundtruth.DatasetSpec(scene=str(scenes.resolve(args.scene)), res=args.res, train=args.train,
                                    val=args.val, test=args.test, spp=args.spp, test_spp=args.test_spp, seed=args.seed,
                                    exr=args.exr, up=args.up,
@@ -328,12 +256,10 @@ def cmd_dataset(args):
 
 
 def cmd_train(args):
-    from ..errors import InputError
-    from ..train import TrainConfig, train
     given = {k: v for k, v in vars(args).items()
              if v is not None and k not in ("data", "run", "resume", "command", "variant")}
     if "field_options" in given:
-        given["field_options"] = {k: _number(v) for k, v in given["field_options"]}
+        given["field_options"] = {k: parse_value(v) for k, v in given["field_options"]}
     if args.resume:
         changed = sorted(set(given) - {"iters", "epochs", "minutes"})
         if changed:
@@ -349,7 +275,6 @@ def cmd_train(args):
 
 
 def cmd_eval(args):
-    from .evaluate import evaluate
     m = evaluate(args.run, args.data, split=args.split, views=args.views, res=args.res, samples=args.samples,
                  pose_steps=args.pose_steps)
     print(f"{args.run}: {m['split']} split, {m['views']} views at {m['width']}x{m['height']}: "
@@ -358,10 +283,6 @@ def cmd_eval(args):
 
 
 def cmd_render(args):
-    import mitsuba as mi
-    import numpy as np
-    from ..data import images
-    from ..errors import InputError, MissingFileError, scene_message
     path = Path(args.scene)
     if not path.is_file():
         raise MissingFileError(f"scene file {path} does not exist")
@@ -382,8 +303,6 @@ def cmd_render(args):
 
 
 def cmd_export(args):
-    from . import export
-    from ..train import rundir
     run = Path(args.run)
     ckpt = run if run.suffix == ".npz" else rundir.checkpoint_path(run)
     info = export.export(ckpt, args.out, res=args.res, threshold=args.threshold)
@@ -399,9 +318,6 @@ COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "rende
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from ..plugins.variant import use_variant
-    from ..errors import UserError, user_cause
-    from ..train import TrainingDiverged
     try:
         use_variant(args.variant)
         COMMANDS[args.command](args)

@@ -33,6 +33,8 @@ import mitsuba as mi
 import numpy as np
 
 from ..data import images
+from ..data.scenes import xml_vector
+from ..train import checkpoint
 from ..errors import InputError
 
 FORMATS = (".ply", ".vol")
@@ -145,7 +147,7 @@ def write_ply(path, verts: np.ndarray, faces: np.ndarray, colour: np.ndarray) ->
         tmp.write_bytes(header.encode("ascii") + vd.tobytes() + fd.tobytes())
 
 
-def volume(field, grid, res: int):
+def density_volume(field, grid, res: int):
     """(density (nz, ny, nx), linear albedo (nz, ny, nx, 3), lattice) of the field."""
     lattice = Lattice(*occupied_box(grid, field.bound), res)
     sigma = sample_density(field, grid, lattice)
@@ -169,7 +171,6 @@ def write_vol(path, data: np.ndarray) -> None:
 def export(checkpoint_path, out, res: int | None = None, threshold: float | None = None) -> dict:
     """Write ``out`` (.ply or .vol; and for a volume ``*_albedo.vol``) and ``out``.xml, a scene
     that renders it. Returns a summary (files, lattice, counts)."""
-    from ..train import checkpoint
     out = Path(out)
     if out.suffix not in FORMATS:
         raise InputError(f"export: {out} is neither .ply (mesh) nor .vol (volume)")
@@ -187,7 +188,7 @@ def export(checkpoint_path, out, res: int | None = None, threshold: float | None
         write_ply(out, frame.points_to_world(verts).astype(np.float32), faces, colour)
         images.atomic_write_text(scene, mesh_scene_xml(out.name, verts.min(0), verts.max(0), frame))
         return dict(files=[str(out), str(scene)], vertices=len(verts), faces=len(faces), threshold=threshold)
-    sigma, albedo, lattice = volume(field, grid, res)
+    sigma, albedo, lattice = density_volume(field, grid, res)
     albedo_path = out.with_name(out.stem + "_albedo.vol")
     write_vol(out, sigma * frame.scale)  # per world unit: t_field = scale t_world
     write_vol(albedo_path, albedo)
@@ -202,10 +203,6 @@ def default_threshold(render: dict) -> float:
     """ln(2) / (HALF_OPAQUE_SAMPLES dt) for the step dt = (far - near) / samples of training."""
     dt = (render.get("far", 6.0) - render.get("near", 2.0)) / render.get("samples", 192)
     return math.log(2.0) / (HALF_OPAQUE_SAMPLES * dt)
-
-
-def _vec(v) -> str:
-    return ", ".join(f"{float(a):.6g}" for a in v)
 
 
 def _to_data(frame) -> str:
@@ -231,14 +228,14 @@ def _stage(lo, hi, frame=None) -> str:
     else:
         centre_w = centre
     return f"""  <emitter type="constant"><rgb name="radiance" value="0.55, 0.62, 0.75"/></emitter>
-  <emitter type="directional"><vector name="direction" value="{_vec(sun)}"/><rgb name="irradiance" value="2.2, 2.0, 1.8"/></emitter>
+  <emitter type="directional"><vector name="direction" value="{xml_vector(sun)}"/><rgb name="irradiance" value="2.2, 2.0, 1.8"/></emitter>
   <shape type="rectangle">
-    <transform name="to_world"><scale value="{8 * radius:.6g}"/><translate value="{_vec((centre[0], centre[1], floor))}"/>{_to_data(frame)}</transform>
+    <transform name="to_world"><scale value="{8 * radius:.6g}"/><translate value="{xml_vector((centre[0], centre[1], floor))}"/>{_to_data(frame)}</transform>
     <bsdf type="diffuse"><rgb name="reflectance" value="0.4, 0.4, 0.42"/></bsdf>
   </shape>
   <sensor type="perspective">
     <float name="fov" value="40"/>
-    <transform name="to_world"><lookat origin="{_vec(eye)}" target="{_vec(centre_w)}" up="{_vec(up)}"/></transform>
+    <transform name="to_world"><lookat origin="{xml_vector(eye)}" target="{xml_vector(centre_w)}" up="{xml_vector(up)}"/></transform>
     <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
     <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>
       <string name="pixel_format" value="rgb"/></film>
@@ -266,7 +263,7 @@ def mesh_scene_xml(ply_name: str, lo, hi, frame=None) -> str:
 def volume_scene_xml(vol_name: str, albedo_name: str, lo, hi, frame=None) -> str:
     """The scene of a volume whose grid spans [lo, hi] in the field's frame."""
     size, centre = hi - lo, 0.5 * (lo + hi)
-    to_grid = f'<translate value="{_vec(lo)}"/>{_to_data(frame)}'
+    to_grid = f'<translate value="{xml_vector(lo)}"/>{_to_data(frame)}'
     return f"""<?xml version="1.0" encoding="utf-8"?>
 <!-- Written by mi-nerf export: the exported density as a heterogeneous medium in a cube, on a
      floor under a sky and a sun, rendered by volpath. mi-nerf render THIS.xml out.png -->
@@ -276,12 +273,12 @@ def volume_scene_xml(vol_name: str, albedo_name: str, lo, hi, frame=None) -> str
   <integrator type="volpath"><integer name="max_depth" value="32"/></integrator>
   <medium type="heterogeneous" id="nerf">
     <volume type="gridvolume" name="sigma_t"><string name="filename" value="{vol_name}"/>
-      <transform name="to_world"><scale value="{_vec(size)}"/>{to_grid}</transform></volume>
+      <transform name="to_world"><scale value="{xml_vector(size)}"/>{to_grid}</transform></volume>
     <volume type="gridvolume" name="albedo"><string name="filename" value="{albedo_name}"/>
-      <transform name="to_world"><scale value="{_vec(size)}"/>{to_grid}</transform></volume>
+      <transform name="to_world"><scale value="{xml_vector(size)}"/>{to_grid}</transform></volume>
   </medium>
   <shape type="cube">
-    <transform name="to_world"><scale value="{_vec(0.5 * size)}"/><translate value="{_vec(centre)}"/>{_to_data(frame)}</transform>
+    <transform name="to_world"><scale value="{xml_vector(0.5 * size)}"/><translate value="{xml_vector(centre)}"/>{_to_data(frame)}</transform>
     <bsdf type="null"/>
     <ref name="interior" id="nerf"/>
   </shape>

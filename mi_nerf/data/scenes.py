@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .images import write_exr
 from ..errors import MissingFileError
 
 SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
@@ -35,7 +36,8 @@ def resolve(scene: str) -> Path:
 
 # ----------------------------------------------------------------------------- XML pieces
 
-def _v(x) -> str:
+def xml_vector(x) -> str:
+    """A vector as Mitsuba's XML writes one: "x, y, z" (6 significant digits)."""
     return ", ".join(f"{float(c):.6g}" for c in x)
 
 
@@ -50,10 +52,10 @@ class _Builder:
     # Materials
     def plastic(self, name, rgb, rough=False):
         if rough:
-            body = (f'<bsdf type="roughplastic" id="{name}"><rgb name="diffuse_reflectance" value="{_v(rgb)}"/>'
+            body = (f'<bsdf type="roughplastic" id="{name}"><rgb name="diffuse_reflectance" value="{xml_vector(rgb)}"/>'
                     f'<float name="alpha" value="0.15"/></bsdf>')
         else:
-            body = (f'<bsdf type="plastic" id="{name}"><rgb name="diffuse_reflectance" value="{_v(rgb)}"/>'
+            body = (f'<bsdf type="plastic" id="{name}"><rgb name="diffuse_reflectance" value="{xml_vector(rgb)}"/>'
                     f'<float name="int_ior" value="1.49"/></bsdf>')
         self.bsdfs.append(body)
 
@@ -69,13 +71,13 @@ class _Builder:
         if angle_z:
             rot += f'<rotate z="1" angle="{angle_z:.6g}"/>'
         self.shapes.append(
-            f'<shape type="cube"><transform name="to_world"><scale value="{_v(np.asarray(size) / 2)}"/>'
-            f'{rot}<translate value="{_v(center)}"/></transform><ref id="{mat}"/></shape>')
+            f'<shape type="cube"><transform name="to_world"><scale value="{xml_vector(np.asarray(size) / 2)}"/>'
+            f'{rot}<translate value="{xml_vector(center)}"/></transform><ref id="{mat}"/></shape>')
 
     def cylinder(self, p0, p1, radius, mat, caps=True):
         """Solid cylinder from p0 to p1 (Mitsuba's cylinder is an open tube: add disks)."""
         self.shapes.append(
-            f'<shape type="cylinder"><point name="p0" value="{_v(p0)}"/><point name="p1" value="{_v(p1)}"/>'
+            f'<shape type="cylinder"><point name="p0" value="{xml_vector(p0)}"/><point name="p1" value="{xml_vector(p1)}"/>'
             f'<float name="radius" value="{radius:.6g}"/><ref id="{mat}"/></shape>')
         if caps:
             axis = np.asarray(p1, float) - np.asarray(p0, float)
@@ -86,19 +88,19 @@ class _Builder:
     def disk(self, center, normal, radius, mat):
         self.shapes.append(
             f'<shape type="disk"><transform name="to_world">{_frame(normal)}'
-            f'<scale value="{radius:.6g}"/><translate value="{_v(center)}"/></transform>'
+            f'<scale value="{radius:.6g}"/><translate value="{xml_vector(center)}"/></transform>'
             f'<ref id="{mat}"/></shape>')
 
     def sphere(self, center, radius, mat):
         self.shapes.append(
-            f'<shape type="sphere"><point name="center" value="{_v(center)}"/>'
+            f'<shape type="sphere"><point name="center" value="{xml_vector(center)}"/>'
             f'<float name="radius" value="{radius:.6g}"/><ref id="{mat}"/></shape>')
 
     def rectangle(self, center, size, normal, mat, angle_z=0.0):
         rot = f'<rotate z="1" angle="{angle_z:.6g}"/>' if angle_z else ""
         self.shapes.append(
-            f'<shape type="rectangle"><transform name="to_world"><scale value="{_v((size[0] / 2, size[1] / 2, 1))}"/>'
-            f'{_frame(normal)}{rot}<translate value="{_v(center)}"/></transform><ref id="{mat}"/></shape>')
+            f'<shape type="rectangle"><transform name="to_world"><scale value="{xml_vector((size[0] / 2, size[1] / 2, 1))}"/>'
+            f'{_frame(normal)}{rot}<translate value="{xml_vector(center)}"/></transform><ref id="{mat}"/></shape>')
 
     def xml(self, title: str, place=None) -> str:
         """The scene file; ``place`` = (degrees about X, scale, translation) moves everything:
@@ -121,7 +123,7 @@ class _Builder:
             f'<transform name="to_world"><rotate x="1" angle="90"/>{turn}</transform></emitter>',
             # A default camera, so that `mitsuba <scene>.xml` renders a preview.
             '  <sensor type="perspective"><float name="fov" value="39.6"/><string name="fov_axis" value="x"/>'
-            f'<transform name="to_world"><lookat origin="{_v(eye)}" target="{_v(target)}" up="{_v(up)}"/></transform>'
+            f'<transform name="to_world"><lookat origin="{xml_vector(eye)}" target="{xml_vector(target)}" up="{xml_vector(up)}"/></transform>'
             '<sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>'
             '<film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>'
             '<string name="pixel_format" value="rgba"/><rfilter type="box"/></film></sensor>',
@@ -134,7 +136,7 @@ class _Builder:
             lines += ["    " + s for s in self.shapes]
             lines.append("  </shape>")
             lines.append(f'  <shape type="instance"><ref id="content"/><transform name="to_world">{turn}'
-                         f'<scale value="{scale:.6g}"/><translate value="{_v(offset)}"/></transform></shape>')
+                         f'<scale value="{scale:.6g}"/><translate value="{xml_vector(offset)}"/></transform></shape>')
         lines.append("</scene>")
         return "\n".join(lines) + "\n"
 
@@ -149,7 +151,7 @@ def _frame(normal) -> str:
     axis = np.cross([0.0, 0.0, 1.0], n)
     if np.linalg.norm(axis) < 1e-9:
         axis = np.array([1.0, 0.0, 0.0])
-    return f'<rotate value="{_v(axis / np.linalg.norm(axis))}" angle="{angle:.6g}"/>'
+    return f'<rotate value="{xml_vector(axis / np.linalg.norm(axis))}" angle="{angle:.6g}"/>'
 
 
 # ----------------------------------------------------------------------------- the scenes
@@ -319,7 +321,7 @@ def checker() -> str:
     for name, scale, c0, c1 in (("fine", 24, (0.9, 0.9, 0.9), (0.05, 0.05, 0.05)),
                                 ("finer", 48, (0.8, 0.2, 0.1), (0.1, 0.3, 0.8))):
         b.bsdf(f'<bsdf type="diffuse" id="{name}"><texture type="checkerboard" name="reflectance">'
-               f'<rgb name="color0" value="{_v(c0)}"/><rgb name="color1" value="{_v(c1)}"/>'
+               f'<rgb name="color0" value="{xml_vector(c0)}"/><rgb name="color1" value="{xml_vector(c1)}"/>'
                f'<transform name="to_uv"><scale value="{scale}"/></transform></texture></bsdf>')
     b.box((0, 0, -0.85), (2.2, 2.2, 0.1), "finer")
     b.box((0, 0, -0.2), (1.0, 1.0, 1.2), "fine", angle_z=25)
@@ -380,7 +382,6 @@ def sky(width: int = 256, height: int = 128) -> np.ndarray:
 
 def write_all(folder: Path = SCENE_DIR) -> list[Path]:
     """Write every scene's XML and the shared ``sky.exr`` into ``folder``; returns the paths."""
-    from .images import write_exr
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     out = [folder / "sky.exr"]

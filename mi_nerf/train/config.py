@@ -10,14 +10,15 @@ checkpoints saved before a setting existed were trained with.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field as dc_field, fields
+from dataclasses import MISSING, dataclass, field as dc_field, fields
 
 import numpy as np
 
 from ..errors import InputError
-from ..fields import FIELDS, make_field
+from ..fields import ENCODINGS, FIELDS, make_field
 from ..data.frame import BOX, FAR, NEAR
 from ..render.occupancy import DEFAULT_DECAY, DEFAULT_EMPTY_CHECK, OccupancyGrid
+from ..render.volume import STOP_TRANSMITTANCE
 
 FIELD_DEFAULTS = {
     "classic": dict(
@@ -94,56 +95,141 @@ def _words(value) -> str:
     return f"{value:g}"
 
 
+def default_words(setting) -> str | None:
+    """The default of a ``TrainConfig`` field (a ``dataclasses.Field``) in words, for help
+    texts; None where it has none (not given: no limit, or the data's)."""
+    if setting.default is None and setting.name in FIELD_DEFAULTS["hash"]:
+        return describe(setting.name)
+    if setting.default is None or setting.default is MISSING:
+        return None
+    if isinstance(setting.default, tuple):
+        return " ".join(map(str, setting.default))
+    return setting.default if isinstance(setting.default, str) else _words(setting.default)
+
+
+def help_text(setting) -> str:
+    """The help of a ``TrainConfig`` field: its ``help``, with its default in words."""
+    text, words = setting.metadata["help"], default_words(setting)
+    if "{default}" in text:
+        return text.replace("{default}", words)
+    if words is None or "default" in text:
+        return text
+    return f"{text} (default: {words})" if text else f"(default: {words})"
+
+
+# Words a setting's value may be besides a number (``parse_settings``).
+WORDS = {"true": True, "false": False, "none": None}
+
+
+def parse_value(text: str):
+    """A setting's value from text: an int, else a float, else the text itself (field options
+    such as ``levels=8``, ``shading=sample``)."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_settings(text: str) -> dict:
+    """Comma-separated KEY=VALUE pairs (``scripts/race.py``'s configurations, ``scripts/
+    bench_poses.py --set``) as a dict: true, false and none as Python's, the rest as
+    ``parse_value`` reads it."""
+    pairs = (pair.partition("=") for pair in filter(None, text.split(",")))
+    return {key: WORDS[v.lower()] if v.lower() in WORDS else parse_value(v) for key, _, v in pairs}
+
+
+def setting(default=None, help: str | None = None, parse: str | None = None, factory=None, **option):
+    """A ``TrainConfig`` field with its documentation, from which ``mi-nerf train`` makes its
+    option (``apps.cli``): ``help`` (a "{default}" in it is replaced by the default in words,
+    ``default_words``; without it, "(default: ...)" is added where there is a default), and
+    ``parse``, how the command line reads a value: int, float, positive_int, positive_float,
+    flag (--x / --no-x), rgb, key_value, or None for a choice (``option["choices"]``). A field
+    without ``help`` is no option."""
+    metadata = dict(help=help, parse=parse, **option)
+    if factory is not None:
+        return dc_field(default_factory=factory, metadata=metadata)
+    return dc_field(default=default, metadata=metadata)
+
+
 @dataclass
 class TrainConfig:
     """Everything a run is trained with. ``None`` means: the field's own default
-    (``FIELD_DEFAULTS``); the other defaults are the same for every field."""
-    field: str = "hash"
-    encoding: str = "frequency"
-    field_options: dict = dc_field(default_factory=dict)  # extra keyword arguments of the field
-    res: int | None = None           # train at this width (a divisor of the images'), None: as stored
-    samples: int | None = None       # bins per ray over [near, far]
-    batch: int = 1024                # rays per step (without batch_samples), rays of the first step
-    batch_samples: int | None = None  # samples placed per step (the ray count follows)
-    batch_growth: float | None = None  # samples per step at the end of the budget / at the start
-    lr: float | None = None          # Adam's learning rate
-    lr_end: float | None = None      # lr at the end of the budget / lr (exponential decay)
-    random_background: bool | None = None  # train over random colours where images have alpha
-    distortion: float | None = None  # weight of Mip-NeRF 360's distortion loss per ray (with a grid)
-    distortion_from: float = 0.5     # the fraction of the budget from which it applies
-    stop_transmittance: float | None = None  # (with a grid) no gradient behind this transmittance
-    epochs: float | None = None      # passes over all training pixels
-    iters: int | None = None
-    minutes: float | None = None     # wall-clock budget of this invocation
-    schedule_minutes: float | None = None  # minutes of training the lr decays over; None: the
-                                     # run's time so far + --minutes (or --iters steps)
-    near: float | None = None        # the sampling range along rays, field units; None:
-    far: float | None = None         # the dataset's (its near/far through its frame; 2 and 6)
-    seed: int = 0
-    checkpoint_every: int = 500
-    background: tuple = (1.0, 1.0, 1.0)
-    occupancy: bool | None = None    # march through an occupancy grid
-    bound: float | None = None       # the box [-bound, bound]^3 of the grid and the hash field,
-                                     # field units; None: the dataset's (1.5, or a capture's
-                                     # box that reaches its background)
-    grid_resolution: int = 64
+    (``FIELD_DEFAULTS``); the other defaults are the same for every field. Each setting's
+    ``help`` is its documentation (and ``mi-nerf train``'s help)."""
+    field: str = setting("hash", "hash: hash grid + occupancy grid (fast on a CPU); classic: the report's 8x256 "
+                         "MLP", choices=tuple(sorted(FIELDS)))
+    encoding: str = setting("frequency", "input encoding of the classic field", choices=ENCODINGS)
+    field_options: dict = setting(help="a field hyper-parameter, e.g. levels=8 or log2_table=17 (hash), width=128 "
+                                  "(classic); extra keyword arguments of the field", parse="key_value",
+                                  factory=dict, flag="--field-option", metavar="KEY=VALUE")
+    res: int | None = setting(None, "train at this width (a whole divisor of the images'); default: as stored",
+                              "positive_int")
+    samples: int | None = setting(None, "bins per ray over [near, far]; with the grid, the march's steps, of "
+                                  "which only those in occupied cells are sampled", "positive_int")
+    batch: int = setting(1024, "rays per step (classic), rays of the first steps (hash)", "positive_int")
+    batch_samples: int | None = setting(None, "samples per step; the ray count follows", "positive_int")
+    batch_growth: float | None = setting(
+        None, "samples per step at the end of the budget relative to --batch-samples, grown exponentially over "
+        "it (default: {default}, or for hash %g per minute of a longer --minutes budget)"
+        % FIELD_DEFAULTS["hash"]["growth_per_minute"], "positive_float")
+    lr: float | None = setting(None, "Adam learning rate", "positive_float")
+    lr_end: float | None = setting(None, "learning rate at the end of the budget relative to --lr, decayed "
+                                   "exponentially", "positive_float")
+    random_background: bool | None = setting(None, "train over a random colour per ray where images have alpha",
+                                             "flag")
+    distortion: float | None = setting(None, "weight of Mip-NeRF 360's distortion loss per ray, which "
+                                       "concentrates each ray's weights (with the occupancy grid)", "float")
+    distortion_from: float = setting(0.5, "the fraction of the budget from which the distortion loss applies",
+                                     "float")
+    stop_transmittance: float | None = setting(
+        None, "with the grid, samples behind the point where a ray's transmittance falls below this get no "
+        "gradient (default: {default}; rendering stops at %g)" % STOP_TRANSMITTANCE, "float")
+    epochs: float | None = setting(None, "passes over all training pixels", "positive_float")
+    iters: int | None = setting(None, "training steps (in all, counting those before --resume)", "positive_int")
+    minutes: float | None = setting(None, "wall-clock budget of this invocation (with none of the three: 3 "
+                                    "epochs, as in the report)", "positive_float")
+    schedule_minutes: float | None = setting(
+        None, "minutes of training the learning rate decays over (default: the run's time so far plus "
+        "--minutes, or --iters steps)", "positive_float")
+    near: float | None = setting(None, "start of the sampling range along rays, in the field's units (default: "
+                                 "the dataset's near through its frame; 2 for NeRF-synthetic data)", "float")
+    far: float | None = setting(None, "end of the sampling range (default: the dataset's; 6 for NeRF-synthetic)",
+                                "float")
+    seed: int = setting(0, "", "int")
+    checkpoint_every: int = setting(500, "steps between checkpoints", "positive_int")
+    background: tuple = setting((1.0, 1.0, 1.0), "RGB behind the object", "rgb")
+    occupancy: bool | None = setting(None, "march through an occupancy grid", "flag")
+    bound: float | None = setting(
+        None, "half size of the box of the grid and the hash field, in the field's frame, where a dataset's "
+        "aabb is [-1.5, 1.5]^3 (default: the dataset's: 1.5, or for a capture 1.5 times its aabb_scale, which "
+        "reaches the room behind the object)", "positive_float")
+    grid_resolution: int = setting(64, "occupancy grid cells per axis", "positive_int")
     grid_threshold: float = 1.0      # density below which a cell is empty (per unit)
     grid_every: int = 16             # steps between grid updates
     grid_decay: float = DEFAULT_DECAY  # of the grid's density estimates, per update
     grid_empty_check: float = DEFAULT_EMPTY_CHECK  # fraction of empty cells an update re-checks
     grid_warmup: int = 4             # steps before the first update (all cells occupied)
-    exposure: bool | None = None     # learn a gain per training image (None: for captures)
-    grid_carve: bool = True          # empty the cells that images with alpha show background
-                                     # through, before training (a visual hull; not where
-                                     # poses are refined: it trusts them)
-    refine_poses: bool = False       # learn a pose correction per training view (``poses``)
-    pose_lr: float = 5e-3            # Adam's learning rate of the corrections
-    pose_lr_end: float = 0.01        # their lr at the end of the budget / pose_lr (exponential decay:
-                                     # Adam's steps are ~lr even on pure noise)
-    pose_from: float = 0.1           # the fraction of the budget before the poses learn
-    pose_rotation_penalty: float = 1e-2     # weight of mean |omega| (radians), at the end of the
-    pose_translation_penalty: float = 1e-3  # budget; of mean |tau| (field units). Both rise from 0
-                                            # where the poses start (``train.pose_penalty_share``)
+    exposure: bool | None = setting(
+        None, "learn a gain per training image and colour channel, for photos whose exposure and white balance "
+        "vary (default: on for a capture, off for rendered data)", "flag")
+    grid_carve: bool = setting(True, "before training, empty the grid cells that images with alpha show "
+                               "background through (a visual hull; not where poses are refined: it trusts them)",
+                               "flag")
+    refine_poses: bool = setting(False, "learn a correction of every training view's pose with the field (for "
+                                 "real poses, which are never exact); the refined poses are written into RUN",
+                                 "flag")
+    pose_lr: float = setting(5e-3, "learning rate of the pose corrections, decayed to --pose-lr-end times it "
+                             "over the budget", "positive_float")
+    pose_lr_end: float = setting(0.01, "the pose corrections' learning rate at the end of the budget relative "
+                                 "to --pose-lr (Adam's steps are ~lr even on pure noise)", "positive_float")
+    pose_rotation_penalty: float = setting(
+        1e-2, "weight of the views' mean turn (radians) in the loss, reached at the end of the budget (rising "
+        "from 0 where the poses start)", "float")
+    pose_translation_penalty: float = setting(
+        1e-3, "weight of the views' mean translation (field units) in the loss, rising as the turn's", "float")
+    pose_from: float = setting(0.1, "the fraction of the budget before the poses learn", "float")
 
     def __post_init__(self):
         if self.field not in FIELDS:

@@ -1,0 +1,39 @@
+"""What the benchmark scripts share: the hypervisor's stolen CPU time, and turn-taking.
+
+This VM's speed drifts from minute to minute (a hypervisor steals CPU time), so the scripts
+that compare configurations let them take turns in blocks of steps, which spreads any drift
+over all of them alike (``take_turns``), and report the share of CPU time stolen meanwhile
+(``cpu_ticks``, ``steal_percent``). Imported by the scripts beside it (``import harness``).
+"""
+import time
+
+
+def cpu_ticks() -> tuple:
+    """(busy, stolen) clock ticks of this machine so far (/proc/stat): the share of CPU
+    time a hypervisor stole from a timed stretch is stolen / (busy + stolen) of their
+    differences (``steal_percent``)."""
+    with open("/proc/stat") as f:
+        v = [int(x) for x in f.readline().split()[1:]]
+    return v[0] + v[1] + v[2], v[7]
+
+
+def steal_percent(before: tuple, after: tuple) -> float:
+    busy, stolen = after[0] - before[0], after[1] - before[1]
+    return 100.0 * stolen / max(1, busy + stolen)
+
+
+def take_turns(step_fns, budget_s: float, block: int = 32) -> list:
+    """Run each ``step_fn(k, progress)`` (k its own step count from 0, ``progress`` its elapsed
+    step time over ``budget_s``) in turns of ``block`` steps until each has spent ``budget_s``
+    seconds in its own steps; returns each one's step count. Only the steps are timed."""
+    steps, elapsed = [0] * len(step_fns), [0.0] * len(step_fns)
+    while any(e < budget_s for e in elapsed):
+        for i, step_fn in enumerate(step_fns):
+            for _ in range(block):
+                if elapsed[i] >= budget_s:
+                    break
+                t0 = time.perf_counter()
+                step_fn(steps[i], elapsed[i] / budget_s)
+                elapsed[i] += time.perf_counter() - t0
+                steps[i] += 1
+    return steps
