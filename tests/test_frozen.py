@@ -38,6 +38,7 @@ def test_frozen_records_a_width_once_it_recurs(monkeypatch):
     assert Log.widths == [3, 3, 4, 3] and fn.frozen.n_recordings == 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shading", ["sample", "deferred"])
 def test_frozen_training_steps_equal_traced_ones(tiny_dataset, monkeypatch, shading):
     """A training step replays a recording of the field, compositing and backward pass

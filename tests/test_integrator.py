@@ -151,6 +151,7 @@ def test_mitsuba_gradients_match_direct_autodiff(small_checkpoint):
         np.testing.assert_allclose(ours[k], g.params[k].grad.numpy(), rtol=1e-3, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_standard_optimisation_loop_lowers_the_loss(small_checkpoint):
     """The README's loop: render, loss, dr.backward, optimiser step, params.update."""
     path, _ = small_checkpoint

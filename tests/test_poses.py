@@ -187,6 +187,7 @@ def frozen_run(tiny_dataset, tmp_path_factory):
 STILL_DEGREES = 0.4
 
 
+@pytest.mark.slow
 def test_held_out_poses_are_recovered_against_a_known_field(frozen_run, tiny_dataset):
     """Views rendered by the run's own field from known poses, given 1 degree and 1% off:
     test-time refinement (``step.refine_views``) brings them back."""
@@ -218,6 +219,7 @@ def test_held_out_poses_are_recovered_against_a_known_field(frozen_run, tiny_dat
     assert r.max() < 0.45 and r.mean() < 0.25 and t.mean() < 0.004 * 4.0, (r, t)
 
 
+@pytest.mark.slow
 def test_refined_run_writes_and_scores_its_poses(frozen_run, tiny_dataset):
     """The run holds the refined poses in the data's layout; eval scores the training views on
     them and the held-out ones after test-time refinement, and says which."""
@@ -261,6 +263,7 @@ def test_pose_schedule_and_bad_settings(tiny_dataset, tmp_path):
     assert args.refine_poses is True and args.pose_lr == 0.002
 
 
+@pytest.mark.slow
 def test_a_refined_run_resumes_with_its_corrections(frozen_run, tiny_dataset, tmp_path):
     """--resume goes on from the saved corrections and their Adam moments, not from zero."""
     import shutil

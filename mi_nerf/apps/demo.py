@@ -43,23 +43,7 @@ def run_demo(scene: str = "lego", res: int | None = None, minutes: float = 4.0, 
     cache, out = Path(cache), Path(out)
     if out.exists() and any(out.iterdir()) and not (out / "summary.json").exists():
         raise ExistsError(f"{out} is not empty and holds no demo report; choose another --out")
-    given = capture.find(cache) is not None or (cache / "transforms_train.json").is_file()
-    if given:
-        data_dir, run, name = cache, out / "run", cache.name
-        print(f"[1/4] dataset {data_dir} (given)")
-    else:
-        path = scenes.resolve(scene)
-        res = res or 200
-        name = path.stem
-        data_dir, run = cache / f"{name}-{res}", cache / "runs" / f"{name}-{res}-hash"
-        spp = 128 if res <= 200 else 64
-        # The scored views at 8x the samples: 128-spp ground truth is ~35 dB against a clean
-        # render, a ceiling a 30 dB figure would feel.
-        spec = groundtruth.DatasetSpec(scene=str(path), res=res, train=TRAIN_VIEWS, val=0, test=EVAL_VIEWS,
-                                       spp=spp, test_spp=8 * spp)
-        print(f"[1/4] dataset {data_dir} ({spec.train} training views at {res}x{res})")
-        groundtruth.render_dataset(str(path), data_dir, spec, progress=progress)
-        res = None  # rendered at that size
+    data_dir, run, name, res = _dataset(scene, res, cache, out, progress)
 
     log = rundir.read_log(run)
     done = float(log[-1]["seconds"]) if log else 0.0
@@ -77,12 +61,25 @@ def run_demo(scene: str = "lego", res: int | None = None, minutes: float = 4.0, 
     m = json.loads(metrics_file.read_text())
 
     print(f"[4/4] writing the report into {out}")
+    summary, split = _report(run, data_dir, name, m, out, progress)
+    summary["demo_seconds"] = time.perf_counter() - start
+    images.atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    images.atomic_write_text(out / "index.html", report_html(summary))
+    print(f"{name} at {split.width}x{split.height}: test PSNR {summary['psnr']:.2f} dB, SSIM "
+          f"{summary['ssim']:.3f} after {summary['train_seconds']:.0f} s of training ({summary['iterations']} steps); "
+          f"{summary['render_seconds_per_frame']:.2f} s per frame; report: {out / 'index.html'}")
+    return summary
+
+
+def _report(run: Path, data_dir: Path, name: str, m: dict, out: Path, progress: bool) -> dict:
+    """Write the report's pictures into ``out`` (comparisons, loss, maps, turntable); returns
+    (the summary, the first test view's split) (``m``: the run's test metrics)."""
     out.mkdir(parents=True, exist_ok=True)
     compares = min(4, m["views"])
     for k in range(compares):
         shutil.copyfile(run / "eval_test" / f"r_{k}.png", out / f"compare_{k}.png")
     shutil.copyfile(run / "loss.png", out / "loss.png")
-    shutil.copyfile(metrics_file, out / "metrics.json")
+    shutil.copyfile(rundir.metrics_path(run), out / "metrics.json")
     split = data.load_split(data_dir, "test", limit=1, res=rundir.read_config(run).get("res"))
     maps(run, split, out)
     render_seconds = turntable(run, split, out / "turntable.gif", progress)
@@ -91,14 +88,27 @@ def run_demo(scene: str = "lego", res: int | None = None, minutes: float = 4.0, 
                "train_seconds": float(last["seconds"]), "iterations": int(last["step"]),
                "render_seconds_per_frame": render_seconds, "samples_per_ray": m["samples_per_ray"],
                "occupied": m["occupied"], "params": m["params"], "report": str(out),
-               "compare_views": compares, "device": device_name(),
-               "demo_seconds": time.perf_counter() - start}
-    images.atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
-    images.atomic_write_text(out / "index.html", report_html(summary))
-    print(f"{name} at {split.width}x{split.height}: test PSNR {summary['psnr']:.2f} dB, SSIM {summary['ssim']:.3f} after "
-          f"{summary['train_seconds']:.0f} s of training ({summary['iterations']} steps); "
-          f"{render_seconds:.2f} s per frame; report: {out / 'index.html'}")
-    return summary
+               "compare_views": compares, "device": device_name()}
+    return summary, split
+
+
+def _dataset(scene: str, res: int | None, cache: Path, out: Path, progress: bool) -> tuple:
+    """(data folder, run folder, name, the width to train at or None): the given dataset or
+    capture ``cache``, or ``scene``'s dataset rendered at ``res`` (default 200) into it."""
+    if capture.find(cache) is not None or (cache / "transforms_train.json").is_file():
+        print(f"[1/4] dataset {cache} (given)")
+        return cache, out / "run", cache.name, res
+    path = scenes.resolve(scene)
+    res = res or 200
+    data_dir = cache / f"{path.stem}-{res}"
+    spp = 128 if res <= 200 else 64
+    # The scored views at 8x the samples: 128-spp ground truth is ~35 dB against a clean
+    # render, a ceiling a 30 dB figure would feel.
+    spec = groundtruth.DatasetSpec(scene=str(path), res=res, train=TRAIN_VIEWS, val=0, test=EVAL_VIEWS,
+                                   spp=spp, test_spp=8 * spp)
+    print(f"[1/4] dataset {data_dir} ({spec.train} training views at {res}x{res})")
+    groundtruth.render_dataset(str(path), data_dir, spec, progress=progress)
+    return data_dir, cache / "runs" / f"{path.stem}-{res}-hash", path.stem, None  # (rendered at that size)
 
 
 def _scene(run: Path, c2w, split, aovs: str = "", intrinsics=None) -> mi.Scene:

@@ -61,15 +61,7 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     config = _run_config(run, config, resume)
     if split is None:
         split = data.load_split(data_dir, "train", background=config.background, res=config.res)
-    rows = []
-    if resume:
-        trainer, start_step = Trainer.resume(config, split, ckpt_path)
-        rows = rundir.read_log(run, start_step)
-        trainer.samples_per_ray = float(rows[-1].get("generated_per_ray") or math.nan) if rows else math.nan
-    else:
-        trainer, start_step = Trainer(config, split), 0
-        run.mkdir(parents=True, exist_ok=True)
-        rundir.write_config(run, asdict(config))
+    trainer, start_step, rows = _start(run, config, split, resume)
     last_step = _last_step(config, trainer.batches.pixels)
     if resume and start_step >= last_step:
         raise InputError(f"{run} has trained {start_step} steps already: --iters {config.iters} leaves nothing "
@@ -77,11 +69,7 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     deadline = time.perf_counter() + 60.0 * config.minutes if config.minutes else math.inf
 
     elapsed = float(rows[-1]["seconds"]) if rows else 0.0
-    # The schedule runs over the whole budget: a run resumed with the minutes it has left
-    # (or with the same --iters) continues it where it stopped.
-    horizon_s = elapsed + 60.0 * config.minutes if config.minutes else math.inf
-    if config.schedule_minutes:  # a budget spread over several invocations (mi-nerf bench)
-        horizon_s = 60.0 * config.schedule_minutes
+    horizon_s = _horizon(config, elapsed)
     step, loss_value = start_step, math.nan
     grid = trainer.grid
     bar = progress_bar(total=None if math.isinf(last_step) else last_step, initial=start_step,
@@ -118,6 +106,29 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
             "param_bytes": 4 * trainer.field.n_params(),
             "samples_per_ray": float(rows[-1]["samples_per_ray"]) if rows else math.nan,
             "occupied": grid.occupied_fraction() if grid is not None else 1.0}
+
+
+def _horizon(config: TrainConfig, elapsed: float) -> float:
+    """Seconds of training the schedules run over, for a run that has trained ``elapsed``:
+    the whole budget, so that a run resumed with the minutes it has left (or with the same
+    --iters) continues where it stopped; inf for a budget of steps."""
+    if config.schedule_minutes:  # a budget spread over several invocations (mi-nerf bench)
+        return 60.0 * config.schedule_minutes
+    return elapsed + 60.0 * config.minutes if config.minutes else math.inf
+
+
+def _start(run: Path, config: TrainConfig, split: data.Split, resume: bool) -> tuple:
+    """(the ``Trainer``, its first step, the log's rows before it): the saved run's where
+    ``resume``, else a new one's (its folder made, its config.json written)."""
+    if not resume:
+        trainer = Trainer(config, split)
+        run.mkdir(parents=True, exist_ok=True)
+        rundir.write_config(run, asdict(config))
+        return trainer, 0, []
+    trainer, start_step = Trainer.resume(config, split, rundir.checkpoint_path(run))
+    rows = rundir.read_log(run, start_step)
+    trainer.samples_per_ray = float(rows[-1].get("generated_per_ray") or math.nan) if rows else math.nan
+    return trainer, start_step, rows
 
 
 def _run_config(run: Path, config: TrainConfig | None, resume: bool) -> TrainConfig:

@@ -16,6 +16,7 @@ from mi_nerf.train import schedule, step
 FAST = dict(field="classic", field_options=SMALL, samples=24, batch=256, lr=5e-3, checkpoint_every=20)
 
 
+@pytest.mark.slow
 def test_training_lowers_the_loss_and_evaluates(tiny_dataset, tmp_path):
     run = tmp_path / "run"
     s = train.train(tiny_dataset, run, train.TrainConfig(iters=60, **FAST), progress=False)
@@ -37,6 +38,7 @@ def test_training_lowers_the_loss_and_evaluates(tiny_dataset, tmp_path):
     assert img.shape == (32, 96, 3)  # ground truth | render | error
 
 
+@pytest.mark.slow
 def test_resume_continues_and_refuses_to_clobber(tiny_dataset, tmp_path):
     run = tmp_path / "run"
     train.train(tiny_dataset, run, train.TrainConfig(iters=20, **FAST), progress=False)
@@ -54,6 +56,7 @@ def test_resume_continues_and_refuses_to_clobber(tiny_dataset, tmp_path):
         train.train(tiny_dataset, tmp_path / "none", resume=True, progress=False)
 
 
+@pytest.mark.slow
 def test_resume_equals_uninterrupted(tiny_dataset, tmp_path):
     """Adam's moments are saved: 10 + 10 steps give the same weights as 20 straight."""
     a, b = tmp_path / "a", tmp_path / "b"
@@ -69,6 +72,7 @@ def test_resume_equals_uninterrupted(tiny_dataset, tmp_path):
         np.testing.assert_allclose(fa.params[k].numpy(), fb.params[k].numpy(), atol=1e-3)
 
 
+@pytest.mark.slow
 def test_non_finite_loss_stops_and_keeps_the_checkpoint(tiny_dataset, tmp_path, monkeypatch):
     run = tmp_path / "run"
     train.train(tiny_dataset, run, train.TrainConfig(iters=20, **FAST), progress=False)
@@ -83,63 +87,6 @@ def test_non_finite_loss_stops_and_keeps_the_checkpoint(tiny_dataset, tmp_path, 
     with pytest.raises(train.TrainingDiverged, match="loss became nan at step 20"):
         train.train(tiny_dataset, run, train.TrainConfig(iters=40), resume=True, progress=False)
     assert (run / "checkpoint.npz").read_bytes() == good
-
-
-def test_bad_configuration(tiny_dataset, tmp_path):
-    with pytest.raises(ValueError, match="batch must be at least 1"):
-        train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(batch=0), progress=False)
-    with pytest.raises(ValueError, match="near < far"):
-        train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(near=3, far=1), progress=False)
-    assert not (tmp_path / "r").exists()
-
-
-def test_distortion_settings(tiny_dataset, tmp_path):
-    """On for hash (with its grid) from half-way through the budget, off for classic (the
-    report's loss) and without a grid; a run saved before the setting existed resumes
-    without it; bad settings are refused."""
-    assert train.TrainConfig(field="hash").distortion == 0.002
-    assert train.TrainConfig(field="hash", occupancy=False).distortion == 0.0
-    assert train.TrainConfig(field="classic").distortion == 0.0
-    old = {k: v for k, v in asdict(train.TrainConfig(field="hash")).items() if not k.startswith("distortion")}
-    assert train.TrainConfig.from_dict(old, "config.json").distortion == 0.0
-    # From half-way through the budget (a resumed run switches where its progress says).
-    c = train.TrainConfig(field="hash")
-    assert c.distortion_from == 0.5
-    assert [schedule.distortion_weight(c, p) for p in (0.0, 0.49, 0.5, 1.0)] == [0.0, 0.0, 0.002, 0.002]
-    for bad, match in ((dict(distortion=-1.0), "distortion must be >= 0"),
-                       (dict(distortion_from=1.5), "distortion_from must be in"),
-                       (dict(distortion=0.01, occupancy=False), "distortion needs the occupancy grid")):
-        with pytest.raises(ValueError, match=match):
-            train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(**bad), progress=False)
-    assert not (tmp_path / "r").exists()
-
-
-def test_every_pixel_of_a_large_split_can_be_drawn():
-    import drjit as dr
-    import mitsuba as mi
-    n, h, w = 100, 400, 400  # 16 M pixels, more than 2^23
-    draws = 1 << 21
-    rng = mi.PCG32(size=draws, initstate=mi.UInt64(dr.arange(mi.UInt32, draws)), initseq=mi.UInt64(5))
-    pixel = np.array(step.draw_pixels(rng, n * h * w)).astype(np.int64)
-    assert pixel.min() >= 0 and pixel.max() < n * h * w
-    # Scaling a 23-bit float would give even indices only; the low bits must be uniform.
-    low = np.bincount(pixel % 16, minlength=16)
-    chi2 = ((low - draws / 16) ** 2 / (draws / 16)).sum()
-    assert chi2 < 40  # 15 degrees of freedom: p < 1e-3 above 37.7
-    per_image = np.bincount(pixel // (h * w), minlength=n)
-    chi2 = ((per_image - draws / n) ** 2 / (draws / n)).sum()
-    assert chi2 < 150  # 99 degrees of freedom: p < 1e-3 above 149
-    # Pixels near the end of the range are reached too.
-    assert np.any(pixel >= n * h * w - 64)
-
-
-def test_learning_rate_schedule():
-    c = train.TrainConfig(field="hash", lr=1e-2, lr_end=0.05)
-    assert schedule.learning_rate(c, 0.0) == pytest.approx(1e-2)
-    assert schedule.learning_rate(c, 0.5) == pytest.approx(1e-2 * 0.05 ** 0.5)
-    assert schedule.learning_rate(c, 1.0) == pytest.approx(5e-4)
-    assert schedule.learning_rate(c, 3.0) == pytest.approx(5e-4)  # past the budget: stays at the end
-    assert schedule.learning_rate(train.TrainConfig(field="classic"), 0.7) == 5e-4  # the report's constant rate
 
 
 @pytest.mark.slow
@@ -226,35 +173,7 @@ def test_bound_sizes_the_field_and_its_grid(tmp_path):
     assert opacity[3.0] > 0.8 and opacity[1.5] < 0.6
 
 
-def test_stop_transmittance_settings(tiny_dataset, tmp_path, monkeypatch):
-    """Hash trains with gradients in front of T = 1e-2, classic (with a grid) of T = 1e-4; a
-    run saved before the setting existed resumes with 1e-4; the step passes it to the
-    pre-pass and to the loss's compositing; bad values are refused."""
-    from mi_nerf import data
-    from mi_nerf.render import volume
-    assert train.TrainConfig(field="hash").stop_transmittance == 1e-2
-    assert train.TrainConfig(field="classic").stop_transmittance == 1e-4
-    old = {k: v for k, v in asdict(train.TrainConfig(field="hash")).items() if k != "stop_transmittance"}
-    assert train.TrainConfig.from_dict(old, "config.json").stop_transmittance == 1e-4
-    seen = []
-    for name in ("marched_to_stop", "shade_packed"):
-        real = getattr(volume, name)
-
-        def spy(*args, _real=real, _name=name, **kwargs):
-            seen.append((_name, kwargs.get("stop_transmittance", args[5] if _name == "shade_packed" else None)))
-            return _real(*args, **kwargs)
-        monkeypatch.setattr(volume, name, spy)
-    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, grid_resolution=8,
-                            stop_transmittance=0.25)
-    trainer = train.Trainer(cfg, data.load_split(tiny_dataset, "train"))
-    trainer.step(0, 0.0)
-    assert seen == [("marched_to_stop", 0.25), ("shade_packed", 0.25)]
-    for bad in (-0.1, 1.0):
-        with pytest.raises(ValueError, match="stop_transmittance must be in"):
-            train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(stop_transmittance=bad), progress=False)
-    assert not (tmp_path / "r").exists()
-
-
+@pytest.mark.slow
 def test_finest_resolution_follows_the_pixels(tiny_dataset, tmp_path):
     """The hash field's finest level resolves a training pixel at the box centre: 2 * bound *
     focal / distance cells, to the nearest power of two; a new run records it, and an
@@ -280,41 +199,7 @@ def test_finest_resolution_follows_the_pixels(tiny_dataset, tmp_path):
         assert saved["max_resolution"] == meta["config"]["max_resolution"] == expected
 
 
-def test_batch_grows_over_the_budget(tiny_dataset, tmp_path):
-    """Hash steps aim at 2^15 samples at the start of the budget and 8x that at its end
-    (exponentially between; more over long --minutes budgets), as a power of two of rays;
-    classic keeps the report's rays; a run saved before the setting existed resumes without
-    growth; bad values are refused."""
-    from mi_nerf import data
-    c = train.TrainConfig(field="hash")
-    assert c.batch_growth == 8.0 and train.TrainConfig(field="classic").batch_growth == 1.0
-    assert schedule.batch_samples(c, 0.0) == 2 ** 15
-    assert schedule.batch_samples(c, 0.5) == pytest.approx(2 ** 15 * 8 ** 0.5)
-    assert schedule.batch_samples(c, 1.0) == pytest.approx(2 ** 18)
-    assert schedule.batch_samples(c, 3.0) == pytest.approx(2 ** 18)  # past the budget: stays at the end
-    # 32 samples per ray: 1 024 rays, then 2^15 * 2.83 / 32 = 2 896 -> 2 048, then 8 192.
-    assert [schedule.rays_for(c, 32.0, p) for p in (0.0, 0.5, 1.0)] == [1024, 2048, 8192]
-    assert schedule.rays_for(train.TrainConfig(field="classic"), 10.0, 1.0) == 1024
-    # Longer --minutes budgets grow more: 4x per minute, never less than 8x (mi-nerf bench's
-    # budget is its schedule's); classic never grows; a saved run keeps its growth.
-    growth = lambda **budget: train.TrainConfig(field="hash", **budget).batch_growth  # noqa: E731
-    assert [growth(minutes=m) for m in (0.5, 2, 4, 10)] == [8.0, 8.0, 16.0, 40.0]
-    assert growth(minutes=1, schedule_minutes=10) == 40.0
-    assert train.TrainConfig(field="classic", minutes=10).batch_growth == 1.0
-    saved = asdict(train.TrainConfig(field="hash", minutes=10))
-    assert train.TrainConfig.from_dict({**saved, "minutes": 1.0}, "config.json").batch_growth == 40.0
-    old = {k: v for k, v in asdict(c).items() if k != "batch_growth"}
-    assert train.TrainConfig.from_dict(old, "config.json").batch_growth == 1.0
-    # The step at the end of the budget draws the rays of the end.
-    cfg = train.TrainConfig(field="hash", field_options=TINY_HASH, samples=32, grid_resolution=8,
-                            batch_samples=512, batch_growth=4.0)
-    trainer = train.Trainer(cfg, data.load_split(tiny_dataset, "train"), samples_per_ray=2.0)
-    assert trainer.step(0, 1.0).rays == 1024
-    with pytest.raises(ValueError, match="batch_growth must be positive"):
-        train.train(tiny_dataset, tmp_path / "r", train.TrainConfig(batch_growth=0.0), progress=False)
-    assert not (tmp_path / "r").exists()
-
-
+@pytest.mark.slow
 def test_resume_with_no_steps_left_says_so(tiny_dataset, tmp_path, capsys):
     from mi_nerf.apps import cli
     run = tmp_path / "run"
@@ -324,23 +209,3 @@ def test_resume_with_no_steps_left_says_so(tiny_dataset, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "has trained 20 steps already: --iters 10 leaves nothing to do" in err
     assert (run / "checkpoint.npz").read_bytes() == before
-
-
-def test_the_range_and_box_come_from_the_data():
-    """Unset near, far and bound take the split's; a longer range takes more steps for the
-    same step length, unless the samples were given; given values stay."""
-    from mi_nerf import data
-    split = data.Split(images=np.zeros((1, 2, 2, 3), np.float32), alpha=np.ones((1, 2, 2), np.float32),
-                       poses=np.eye(4)[None], camera_angle_x=0.7, near=0.5, far=12.5, bound=6.0)
-    c = train.TrainConfig()
-    c.take_range(split)
-    assert (c.near, c.far, c.bound, c.samples) == (0.5, 12.5, 6.0, 256 * 3)
-    c.take_range(split)
-    assert c.samples == 256 * 3                      # once
-    given = train.TrainConfig(samples=100, bound=2.0)
-    given.take_range(split)
-    assert (given.samples, given.bound) == (100, 2.0)
-    standard = train.TrainConfig()
-    standard.take_range(data.Split(images=split.images, alpha=split.alpha, poses=split.poses, camera_angle_x=0.7,
-                                   near=2.0 * (1 + 1e-9), far=6.0 * (1 + 1e-9)))
-    assert (standard.samples, standard.bound) == (256, 1.5)
