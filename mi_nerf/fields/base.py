@@ -79,8 +79,8 @@ class Field:
 def evaluates_per_sample(params: dict, *inputs) -> bool:
     """Whether to evaluate a network sample by sample (``mlp.per_sample``): when nothing in
     the evaluation tracks gradients (no parameter, no input), on the LLVM backend, where it
-    was measured twice as fast as tensor products. (On CUDA, cooperative vectors go through
-    OptiX and are fastest in half precision; not measured here, so the products stay.)"""
+    is faster than tensor products (``mlp.per_sample``). (On CUDA, cooperative vectors go
+    through OptiX and are fastest in half precision; not measured, so the products stay.)"""
     if dr.backend_v(mi.Float) != dr.JitBackend.LLVM:
         return False
     return not tracks_gradients(params, *inputs)

@@ -1,8 +1,8 @@
 """Frozen functions: Dr.Jit's ``dr.freeze``, recorded per set of array widths.
 
-Training calls the same field code on arrays of a few (padded) sizes thousands of times. Tracing it again each time costs Python time that does
-not depend on the size: ~5 ms a call for the hash field, a fifth of a training step
-(docs/benchmarks.md). A frozen function records the kernels of one call and replays them.
+Training calls the same field code on arrays of a few (padded) sizes thousands of times.
+Tracing it again each time costs Python time that does not depend on the size, a large share
+of a small step. A frozen function records the kernels of one call and replays them.
 """
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ import drjit as dr
 class FrozenFunction:
     """``fn(params, *arrays)`` as a Dr.Jit frozen function (``dr.freeze``) once a set of
     array widths recurs: recorded at its third call with those widths, then replayed, which
-    launches the recorded kernels without tracing the Python code again (for the hash field
-    ~5 ms a call whatever its size, docs/benchmarks.md). Widths met once or twice are traced
+    launches the recorded kernels without tracing the Python code again. Widths met once or
+    twice are traced
     as usual: early in training every step has new sizes, and a recording costs more than a
     trace. The widths are part of the key because replaying one recording at another width
     (Dr.Jit's kernel size inference) gave wrong densities, then a crash, on these networks.

@@ -108,8 +108,8 @@ class HashField(Field):
 
     def sampled(self, x):
         """(sigma (M,), the ``channels`` a ray composites) without gradients (rendering's
-        waves, deferred shading); a frozen function: tracing the encoding costs ~5 ms a call
-        whatever the number of samples, and a frame evaluates a dozen waves."""
+        waves, deferred shading); a frozen function: tracing the encoding costs the same whatever
+        the number of samples, and a frame evaluates a dozen waves."""
         return self._frozen("sampled", x)
 
     def _frozen(self, name, x):

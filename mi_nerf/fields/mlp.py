@@ -5,17 +5,16 @@ sample (the layout of a list of F ``mi.Float`` arrays laid end to end, so buildi
 is a concatenation and reading a feature back a contiguous slice). A layer is
 ``act(W @ x + b)`` with ``W`` (F_out, F_in) and ``b`` (F_out, 1), as in PyTorch.
 
-Why tensors, and why this layout (measured on the 2-core AVX-512 CPU this project is
-developed on, forward+backward, docs/benchmarks.md): Dr.Jit's tensor ``@`` ran 256-wide
-layers at ~110 GFLOP/s in this layout and ~130 GFLOP/s transposed, but the transposed
-layout needs a scatter to build inputs and a gather per output, which made a 32-64-16
-MLP 1.6x slower (2.6 against 1.6 M samples/s). The cooperative vectors of ``drjit.nn``
-ran the 32-64-16 MLP at 0.76 M samples/s and 8x256 layers at ~24 GFLOP/s.
+Why tensors, and why this layout: with gradients, Dr.Jit's tensor ``@`` on the LLVM backend
+was faster than the cooperative vectors of ``drjit.nn``, and the transposed layout (M, F),
+though its products alone are a little faster, needs a scatter to build inputs and a gather
+per output, which made the fields' small networks slower overall (``scripts/bench_fields.py``
+measures all three).
 
 Without gradients it is the other way round for the hash field's small networks:
 ``per_sample`` evaluates them with cooperative vectors, sample by sample inside the kernel
-that computes their input, twice as fast as the tensor products (rows as lists of
-``mi.Float``; ``rows`` and ``row`` read either form).
+that computes their input (rows as lists of ``mi.Float``; ``rows`` and ``row`` read either
+form).
 """
 from __future__ import annotations
 
@@ -84,12 +83,9 @@ def per_sample(params: dict, names: list, x: list, **inputs) -> list:
     Extra inputs ``y=list`` of the first layer have their own weights, as in ``dense``.
 
     The activations stay in registers, so the network runs in the kernel that computes x
-    (the hash encoding) and writes only its outputs. Measured on the 2-core CPU, the hash
-    field's 32-64-8 density network with its encoding: 0.25 s per million samples against
-    0.54 s as two tensor products, whose (64, M) activations go through memory and whose
-    product Dr.Jit launches in tiles of 4 096 columns; 3.9 against 8.1 ms for 16 384
-    samples (docs/benchmarks.md). With gradients the tensor products are faster (the
-    module docstring): use ``dense`` there.
+    (the hash encoding) and writes only its outputs, where tensor products send their
+    (F, M) activations through memory and launch in tiles of columns. With gradients the
+    tensor products are faster (the module docstring): use ``dense`` there.
     """
     h = nn.CoopVec(*x)
     for i, name in enumerate(names):

@@ -14,12 +14,11 @@ maximum keeps it, whatever the decay). ``threshold`` is a density (per scene uni
 
 After the first ``FULL_UPDATES`` updates, an update evaluates the field only in the cells
 that are occupied or next to an occupied one (content grows and flickers at its border:
-on a 10-minute lego field, 99% of the culled cells that a full update would occupy again)
+nearly all of the culled cells that a full update would occupy again lie there)
 and in a random ``empty_check`` fraction of the others (Instant-NGP, too, samples occupied
 cells and some random ones): the rest contribute sigma = 0, i.e. their estimate only
 decays. A far empty cell is checked every ~1 / empty_check updates, which is how content
-away from any other comes back; the update's cost follows the content (on lego, 11%
-occupied and 17% near: 28% of the cells), not the grid.
+away from any other comes back; the update's cost follows the content, not the grid.
 """
 from __future__ import annotations
 
@@ -42,8 +41,8 @@ DEFAULT_DECAY = 0.8
 # Fraction of the empty cells an update evaluates (each is checked every ~8 updates), once
 # FULL_UPDATES updates have checked every cell (as Instant-NGP does over its first 256
 # steps): while the field is young, unchecked cells would only decay, lowering the mean
-# estimate that caps the threshold, and more cells would stay occupied (measured: 32 against
-# 22 samples per ray at step 100 on lego).
+# estimate that caps the threshold, and more cells would stay occupied (more samples per ray
+# early in training).
 DEFAULT_EMPTY_CHECK = 0.125
 FULL_UPDATES = 16
 # A pixel with less alpha than this shows background (``carve``): whatever lies along its

@@ -34,32 +34,30 @@ FIELD_DEFAULTS = {
         growth_per_minute=0.0,
     ),
     "hash": dict(
-        # The step count of the grid march: only the samples in occupied cells exist
-        # (128 cost 0.27 dB at 2 minutes).
-        samples=256,
+        # Each value is the best of those raced side by side (the ablation in
+        # docs/benchmarks.md turns each one back); the reason for each:
+        samples=256,              # the march's step count: only samples in occupied cells exist
         lr=1e-2,
-        # Decayed exponentially to 0.3 lr over the budget (level with constant at 2 and 10
-        # minutes; 0.05 cost 1.3 dB).
-        lr_end=0.3,
+        lr_end=0.3,               # decayed exponentially over the budget; much further costs PSNR
         # A random colour per ray where images have alpha: over one fixed colour a haze in
-        # empty space is free, and keeps empty cells of the grid occupied (white: -0.5 dB).
+        # empty space is free, and keeps empty cells of the grid occupied.
         random_background=True,
-        occupancy=True,           # without the grid: -3.3 dB at 2 minutes
+        occupancy=True,           # samples where the scene has content, not in empty space
         # Mip-NeRF 360's distortion loss per scene unit, from half-way through the budget
-        # (``distortion_from``): level in PSNR, ~25% fewer samples per ray from then on; from
-        # the start 0.002 cost ship 0.3 dB and 0.005 0.8 dB.
+        # (``distortion_from``): level in PSNR, fewer samples per ray from then on (from the
+        # start it cost PSNR).
         distortion=0.002,
         # Samples behind the point where a ray's transmittance falls below this get no
-        # gradient: ~28% fewer evaluated with gradients than at 1e-4, for ~19% shorter steps
-        # (rendering still stops at 1e-4).
+        # gradient: fewer evaluated with gradients, shorter steps (rendering still stops at
+        # 1e-4).
         stop_transmittance=1e-2,
-        # Samples a step places; the ray count follows the samples per ray (``train.rays_for``).
+        # Samples a step places; the ray count follows the samples per ray (``schedule.rays_for``).
         batch_samples=1 << 15,
         # Samples per step grow over the budget to this times ``batch_samples``: a step costs
-        # ~11 ms whatever its size (Adam over 2.3 M parameters, the table's gradient buffers)
-        # plus ~11 ms per 1 024 rays, so late steps average more rays for less. Over a longer
-        # --minutes budget the growth is ``growth_per_minute`` per minute where that is more
-        # (16x over the demo's 4 minutes, 40x over 10, which beat 8x by 0.18 dB side by side).
+        # a fixed part whatever its size (Adam over every parameter, the table's gradient
+        # buffers) plus a part per ray, so late steps average more rays for less. Over a
+        # longer --minutes budget the growth is ``growth_per_minute`` per minute where that
+        # is more.
         batch_growth=8.0,
         growth_per_minute=4.0,
     ),
@@ -331,8 +329,7 @@ def finest_resolution(split, bound: float) -> int:
     400x400 (417), 1024 at 800x800, 256 at 200x200.
 
     Finer levels than the pixels resolve cost gathers, scatters and Adam traffic and teach
-    little: on lego at 400x400, 16 levels up to 512 against 1024 were even at equal steps,
-    and 12 levels up to 512 made steps 17% shorter at equal PSNR (docs/benchmarks.md)."""
+    little (the ablation in docs/benchmarks.md)."""
     distance = float(np.median(np.linalg.norm(split.field_poses[:, :3, 3], axis=1)))
     cells = 2.0 * bound * split.focal / max(distance, 1e-6)
     return int(2 ** round(math.log2(min(max(cells, 16.0), 4096.0))))

@@ -14,20 +14,19 @@ field's centre (``pivots``; the camera's centre where that lies behind it): turn
 it, the object stays in place in the image and only the view angle changes, while tau
 shifts the object across the image. Turned about the camera's own centre instead, a
 rotation shifts the image as a translation of distance times angle does: the two
-corrections fight along a narrow valley that Adam's per-coordinate steps do not follow (on
-lego at 100x100, 2 degrees and 2% fell to 0.63 degrees and 0.9% in 60 s, and exact poses
-drifted by 0.4 degrees). A small penalty, ``rotation_penalty`` |omega| +
+corrections fight along a narrow valley that Adam's per-coordinate steps do not follow
+(recovery was half as far in the same time). A small penalty, ``rotation_penalty`` |omega| +
 ``translation_penalty`` |tau| averaged over views (nerfstudio's: norms, not their squares),
 keeps the corrections from wandering where the images say nothing: its pull does not fade
 near zero, so a view stays where it is given unless its images pull harder than the weight.
-Training raises the weights from 0 to theirs over the budget (``train.pose_penalty_share``):
+Training raises the weights from 0 to theirs over the budget (``schedule.pose_penalty_share``):
 while the field is still a fog, a view's images pull on it weakly, and the full weights would
 hold a large error back.
 
 The scene and all its cameras can move together at no cost (a gauge freedom): refined poses
 are compared with given ones after a similarity that aligns their centres (``align``,
 Umeyama's least squares with scale), as BARF and nerfstudio evaluate. The checkpoint's frame
-includes that alignment (``train.Trainer.save``), so a refined field renders and exports in
+includes that alignment (``step.Trainer.save``), so a refined field renders and exports in
 the data's coordinates, and held-out views start from their given poses mapped into it.
 """
 from __future__ import annotations

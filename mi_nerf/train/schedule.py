@@ -22,8 +22,8 @@ MIN_RAYS, MAX_RAYS = 256, 16384
 
 def distortion_weight(config: TrainConfig, progress: float) -> float:
     """The distortion loss's weight at ``progress`` in [0, 1] of the budget: 0 before
-    ``distortion_from`` (on ship, applied from the start it cost 0.3 dB at 2 000 steps, from
-    half-way nothing; the field still ends as sharp), ``distortion`` after."""
+    ``distortion_from`` (applied from the start it cost PSNR on ship, from half-way nothing;
+    the field still ends as sharp), ``distortion`` after."""
     return config.distortion if progress >= config.distortion_from else 0.0
 
 

@@ -139,8 +139,8 @@ class Trainer:
         if grid is None:
             grid = config.new_grid()
             if grid is not None:
-                # (Silhouettes carve only where the poses are trusted: grown by 5% for poses
-                # 2 degrees off, they cost 0.17 degrees and 1.1 dB at 2 minutes.)
+                # (Silhouettes carve only where the poses are trusted: where they disagree,
+                # they carve the object away, and grown to cover the error they still cut in.)
                 grid.carve(split.field_poses, split.intrinsics, split.width, split.height,
                            split.alpha if config.grid_carve and not self.refine else None)
         self.grid = grid
@@ -311,7 +311,7 @@ def _loss_backward(rgb, target, distortion=None, weight: float = 0.0, regularise
     if regulariser is not None:
         loss = loss + regulariser
     # Evaluate the forward pass first: traced together with the backward pass, its
-    # values are recomputed inside each backward kernel (measured 4x slower).
+    # values are recomputed inside each backward kernel.
     dr.eval(loss, mse)
     # (A batch can miss every occupied cell; then there is no gradient this step.)
     dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
