@@ -2,9 +2,10 @@
 
     .venv/bin/python scripts/bench_fields.py
 
-Prints a markdown table (docs/benchmarks.md quotes it): the classic and hash fields, the hash
-grid alone with the default and the Expand scatter strategy, a 32-64-16 MLP as tensors in both
-layouts and as drjit.nn cooperative vectors, and the matmul rate that bounds the classic field.
+Prints a markdown table (the measurements behind ``fields.mlp``'s choice of layout): the
+classic and hash fields, the hash grid alone with the default and the Expand scatter strategy,
+a 32-64-16 MLP as tensors in both layouts and as drjit.nn cooperative vectors, and the matmul
+rate that bounds the classic field.
 Each figure is the best of 3 timed repetitions after one warm-up (so compilation is excluded).
 """
 import time
