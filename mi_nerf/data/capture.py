@@ -162,7 +162,7 @@ def image_path(source: Path, file_path: str, k: int) -> Path:
                            f"({base}{'' if base.suffix else ' with .png, .jpg, .jpeg or .exr'})")
 
 
-def _number(value, source, k, key, positive=False) -> float:
+def _json_number(value, source, k, key, positive=False) -> float:
     """``value`` as a float; errors name the file, frame ``k`` (None: a global key) and key."""
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
     if not ok or (positive and not value > 0):
@@ -176,10 +176,10 @@ def _focal(get, key: str, angle_key: str, size: int, source, k) -> float | None:
     """A focal length in pixels from ``key`` or from the field of view ``angle_key`` across
     ``size`` pixels; None where neither is given."""
     if get(key) is not None:
-        return _number(get(key), source, k, key, positive=True)
+        return _json_number(get(key), source, k, key, positive=True)
     if get(angle_key) is None:
         return None
-    angle = _number(get(angle_key), source, k, angle_key, positive=True)
+    angle = _json_number(get(angle_key), source, k, angle_key, positive=True)
     if not angle < math.pi:
         raise InputError(f"{source}: frame {k} {angle_key} must be below pi, not {angle!r}")
     return 0.5 * size / math.tan(0.5 * angle)
@@ -191,12 +191,12 @@ def frame_intrinsics(meta: dict, frame: dict, k: int, source, width: int, height
         return frame.get(key, meta.get(key, default))
 
     for key, size in (("w", width), ("h", height)):
-        if get(key) is not None and _number(get(key), source, k, key, positive=True) != size:
+        if get(key) is not None and _json_number(get(key), source, k, key, positive=True) != size:
             raise InputError(f"{source}: frame {k} {key} = {get(key)!r}, but its image is {width}x{height}")
     if get("is_fisheye"):
         raise InputError(f"{source}: frame {k} is_fisheye: fisheye cameras are not supported "
                          f"(camera models: {', '.join(CAMERA_MODELS)})")
-    coefficients = [_number(get(c, 0.0), source, k, c) for c in COEFFICIENTS]
+    coefficients = [_json_number(get(c, 0.0), source, k, c) for c in COEFFICIENTS]
     if get("k4", 0.0) != 0.0:
         raise InputError(f"{source}: frame {k} k4: fisheye (OPENCV_FISHEYE) coefficients are not supported")
     model = get("camera_model", "OPENCV" if any(coefficients) else "PINHOLE")
@@ -210,8 +210,8 @@ def frame_intrinsics(meta: dict, frame: dict, k: int, source, width: int, height
     if fx is None:
         raise InputError(f"{source}: frame {k} has no focal length (fl_x or camera_angle_x)")
     fy = _focal(get, "fl_y", "camera_angle_y", height, source, k) or fx
-    cx = _number(get("cx", 0.5 * width), source, k, "cx")
-    cy = _number(get("cy", 0.5 * height), source, k, "cy")
+    cx = _json_number(get("cx", 0.5 * width), source, k, "cx")
+    cy = _json_number(get("cy", 0.5 * height), source, k, "cy")
     return np.array([fx, fy, cx, cy, *coefficients], np.float64)
 
 
@@ -255,7 +255,7 @@ def capture_frame(meta: dict, poses: np.ndarray, applied: np.ndarray, source) ->
     if np.linalg.norm(up) < 1e-6:
         up = np.array([0.0, 0.0, 1.0])
     if "scale" in meta or "offset" in meta:
-        scale = _number(meta.get("scale", 0.33), source, None, "scale", positive=True)
+        scale = _json_number(meta.get("scale", 0.33), source, None, "scale", positive=True)
         offset = np.asarray(meta.get("offset", [0.5, 0.5, 0.5]), np.float64)
         if offset.shape != (3,) or not np.all(np.isfinite(offset)):
             raise InputError(f"{source}: offset must be [x, y, z] of finite numbers")
@@ -267,7 +267,7 @@ def capture_frame(meta: dict, poses: np.ndarray, applied: np.ndarray, source) ->
     world_to_field = Frame.from_matrix(in_file.matrix @ applied)
     eyes = in_file.poses_to_field(poses)[:, :3, 3]
     if "aabb_scale" in meta:
-        aabb_scale = _number(meta["aabb_scale"], source, None, "aabb_scale", positive=True)
+        aabb_scale = _json_number(meta["aabb_scale"], source, None, "aabb_scale", positive=True)
     else:  # the cameras, and as far again beyond them: the room they stand in
         aabb_scale = 2.0 ** math.ceil(math.log2(max(2.0 * float(np.abs(eyes).max()) / BOX, 1.0)))
     bound = BOX * aabb_scale
