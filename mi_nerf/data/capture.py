@@ -47,8 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import images
-from .split import Split, check_pose, downscale, over_background, read_json, with_extension
+from .split import Split, check_pose, read_json, read_view, with_extension
 from ..errors import InputError, MissingFileError
 from .frame import BOX, FAR, NEAR, RADIUS, Frame, check_similarity, rotation_to_z
 
@@ -101,16 +100,10 @@ def load_split(path, split: str = "train", background=(1.0, 1.0, 1.0), res: int 
     rgbs, alphas, intrinsics, files = [], [], [], []
     for k in chosen:
         file = image_path(source, frames[k]["file_path"], k)
-        rgba = images.read_image(file)
-        intr = frame_intrinsics(meta, frames[k], k, source, rgba.shape[1], rgba.shape[0])
+        rgb, alpha, size = read_view(file, background, res, (rgbs[0], files[0]) if rgbs else None)
+        intr = frame_intrinsics(meta, frames[k], k, source, *size)
         if res:
-            factor = rgba.shape[1] / res
-            rgba = downscale(rgba, res, file)
-            intr[:4] /= factor
-        if rgbs and rgba.shape[:2] != rgbs[0].shape[:2]:
-            raise InputError(f"image {file} is {rgba.shape[1]}x{rgba.shape[0]}, but {files[0]} is "
-                             f"{rgbs[0].shape[1]}x{rgbs[0].shape[0]}: all images of a split must match")
-        rgb, alpha = over_background(rgba, file, background)
+            intr[:4] /= size[0] / res
         rgbs.append(rgb)
         alphas.append(alpha)
         intrinsics.append(intr)

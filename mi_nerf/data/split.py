@@ -152,6 +152,21 @@ def downscale(rgba: np.ndarray, width: int, path: Path) -> np.ndarray:
     return small
 
 
+def read_view(path: Path, background, res: int | None = None, like=None) -> tuple:
+    """(rgb over ``background`` (H, W, 3), alpha (H, W), the file's own (width, height)) of the image at
+    ``path``, box-filtered down to width ``res`` where given (``downscale``); ``like``: (the
+    rgb of an earlier view of the split, its path), whose size this view must match."""
+    rgba = images.read_image(path)
+    size = rgba.shape[1], rgba.shape[0]
+    if res:
+        rgba = downscale(rgba, res, path)
+    if like is not None and rgba.shape[:2] != like[0].shape[:2]:
+        raise InputError(f"image {path} is {rgba.shape[1]}x{rgba.shape[0]}, but {like[1]} is "
+                         f"{like[0].shape[1]}x{like[0].shape[0]}: all images of a split must match")
+    rgb, alpha = over_background(rgba, path, background)
+    return rgb, alpha, size
+
+
 def write_poses(split: Split, poses, path) -> None:
     """Write ``split``'s transforms file with its views' poses replaced by ``poses`` (N, 4, 4,
     the data's coordinates) to ``path``, atomically, in the file's own layout and coordinates

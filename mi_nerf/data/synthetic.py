@@ -16,9 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import images
 from .frame import FAR, NEAR, Frame
-from .split import Split, check_pose, downscale, over_background, read_json, with_extension
+from .split import Split, check_pose, read_json, read_view, with_extension
 from ..errors import InputError, MissingFileError
 
 
@@ -61,13 +60,7 @@ def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: in
             raise InputError(f"{transforms}: frame {k} file_path must be a non-empty string, "
                              f"not {frame['file_path']!r}")
         path = _frame_image(folder, transforms, k, frame["file_path"], prefer_exr)
-        rgba = images.read_image(path)
-        if res:
-            rgba = downscale(rgba, res, path)
-        if rgbs and rgba.shape[:2] != rgbs[0].shape[:2]:
-            raise InputError(f"image {path} is {rgba.shape[1]}x{rgba.shape[0]}, but {files[0]} is "
-                             f"{rgbs[0].shape[1]}x{rgbs[0].shape[0]}: all images of a split must match")
-        rgb, alpha = over_background(rgba, path, background)
+        rgb, alpha, _ = read_view(path, background, res, (rgbs[0], files[0]) if rgbs else None)
         rgbs.append(rgb)
         alphas.append(alpha)
         poses.append(c2w)
