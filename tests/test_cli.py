@@ -151,3 +151,15 @@ def test_scene_errors_are_one_line_naming_file_line_and_parameter(tmp_path, caps
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "background='environment', but the scene has no environment emitter" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.xml", "env.xml"]
+
+
+def test_the_console_script_is_this_main():
+    """pyproject.toml's ``mi-nerf`` entry point names ``apps.cli.main`` (a module moved without
+    it would leave the installed command broken while every in-process test passes)."""
+    import importlib
+    import re
+    from pathlib import Path
+    text = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    module, name = re.search(r'^mi-nerf = "([\w.]+):(\w+)"$', text, re.M).groups()
+    assert getattr(importlib.import_module(module), name) is cli.main
+
