@@ -47,6 +47,19 @@ with ``surfaces``, as Mitsuba's own integrators); the AOVs ``depth`` (expected t
        data's by the checkpoint's ``frame``. With a transform or a frame, each ray samples
        the field wherever it crosses the box, at the trained step (far - near) / samples
        in the field's units; near and far no longer bound the range.
+   * - transport (string)
+     - ``camera`` (default): the field is seen along camera rays only, in front of what the
+       nested ``surfaces`` integrator renders behind it; ``path``: the field in the scene's
+       light transport (``render.transport``): every path segment, from the camera or a
+       bounce, passes through it, and every shadow ray is attenuated by it, so it casts
+       shadows and is seen in mirrors and through glass. ``surfaces`` is not used then.
+   * - max_depth (integer)
+     - with ``transport="path"``: the longest path in vertices, as Mitsuba's integrators
+       count (8; 1: emitters and the field seen directly)
+   * - appearance (string)
+     - with ``transport="path"``: ``emissive`` (the field emits what was photographed and
+       absorbs; the scene's light does not change it). (``lit``, the field as a scattering
+       medium lit by the scene, is refused: not built.)
    * - surfaces (integrator)
      - a nested sampling integrator (e.g. ``path``) that renders the scene's shapes and
        emitters. Each ray then integrates the field only up to the first shape it hits,
@@ -72,12 +85,14 @@ import mitsuba as mi
 from ..data.frame import Frame
 from ..errors import InputError
 from ..fields import FIELDS, make_field
-from ..render import tracing
+from ..render import tracing, transport
 from ..render.placement import Placement
 from ..train import checkpoint as ckpt
 
 _KNOWN = {"checkpoint", "field", "encoding", "samples", "near", "far", "background", "jitter",
-          "seed", "chunk", "aovs", "occupancy", "to_world", "surfaces"}
+          "seed", "chunk", "aovs", "occupancy", "to_world", "surfaces", "transport", "max_depth", "appearance"}
+TRANSPORTS = ("camera", "path")
+APPEARANCES = ("emissive",)
 
 
 class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
@@ -90,8 +105,10 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         field, grid, trained, self.frame = _field(props)
         # The scene's transform places the data's coordinates (those the field was trained
         # from: its checkpoint's frame).
+        self.transport, self.max_depth = _transport(props)
+        # Paths start anywhere: their segments sample the field's box where they cross it.
         placement = (Placement(props.get("to_world", None), self.frame)
-                     if "to_world" in props or not self.frame.is_identity else None)
+                     if "to_world" in props or not self.frame.is_identity or self.transport == "path" else None)
         self.renderer = tracing.FieldRenderer(
             field, grid if bool(props.get("occupancy", True)) else None, *_range(props, trained),
             placement=placement, jitter=bool(props.get("jitter", False)), chunk=_chunk(props),
@@ -136,6 +153,8 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         if not develop:
             raise InputError("nerf integrator: develop=False is not supported")
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        if self.transport == "path":
+            return self._render_paths(scene, sensor, seed, spp)
         with dr.suspend_grad():
             ray, weight, pos, behind, spp = self._rays(scene, sensor, seed, spp)
             radiance, depth, opacity = self.renderer.trace(scene, ray, seed, behind=behind, copies=self._copies(spp))
@@ -143,6 +162,9 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
+        if self.transport == "path":
+            self._render_paths(scene, sensor, seed, spp, grad_in)
+            return
         with dr.suspend_grad():
             ray, weight, pos, behind, spp = self._rays(scene, sensor, seed, spp)  # as in the forward pass
             n = dr.width(ray.o)
@@ -165,6 +187,23 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                                   "use dr.backward")
 
     # ------------------------------------------------------------------ helpers
+    def _render_paths(self, scene, sensor, seed, spp, grad_in=None):
+        """The film of ``transport="path"``; with ``grad_in``, the image's gradient
+        backpropagated into the field instead (the paths recomputed with AD on)."""
+        with dr.suspend_grad():
+            sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
+            ray, weight, pos, clip = tracing.camera_rays(sensor, sampler, self.jitter)
+            start = mi.Ray3f(ray.o + ray.d * clip, ray.d, ray.time, ray.wavelengths)
+            with dr.resume_grad(when=grad_in is not None):
+                radiance, depth, opacity = transport.render_paths(self.renderer, scene, sampler, start, seed,
+                                                                  self.max_depth)
+                image = tracing.develop(sensor.film(), pos, weight, radiance, depth, opacity, self.aovs, True)
+                if grad_in is None:
+                    return image
+                dr.set_grad(image, grad_in)
+                dr.enqueue(dr.ADMode.Backward, image)
+                dr.traverse(dr.ADMode.Backward)
+
     def _rays(self, scene, sensor, seed, spp):
         """(camera rays, weights, film positions, what lies behind the field or None, spp)."""
         sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
@@ -213,6 +252,23 @@ def _range(props, trained: dict) -> tuple:
     if not (near >= 0.0 and far > near):
         raise InputError(f"nerf integrator: need 0 <= near < far (got near={near}, far={far})")
     return samples, near, far
+
+
+def _transport(props) -> tuple:
+    """(transport, max_depth), checked; the appearance checked with them."""
+    kind = props.get("transport", "camera")
+    if kind not in TRANSPORTS:
+        raise InputError(f"nerf integrator: transport must be one of {', '.join(TRANSPORTS)}, not {kind!r}")
+    depth = int(props.get("max_depth", 8))
+    if depth < 1:
+        raise InputError(f"nerf integrator: max_depth must be at least 1 (got {depth})")
+    appearance = props.get("appearance", "emissive")
+    if appearance == "lit":
+        raise InputError("nerf integrator: appearance 'lit' (the field as a medium lit by the scene) is not "
+                         "built; use 'emissive'")
+    if appearance not in APPEARANCES:
+        raise InputError(f"nerf integrator: appearance must be one of emissive, lit, not {appearance!r}")
+    return kind, depth
 
 
 def _background(props, trained: dict):

@@ -186,6 +186,25 @@ class FieldRenderer:
                 rgb = rgb + (1.0 - opacity) * dr.gather(mi.Color3f, behind[1], each)
             return (srgb_to_linear(rgb), depth, opacity), each
 
+    def transmittance(self, o, d, t_end):
+        """exp(-integral of sigma) along rays from ``o`` in unit directions ``d`` over [0,
+        ``t_end``] (scene units; a negative ``t_end``: no field, 1): from the field's densities
+        alone, through the occupancy grid, each ray ending once it is below the rendering's
+        stopping transmittance. No gradients. Without a grid, 1 - the traced opacity."""
+        rays = self.field_rays(o, d, t_end)
+        if self.grid is None:
+            out = volume.render_rays(self.field, rays["o"], rays["d"], rays["near"], rays["far"], rays["steps"],
+                                     mi.Color3f(0.0), t_max=rays.get("t_max"))
+            return 1.0 - dr.detach(out.opacity)
+        with dr.suspend_grad():
+            s = march.march(self.grid, rays["o"], rays["d"], rays["near"], rays["far"], rays["steps"],
+                            t_max=rays.get("t_max"))
+            x, _ = volume.sample_points(rays["o"], rays["d"], s)
+            sigma = volume.densities_to_stop(self.field, x, s, volume.STOP_TRANSMITTANCE)
+            tau = dr.zeros(mi.Float, dr.width(o))
+            dr.scatter_add(tau, sigma * s.delta, s.ray, s.valid)
+            return dr.exp(-tau)
+
     def field_rays(self, o, d, t_hit=None) -> dict:
         """Camera rays (from the camera centre) in the field's frame: o, d (field units),
         near, far, steps, and per ray t_max (where the field ends: the box's exit, the first

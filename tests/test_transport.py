@@ -1,0 +1,203 @@
+"""The field in the light transport (``transport="path"``): transmittance along shadow rays
+against a closed form, the shadow of a dense ball against a Mitsuba sphere's, the field in a
+mirror against a direct view from the mirrored camera, agreeing estimators, gradients against
+finite differences, and the parameters' errors."""
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import pytest
+
+from analytic import Ball, Slab
+from mi_nerf import fields
+from mi_nerf.data import cameras
+from mi_nerf.data.frame import Frame
+from mi_nerf.render import occupancy, tracing, transport
+from mi_nerf.render.placement import Placement
+from mi_nerf.train.metrics import psnr
+
+W = H = 32
+
+
+def test_transmittance_through_a_slab_is_the_closed_form():
+    """exp(-sigma (b - a)) through the whole slab, exp(-sigma (t - a)) part of the way, 1 before
+    it and for rays that carry no field (a negative end); to 1e-4, through the occupancy grid
+    and without one."""
+    slab = Slab(sigma=2.0, a=-0.5, b=0.5)
+    n = 4
+    o = mi.Point3f(-3.0, np.linspace(-0.4, 0.4, n).astype(np.float32), 0.1)
+    d = mi.Vector3f(1.0, 0.0, 0.0)
+    ends = [10.0, 3.0, 2.5, -1.0]     # past the slab, half-way through it, at its face, none
+    expected = [np.exp(-2.0), np.exp(-1.0), 1.0, 1.0]
+    for grid in (occupancy.OccupancyGrid(1.5, 8), None):
+        # dt = 4 / 400 = 0.01: the box's chord from x = -1.5 puts the slab's faces on bin edges
+        r = tracing.FieldRenderer(slab, grid, 400, 2.0, 6.0, placement=Placement(None, Frame.identity()))
+        t = r.transmittance(o, d, mi.Float(ends)).numpy()
+        np.testing.assert_allclose(t, expected, atol=1e-4)
+
+
+def ball_grid(centre, radius, resolution: int = 16):
+    """An occupancy grid whose occupied cells are those that a ball overlaps."""
+    grid = occupancy.OccupancyGrid(1.5, resolution)
+    c = (np.arange(resolution) + 0.5) * (3.0 / resolution) - 1.5
+    z, y, x = np.meshgrid(c, c, c, indexing="ij")
+    distance = np.sqrt((x - centre[0]) ** 2 + (y - centre[1]) ** 2 + (z - centre[2]) ** 2)
+    grid.occupied = mi.Bool((distance < radius + np.sqrt(3) * 1.5 / resolution).reshape(-1))
+    return grid
+
+
+def _floor_scene(light: dict, integrator: dict, sphere=None, size: int = W):
+    """A grey floor at z = 0 seen from above, lit by ``light``; the camera sees the floor only
+    (the ball at the origin lies outside its view)."""
+    eye = np.array([2.4, 0.0, 3.0])
+    scene = {"type": "scene", "integrator": integrator,
+             "sensor": cameras.perspective_sensor_dict(cameras.look_at(eye, (2.4, 0.0, 0.0), (0, 1, 0)), size, size,
+                                                       0.9),
+             "floor": {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale(6.0),
+                       "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.5}}},
+             "light": light}
+    if sphere is not None:
+        scene["ball"] = {"type": "sphere", "center": list(sphere[0]), "radius": sphere[1],
+                         "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": 0.0}}}
+    return mi.load_dict(scene)
+
+
+# Low lights to the ball's left: its shadow falls to the right, in the camera's view.
+LIGHTS = {
+    "point": {"type": "point", "position": [-2.0, 0.0, 1.5], "intensity": {"type": "rgb", "value": 20.0}},
+    "directional": {"type": "directional", "direction": [1.0, 0.0, -0.35], "irradiance": {"type": "rgb", "value": 2.0}},
+    "area": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([-2.0, 0.0, 1.5])
+             @ mi.ScalarTransform4f().rotate([0, 1, 0], 90) @ mi.ScalarTransform4f().scale(0.15),
+             "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 200.0}}},
+}
+# A large light above the floor, for the estimators' comparison (BSDF sampling finds it often).
+ABOVE = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([1.6, 0.0, 3.2])
+         @ mi.ScalarTransform4f().rotate([1, 0, 0], 180), "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 2.0}}}
+
+
+@pytest.mark.parametrize("light", sorted(LIGHTS))
+def test_a_dense_ball_casts_the_shadow_of_a_sphere(light):
+    """The floor under a black field ball of density 400 (opaque to 1e-10 through all but its
+    very rim) and under a black Mitsuba sphere of the same radius: shadow masks IoU >= 0.98,
+    the floor >= 35 dB (peak: the lit floor's brightest pixel). (A coloured field would also
+    light the floor: it emits.)"""
+    centre, radius, size, spp = (0.0, 0.0, 0.8), 0.5, 64, 64
+    field_scene = _floor_scene(LIGHTS[light], {"type": "nerf", "transport": "path", "max_depth": 2, "jitter": True,
+                                               "samples": 64}, size=size)
+    field_scene.integrator().field = Ball(centre, radius, sigma=400.0, rgb=(0.0, 0.0, 0.0))
+    field_scene.integrator().grid = ball_grid(centre, radius)
+    a = np.array(mi.render(field_scene, spp=spp))[..., :3]
+    b = np.array(mi.render(_floor_scene(LIGHTS[light], {"type": "path", "max_depth": 2}, (centre, radius), size),
+                           spp=spp))[..., :3]
+    lit = np.array(mi.render(_floor_scene(LIGHTS[light], {"type": "path", "max_depth": 2}, size=size),
+                             spp=spp))[..., :3]
+    shadow_a, shadow_b = a.mean(-1) < 0.5 * lit.mean(-1), b.mean(-1) < 0.5 * lit.mean(-1)
+    assert shadow_b.sum() > 20, "the sphere casts a shadow in view"
+    iou = (shadow_a & shadow_b).sum() / (shadow_a | shadow_b).sum()
+    assert iou >= 0.98, iou
+    peak = lit.max()
+    assert psnr(a / peak, b / peak) >= 35.0
+
+
+def test_the_field_in_a_mirror_is_the_view_from_the_mirrored_camera():
+    """A ball behind the camera, seen in a mirror at y = 3, equals (flipped left to right) the
+    camera transport's view of it from the camera mirrored in that plane: >= 35 dB."""
+    ball = Ball((0.2, 0.0, 0.1), 0.6, sigma=30.0, rgb=(0.9, 0.4, 0.1))
+    mirror = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0.0, 3.0, 0.0])
+              @ mi.ScalarTransform4f().rotate([1, 0, 0], 90) @ mi.ScalarTransform4f().scale(3.0),
+              "bsdf": {"type": "conductor"}}
+
+    def render(eye, target, integrator, shapes):
+        scene = mi.load_dict({"type": "scene", "integrator": integrator, **shapes,
+                              "sensor": cameras.perspective_sensor_dict(cameras.look_at(eye, target), W, H, 0.7)})
+        scene.integrator().field, scene.integrator().grid = ball, None
+        return np.array(mi.render(scene, spp=1))[..., :3]
+
+    seen = render((0.0, 2.0, 0.0), (0.0, 3.0, 0.0),
+                  {"type": "nerf", "transport": "path", "max_depth": 2, "background": [0, 0, 0]}, {"mirror": mirror})
+    direct = render((0.0, 4.0, 0.0), (0.0, 0.0, 0.0),
+                    {"type": "nerf", "background": [0, 0, 0], "to_world": mi.ScalarTransform4f()}, {})
+    assert direct.max() > 0.3, "the ball is in view"
+    assert psnr(np.clip(seen[:, ::-1], 0, 1), np.clip(direct, 0, 1)) >= 35.0
+
+
+def test_light_sampling_bsdf_sampling_and_mis_agree():
+    """The floor's radiance under a large area light, under a half-transparent field ball
+    (casting a soft shadow): the estimates by next-event estimation alone, BSDF
+    sampling alone and both weighted agree within four standard errors, pixel by pixel and
+    over the image."""
+    scene = _floor_scene(ABOVE, {"type": "nerf", "transport": "path", "max_depth": 2})
+    integrator = scene.integrator()
+    integrator.field = Ball((1.0, 0.0, 1.0), 0.5, sigma=3.0)
+    integrator.grid = ball_grid((1.0, 0.0, 1.0), 0.5)
+    sensor = scene.sensors()[0]
+    means = {}
+    for strategies in ("light", "bsdf", "mis"):
+        sampler, _ = integrator.prepare(sensor, 3, 256)
+        ray, _, _, clip = tracing.camera_rays(sensor, sampler, True)
+        start = mi.Ray3f(ray.o + ray.d * clip, ray.d, ray.time, ray.wavelengths)
+        radiance, _, _ = transport.render_paths(integrator.renderer, scene, sampler, start, 3, 2, strategies)
+        per_pixel = radiance.x.numpy().reshape(H * W, 256)
+        means[strategies] = (per_pixel.mean(1), per_pixel.std(1) / np.sqrt(256))
+    for a in ("light", "bsdf"):
+        m, e = means[a]
+        m_ref, e_ref = means["mis"]
+        band = 4.0 * np.sqrt(e ** 2 + e_ref ** 2) + 1e-3
+        assert np.mean(np.abs(m - m_ref) <= band) >= 0.98, a
+        assert abs(m.mean() - m_ref.mean()) <= 4.0 * np.sqrt((e ** 2).mean() / m.size + (e_ref ** 2).mean() / m.size) + 1e-4
+
+
+class Tinted(fields.Field):
+    """A ball whose density and colour are parameters: (sigma, r, g, b)."""
+    kind = "tinted"
+
+    def __init__(self, sigma=8.0, rgb=(0.6, 0.3, 0.2)):
+        super().__init__()
+        self.params["theta"] = mi.TensorXf(np.array([sigma, *rgb], np.float32))
+
+    def __call__(self, x, d):
+        theta = self.params["theta"].array
+        inside = dr.squared_norm(mi.Vector3f(x) - mi.Vector3f(0.2, 0.0, 0.1)) < 0.36
+        sigma = dr.select(inside, dr.gather(mi.Float, theta, 0), 0.0)
+        return sigma, mi.Color3f(*(dr.gather(mi.Float, theta, k) for k in (1, 2, 3))) + dr.zeros(mi.Color3f, dr.width(x))
+
+
+def test_gradients_of_a_field_seen_only_in_a_mirror_match_finite_differences():
+    """mi.render + dr.backward in path mode reach the field's parameters through the mirror's
+    segment: the gradient of the image's sum with respect to density and colour against
+    central differences (relative 2%)."""
+    mirror = {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate([0.0, 3.0, 0.0])
+              @ mi.ScalarTransform4f().rotate([1, 0, 0], 90) @ mi.ScalarTransform4f().scale(3.0),
+              "bsdf": {"type": "conductor"}}
+    scene = mi.load_dict({"type": "scene", "mirror": mirror,
+                          "integrator": {"type": "nerf", "transport": "path", "max_depth": 2, "background": [0, 0, 0]},
+                          "sensor": cameras.perspective_sensor_dict(cameras.look_at((0.0, 2.0, 0.0), (0.0, 3.0, 0.0)),
+                                                                    16, 16, 0.7)})
+    integrator = scene.integrator()
+    integrator.field, integrator.grid = Tinted(), None
+    params = mi.traverse(integrator)
+    theta = np.array(params["theta"].numpy(), np.float64)
+    dr.enable_grad(params["theta"])
+    params.update()
+    image = mi.render(scene, params, spp=1)
+    dr.backward(dr.sum(image[..., :3], axis=None))
+    grad = np.array(dr.grad(params["theta"]).numpy(), np.float64)
+
+    def total(values):
+        integrator.field.params["theta"] = mi.TensorXf(values.astype(np.float32))
+        return float(np.array(mi.render(scene, spp=1))[..., :3].astype(np.float64).sum())
+    for k, eps in ((0, 0.5), (1, 0.02), (3, 0.02)):
+        step = np.zeros(4)
+        step[k] = eps
+        fd = (total(theta + step) - total(theta - step)) / (2 * eps)
+        assert grad[k] == pytest.approx(fd, rel=0.02), (k, grad[k], fd)
+
+
+@pytest.mark.parametrize("props, message", [
+    ({"transport": "both"}, "transport must be one of camera, path"),
+    ({"transport": "path", "max_depth": 0}, "max_depth must be at least 1"),
+    ({"transport": "path", "appearance": "glow"}, "appearance must be one of emissive, lit"),
+    ({"transport": "path", "appearance": "lit"}, "appearance 'lit'"),
+])
+def test_bad_transport_parameters_are_named(props, message):
+    with pytest.raises(Exception, match=message):
+        mi.load_dict({"type": "nerf", **props})
