@@ -103,10 +103,10 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                              f"known: {', '.join(sorted(_KNOWN))}")
         super().__init__(mi.Properties())
         field, grid, trained, self.frame = _field(props)
-        # The scene's transform places the data's coordinates (those the field was trained
-        # from: its checkpoint's frame).
         self.transport, self.max_depth = _transport(props)
-        # Paths start anywhere: their segments sample the field's box where they cross it.
+        # The scene's transform places the data's coordinates (those the field was trained
+        # from: its checkpoint's frame). Paths start anywhere: their segments sample the
+        # field's box where they cross it.
         placement = (Placement(props.get("to_world", None), self.frame)
                      if "to_world" in props or not self.frame.is_identity or self.transport == "path" else None)
         self.renderer = tracing.FieldRenderer(
