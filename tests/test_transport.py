@@ -125,19 +125,20 @@ def test_light_sampling_bsdf_sampling_and_mis_agree():
     (casting a soft shadow): the estimates by next-event estimation alone, BSDF
     sampling alone and both weighted agree within four standard errors, pixel by pixel and
     over the image."""
-    scene = _floor_scene(ABOVE, {"type": "nerf", "transport": "path", "max_depth": 2})
+    size, spp = 16, 256
+    scene = _floor_scene(ABOVE, {"type": "nerf", "transport": "path", "max_depth": 2}, size=size)
     integrator = scene.integrator()
     integrator.field = Ball((1.0, 0.0, 1.0), 0.5, sigma=3.0)
     integrator.grid = ball_grid((1.0, 0.0, 1.0), 0.5)
     sensor = scene.sensors()[0]
     means = {}
     for strategies in ("light", "bsdf", "mis"):
-        sampler, _ = integrator.prepare(sensor, 3, 256)
+        sampler, _ = integrator.prepare(sensor, 3, spp)
         ray, _, _, clip = tracing.camera_rays(sensor, sampler, True)
         start = mi.Ray3f(ray.o + ray.d * clip, ray.d, ray.time, ray.wavelengths)
         radiance, _, _ = transport.render_paths(integrator.renderer, scene, sampler, start, 3, 2, strategies)
-        per_pixel = radiance.x.numpy().reshape(H * W, 256)
-        means[strategies] = (per_pixel.mean(1), per_pixel.std(1) / np.sqrt(256))
+        per_pixel = radiance.x.numpy().reshape(size * size, spp)
+        means[strategies] = (per_pixel.mean(1), per_pixel.std(1) / np.sqrt(spp))
     for a in ("light", "bsdf"):
         m, e = means[a]
         m_ref, e_ref = means["mis"]
