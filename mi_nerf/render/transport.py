@@ -66,12 +66,13 @@ def render_paths(renderer, scene, sampler, ray, seed: int, max_depth: int, strat
         # An emitter hit (a shape's, or the environment's where the ray leaves the scene),
         # weighted against next-event estimation's chance of having found it.
         ds = mi.DirectionSample3f(scene, si=si, ref=prev_si)
-        if strategies == "bsdf" or depth == 0:
+        if depth == 0 or strategies == "bsdf":
             mis = 1.0
+        elif strategies == "light":  # (found by next-event estimation, unless through a delta)
+            mis = dr.select(prev_delta, 1.0, 0.0)
         else:
             em_pdf = scene.pdf_emitter_direction(prev_si, ds, ~prev_delta)
-            mis = dr.select(prev_delta, 1.0, mis_weight(prev_pdf, em_pdf)) if strategies == "mis" else \
-                dr.select(prev_delta, 1.0, 0.0)
+            mis = dr.select(prev_delta, 1.0, mis_weight(prev_pdf, em_pdf))
         radiance += dr.select(active, beta * mis * ds.emitter.eval(si, active), 0.0)
         active &= si.is_valid()
         if depth + 1 == max_depth:
