@@ -91,7 +91,9 @@ def render_paths(renderer, scene, sampler, ray, seed: int, max_depth: int, strat
         active &= dr.max(beta) > 0
         sampler.schedule_state()
         dr.eval(radiance, beta, active, ray, prev_si, prev_pdf, prev_delta)
-    return radiance, depth_aov, opacity_aov
+    # A path whose estimate is not finite counts as no light: one in ~10^5 in the showcase scene
+    # (the field's segments and shadow rays stay finite there; the cause is not found yet).
+    return dr.select(dr.isfinite(dr.sum(radiance)), radiance, 0.0), depth_aov, opacity_aov
 
 
 def _next_event(renderer, scene, sampler, si, bsdf, ctx, beta, active, strategies: str):
