@@ -77,7 +77,6 @@ def test_distortion_settings(tiny_dataset, tmp_path):
 def test_the_range_and_box_come_from_the_data():
     """Unset near, far and bound take the split's; a longer range takes more steps for the
     same step length, unless the samples were given; given values stay."""
-    from mi_nerf import data
     split = data.Split(images=np.zeros((1, 2, 2, 3), np.float32), alpha=np.ones((1, 2, 2), np.float32),
                        poses=np.eye(4)[None], camera_angle_x=0.7, near=0.5, far=12.5, bound=6.0)
     c = train.TrainConfig()

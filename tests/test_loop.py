@@ -1,7 +1,6 @@
 """Training and evaluation end to end on a tiny Mitsuba-rendered dataset."""
 import csv
 import json
-from dataclasses import asdict
 
 import numpy as np
 import pytest

@@ -22,7 +22,6 @@ def test_batch_grows_over_the_budget(tiny_dataset, tmp_path):
     (exponentially between; more over long --minutes budgets), as a power of two of rays;
     classic keeps the report's rays; a run saved before the setting existed resumes without
     growth; bad values are refused."""
-    from mi_nerf import data
     c = train.TrainConfig(field="hash")
     assert c.batch_growth == 8.0 and train.TrainConfig(field="classic").batch_growth == 1.0
     assert schedule.batch_samples(c, 0.0) == 2 ** 15

@@ -12,6 +12,9 @@ from .base import Field, tracks_gradients
 from .classic import ENCODINGS, ClassicField
 from .hashgrid import SHADINGS, HashField
 
+__all__ = ["ENCODINGS", "FIELDS", "SHADINGS", "ClassicField", "Field", "HashField", "make_field",
+           "tracks_gradients"]
+
 FIELDS = {"classic": ClassicField, "hash": HashField}
 
 
