@@ -1,54 +1,30 @@
 <?xml version="1.0" encoding="utf-8"?>
 <!-- The trained field in the light transport: the lego on a floor under an area light, a mirror
-     behind it and a glass sphere in front. With transport="path" the field casts its shadow on
-     the floor, shows in the mirror and through the glass; with -D transport=camera the same
-     scene renders as the camera-only composition (the field pasted over the nested path
-     tracer's image: no shadow, no reflection).
+     behind it and a glass sphere in front (scenes/light_transport_stage.xml). With
+     transport="path" the field casts its shadow on the floor, shows in the mirror and through
+     the glass; -D appearance=lit makes it a medium lit by the scene's light instead of an
+     emitter of its photographed light; -D transport=camera renders the camera-only
+     composition (the field pasted over the nested path tracer's image: no shadow, no
+     reflection). scenes/mesh_light_transport.xml is the same stage with the exported mesh.
 
        mi-nerf render scenes/nerf_light_transport.xml out.png -D checkpoint=RUN/checkpoint.npz
+       mi-nerf render scenes/nerf_light_transport.xml out.png -D checkpoint=... -D appearance=lit
        mi-nerf render scenes/nerf_light_transport.xml out.png -D checkpoint=... -D transport=camera
 
-     (scripts/render_light_transport.py renders both side by side.) -->
+     (scripts/render_light_transport.py renders them side by side.) -->
 <scene version="3.0.0">
   <default name="checkpoint" value="data/runs/lego-200-hash/checkpoint.npz"/>
   <default name="transport" value="path"/>
+  <default name="appearance" value="emissive"/>
   <default name="res" value="320"/>
   <default name="spp" value="64"/>
   <integrator type="nerf">
     <string name="checkpoint" value="$checkpoint"/>
     <string name="transport" value="$transport"/>
+    <string name="appearance" value="$appearance"/>
     <integer name="max_depth" value="5"/>
     <!-- the lego's lowest point is at z = -0.72 in the field's frame: stand it on the floor z = 0 -->
     <transform name="to_world"><translate z="0.72"/></transform>
   </integrator>
-  <emitter type="constant"><rgb name="radiance" value="0.12"/></emitter>
-  <shape type="rectangle">
-    <transform name="to_world"><scale value="1.2"/><rotate x="1" angle="180"/><translate x="1.5" y="-1.2" z="4.5"/></transform>
-    <emitter type="area"><rgb name="radiance" value="14"/></emitter>
-  </shape>
-  <shape type="rectangle">
-    <transform name="to_world"><scale value="8"/></transform>
-    <bsdf type="diffuse">
-      <texture type="checkerboard" name="reflectance">
-        <rgb name="color0" value="0.45, 0.45, 0.47"/><rgb name="color1" value="0.3, 0.3, 0.32"/>
-        <transform name="to_uv"><scale value="4"/></transform>
-      </texture>
-    </bsdf>
-  </shape>
-  <shape type="rectangle">  <!-- the mirror, behind the lego, turned toward the camera -->
-    <transform name="to_world"><scale x="1.4" y="1.0"/><rotate x="1" angle="-90"/><rotate z="1" angle="-146"/>
-      <translate x="-1.0" y="2.5" z="1.0"/></transform>
-    <bsdf type="conductor"/>
-  </shape>
-  <shape type="sphere">  <!-- the glass sphere, in front -->
-    <point name="center" value="2.0, -1.0, 0.45"/><float name="radius" value="0.45"/>
-    <bsdf type="dielectric"/>
-  </shape>
-  <sensor type="perspective">
-    <float name="fov" value="42"/>
-    <transform name="to_world"><lookat origin="5.2, -3.4, 2.4" target="-0.3, 0.3, 0.8" up="0, 0, 1"/></transform>
-    <sampler type="independent"><integer name="sample_count" value="$spp"/></sampler>
-    <film type="hdrfilm"><integer name="width" value="$res"/><integer name="height" value="$res"/>
-      <string name="pixel_format" value="rgb"/><rfilter type="box"/></film>
-  </sensor>
+  <include filename="light_transport_stage.xml"/>
 </scene>

@@ -8,6 +8,7 @@ import pytest
 from analytic import Ball
 from conftest import SMALL
 from mi_nerf.data import cameras, frame, images
+from mi_nerf.render.placement import Placement
 from mi_nerf.train import checkpoint
 from mi_nerf import fields
 
@@ -224,3 +225,19 @@ def test_gradients_flow_through_a_scene(tmp_path, spp):
 def test_bad_scene_parameters_are_named(props, message):
     with pytest.raises(Exception, match=message):  # Mitsuba re-raises a plugin's error as RuntimeError
         mi.load_dict({"type": "nerf", **props})
+
+
+def test_normals_map_by_the_inverse_transpose():
+    """A plane's normal under to_world (rotation, non-uniform scale, shear, translation) against
+    float64: the field plane n . x = 0 maps to the world plane of normal M^-T n, which is
+    perpendicular to every mapped in-plane vector."""
+    m = np.array([[2.0, 0.3, 0.0, 1.0], [0.0, 0.5, 0.2, -2.0], [0.1, 0.0, 1.5, 0.5], [0, 0, 0, 1]])
+    place = Placement(m)
+    n = np.array([[1.0, 0.0, 0.0], [0.0, 0.6, 0.8], [-0.48, 0.6, 0.64]])
+    world = place.normals(mi.Vector3f(n.T.astype(np.float32))).numpy().T
+    expected = (np.linalg.inv(m[:3, :3]).T @ n.T).T
+    expected /= np.linalg.norm(expected, axis=1, keepdims=True)
+    np.testing.assert_allclose(world, expected, atol=1e-6)
+    for normal, mapped in zip(world, n):
+        tangents = np.linalg.svd(mapped[None])[2][1:]  # two vectors in the field plane
+        np.testing.assert_allclose(normal @ (m[:3, :3] @ tangents.T), 0.0, atol=1e-6)

@@ -57,9 +57,20 @@ with ``surfaces``, as Mitsuba's own integrators); the AOVs ``depth`` (expected t
      - with ``transport="path"``: the longest path in vertices, as Mitsuba's integrators
        count (8; 1: emitters and the field seen directly)
    * - appearance (string)
-     - with ``transport="path"``: ``emissive`` (the field emits what was photographed and
-       absorbs; the scene's light does not change it). (``lit``, the field as a scattering
-       medium lit by the scene, is refused: not built.)
+     - with ``transport="path"``: ``emissive`` (default: the field emits what was
+       photographed, view-dependent, and absorbs; the scene's light does not change it) or
+       ``lit`` (the field as a scattering medium: extinction from its density, albedo from
+       its colour seen along the incoming ray, the ``phase`` function; it emits nothing and is
+       lit by the scene's emitters, so it darkens in another object's shadow and takes a
+       coloured light's tint; a scene without emitters is refused). Both approximate: the
+       photographed colour is the field's radiance under the capture's light, not a
+       reflectance (``lit`` reads it as one, so the capture's shading is lit once more).
+   * - phase (string)
+     - with ``appearance="lit"``: ``diffuse`` (default: Lambertian about the density's
+       normal -grad sigma where the path scatters, so a dense field reflects as a diffuse
+       surface of its albedo, as its exported mesh does) or ``isotropic`` (Mitsuba's
+       homogeneous media; a dense isotropic medium reflects several times less than a
+       diffuse surface of the same albedo)
    * - surfaces (integrator)
      - a nested sampling integrator (e.g. ``path``) that renders the scene's shapes and
        emitters. Each ray then integrates the field only up to the first shape it hits,
@@ -90,9 +101,10 @@ from ..render.placement import Placement
 from ..train import checkpoint as ckpt
 
 _KNOWN = {"checkpoint", "field", "encoding", "samples", "near", "far", "background", "jitter",
-          "seed", "chunk", "aovs", "occupancy", "to_world", "surfaces", "transport", "max_depth", "appearance"}
+          "seed", "chunk", "aovs", "occupancy", "to_world", "surfaces", "transport", "max_depth", "appearance",
+          "phase"}
 TRANSPORTS = ("camera", "path")
-APPEARANCES = ("emissive",)
+APPEARANCES = ("emissive", "lit")
 
 
 class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
@@ -103,7 +115,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                              f"known: {', '.join(sorted(_KNOWN))}")
         super().__init__(mi.Properties())
         field, grid, trained, self.frame = _field(props)
-        self.transport, self.max_depth = _transport(props)
+        self.transport, self.max_depth, self.appearance, self.phase = _transport(props)
         # The scene's transform places the data's coordinates (those the field was trained
         # from: its checkpoint's frame). Paths start anywhere: their segments sample the
         # field's box where they cross it.
@@ -190,13 +202,16 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
     def _render_paths(self, scene, sensor, seed, spp, grad_in=None):
         """The film of ``transport="path"``; with ``grad_in``, the image's gradient
         backpropagated into the field instead (the paths recomputed with AD on)."""
+        if self.appearance == "lit" and not scene.emitters():
+            raise InputError("nerf integrator: appearance 'lit' needs a scene with emitters (this one has none)")
         with dr.suspend_grad():
             sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
             ray, weight, pos, clip = tracing.camera_rays(sensor, sampler, self.jitter)
             start = mi.Ray3f(ray.o + ray.d * clip, ray.d, ray.time, ray.wavelengths)
             with dr.resume_grad(when=grad_in is not None):
                 radiance, depth, opacity = transport.render_paths(self.renderer, scene, sampler, start, seed,
-                                                                  self.max_depth)
+                                                                  self.max_depth, appearance=self.appearance,
+                                                                  phase=self.phase)
                 image = tracing.develop(sensor.film(), pos, weight, radiance, depth, opacity, self.aovs, True)
                 if grad_in is None:
                     return image
@@ -255,7 +270,7 @@ def _range(props, trained: dict) -> tuple:
 
 
 def _transport(props) -> tuple:
-    """(transport, max_depth), checked; the appearance checked with them."""
+    """(transport, max_depth, appearance, phase), checked."""
     kind = props.get("transport", "camera")
     if kind not in TRANSPORTS:
         raise InputError(f"nerf integrator: transport must be one of {', '.join(TRANSPORTS)}, not {kind!r}")
@@ -263,12 +278,12 @@ def _transport(props) -> tuple:
     if depth < 1:
         raise InputError(f"nerf integrator: max_depth must be at least 1 (got {depth})")
     appearance = props.get("appearance", "emissive")
-    if appearance == "lit":
-        raise InputError("nerf integrator: appearance 'lit' (the field as a medium lit by the scene) is not "
-                         "built; use 'emissive'")
     if appearance not in APPEARANCES:
-        raise InputError(f"nerf integrator: appearance must be one of emissive, lit, not {appearance!r}")
-    return kind, depth
+        raise InputError(f"nerf integrator: appearance must be one of {', '.join(APPEARANCES)}, not {appearance!r}")
+    phase = props.get("phase", "diffuse")
+    if phase not in transport.PHASES:
+        raise InputError(f"nerf integrator: phase must be one of {', '.join(transport.PHASES)}, not {phase!r}")
+    return kind, depth, appearance, phase
 
 
 def _background(props, trained: dict):

@@ -59,6 +59,14 @@ class Placement:
         scale = dr.norm(v)
         return o, v / scale, scale
 
+    def normals(self, n_field):
+        """Unit world normals of surfaces whose normals are ``n_field`` in the field's frame
+        (normals map by the transpose of to_world^-1)."""
+        if self.identity:
+            return dr.normalize(mi.Vector3f(n_field))
+        transposed = mi.Matrix3f(self.inverse[:3, :3].T.astype(np.float32))
+        return dr.normalize(mi.Vector3f(transposed @ mi.Vector3f(n_field)))
+
 
 def box_steps(bound: float, dt: float) -> int:
     """Bins of width dt (field units) that cover any chord of the box [-bound, bound]^3."""

@@ -10,12 +10,13 @@ bounded for any image size.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
 
-from . import march, volume
+from . import flight, march, occupancy, volume
 from .placement import Placement, box_steps
 from .srgb import linear_to_srgb, srgb_to_linear
 from ..errors import InputError
@@ -189,21 +190,63 @@ class FieldRenderer:
     def transmittance(self, o, d, t_end):
         """exp(-integral of sigma) along rays from ``o`` in unit directions ``d`` over [0,
         ``t_end``] (scene units; a negative ``t_end``: no field, 1): from the field's densities
-        alone, through the occupancy grid, each ray ending once it is below the rendering's
-        stopping transmittance. No gradients. Without a grid, 1 - the traced opacity."""
+        alone, through the occupancy grid (``flight.optical_depth``; without one, every bin of
+        the box), each ray ending once it is below the rendering's stopping transmittance. No
+        gradients."""
         rays = self.field_rays(o, d, t_end)
-        if self.grid is None:
-            out = volume.render_rays(self.field, rays["o"], rays["d"], rays["near"], rays["far"], rays["steps"],
-                                     mi.Color3f(0.0), t_max=rays.get("t_max"))
-            return 1.0 - dr.detach(out.opacity)
+        tau, _, _ = flight.optical_depth(self.field, self._grid_or_full(), rays["o"], rays["d"], rays["near"],
+                                         rays["far"], rays["steps"], -math.log(volume.STOP_TRANSMITTANCE),
+                                         t_max=rays.get("t_max"))
+        return dr.exp(-tau)
+
+    def _grid_or_full(self):
+        """The occupancy grid, or one with every cell occupied."""
+        return self.grid if self.grid is not None else occupancy.OccupancyGrid(self.field.bound, march.BLOCK)
+
+    def scatter(self, o, d, t_end, u, seed=0, normals: bool = False):
+        """Free-flight sampling through the field (the ``lit`` appearance): along rays from
+        ``o`` in unit directions ``d`` over [0, ``t_end``] (scene units; negative: no field),
+        with ``u`` uniform per ray, (``mi.Bool``: the ray scatters in the field; ``mi.Float``:
+        where, in scene units from ``o``; ``mi.Color3f``: the albedo there, the field's colour
+        seen along ``d`` in linear space). A ray scatters at its marched sample i with
+        probability T_i alpha_i (``flight.optical_depth`` with the target -log(1 - u)), at the
+        sample's point, and passes with probability T (within ``volume.STOP_TRANSMITTANCE``: an
+        opaque ray always scatters). Densities and the choice carry no gradients; the albedo
+        does (where AD is on). Without an occupancy grid the march visits every bin of the box.
+        With ``normals``, two more: the world's unit normal there, -grad sigma (central
+        differences over one step h = (far - near) / samples), turned to face the ray (-d where
+        the density is flat), and h in scene units (the offset that takes a point of a dense
+        field's surface out of it)."""
+        rays = self.field_rays(o, d, t_end)
+        jitter = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF) if self.jitter else None
+        target = dr.minimum(-dr.log(1.0 - u), -math.log(volume.STOP_TRANSMITTANCE))
+        _, hit, t_field = flight.optical_depth(self.field, self._grid_or_full(), rays["o"], rays["d"], rays["near"],
+                                               rays["far"], rays["steps"], target, jitter, rays.get("t_max"))
+        # The field at the scattering points only (padded as the march pads, for stable sizes).
+        src, valid, _ = march.padded_indices(hit)
+        x = dr.gather(mi.Point3f, mi.Point3f(rays["o"] + rays["d"] * t_field), src)
+        _, rgb = self.field(x, dr.gather(mi.Vector3f, rays["d"], src))
+        albedo = dr.zeros(mi.Color3f, dr.width(hit))
+        dr.scatter(albedo, srgb_to_linear(dr.clip(mi.Color3f(rgb), 0.0, 1.0)), src, valid)
+        out = (hit, (rays.get("start", 0.0) + t_field) / rays.get("scale", 1.0), albedo)
+        if not normals:
+            return out
+        normal = dr.zeros(mi.Vector3f, dr.width(hit))
+        dr.scatter(normal, self._normal(x, dr.gather(mi.Vector3f, d, src)), src, valid)
+        return (*out, normal, (self.far - self.near) / self.samples / rays.get("scale", 1.0))
+
+    def _normal(self, x, d):
+        """The unit world normal -grad sigma at field points ``x`` facing the world rays of unit
+        direction ``d``, or -d where sigma is flat (see ``scatter``)."""
+        h = (self.far - self.near) / self.samples
         with dr.suspend_grad():
-            s = march.march(self.grid, rays["o"], rays["d"], rays["near"], rays["far"], rays["steps"],
-                            t_max=rays.get("t_max"))
-            x, _ = volume.sample_points(rays["o"], rays["d"], s)
-            sigma = volume.densities_to_stop(self.field, x, s, volume.STOP_TRANSMITTANCE)
-            tau = dr.zeros(mi.Float, dr.width(o))
-            dr.scatter_add(tau, sigma * s.delta, s.ray, s.valid)
-            return dr.exp(-tau)
+            grad = [self.field.density(x + h * e) - self.field.density(x - h * e)
+                    for e in (mi.Vector3f(1, 0, 0), mi.Vector3f(0, 1, 0), mi.Vector3f(0, 0, 1))]
+            n_field = -mi.Vector3f(*grad)
+            flat = dr.squared_norm(n_field) <= 1e-12
+            n = self.placement.normals(n_field) if self.placement is not None else dr.normalize(n_field)
+            n = dr.select(flat, -d, n)
+            return dr.select(dr.dot(n, d) > 0, -n, n)
 
     def field_rays(self, o, d, t_hit=None) -> dict:
         """Camera rays (from the camera centre) in the field's frame: o, d (field units),
