@@ -282,7 +282,7 @@ def test_a_dense_lit_slab_with_the_diffuse_phase_is_a_lambertian_surface(light_d
                 "irradiance": {"type": "rgb", "value": irradiance}}})
     slab = Slab(sigma=1e4, a=-0.5, b=0.5)
     scene.integrator().field, scene.integrator().grid = slab, None
-    image = np.array(mi.render(scene, spp=4), np.float64)[..., :3]
+    image = np.array(mi.render(scene, spp=32), np.float64)[..., :3]
     albedo = np.array(srgb_to_linear(mi.Color3f(slab.color))).ravel()
     expected = albedo * irradiance * np.cos(theta_l) / np.pi
     np.testing.assert_allclose(image.reshape(-1, 3), np.broadcast_to(expected, (64, 3)), rtol=2e-3)
@@ -351,7 +351,7 @@ def test_the_field_through_a_glass_slab_shifts_by_snells_law():
         integrator = scene.integrator()
         integrator.field = Ball((x0, 0.0, 0.0), 0.3, sigma=50.0, rgb=(0.9, 0.5, 0.2))
         integrator.grid = ball_grid((x0, 0.0, 0.0), 0.3)
-        weight = np.array(mi.render(scene, spp=32), np.float64)[..., :3].sum(-1).sum(0)
+        weight = np.array(mi.render(scene, spp=16), np.float64)[..., :3].sum(-1).sum(0)
         return (weight * np.arange(size)).sum() / weight.sum()  # in pixels, left to right
     direct = centroid(0.0, {})
     moved = (centroid(0.2, {}) - direct) / 0.2  # pixels per world unit along x (signed)
