@@ -1,16 +1,18 @@
 """Posed images: cameras and their rays (``cameras``), the field's frame (``frame``), image
 files (``images``), a split in memory (``split``), one reader per format (``synthetic``:
-NeRF-synthetic; ``capture``: Instant-NGP's and nerfstudio's transforms.json), and the
-ground truth this project renders (``scenes``, ``groundtruth``).
+NeRF-synthetic; ``capture``: Instant-NGP's and nerfstudio's transforms.json; ``colmap``: a
+COLMAP model beside its images), and the ground truth this project renders (``scenes``,
+``groundtruth``).
 
 ``load_split`` reads any of the formats: a folder with ``transforms_<split>.json`` is
-NeRF-synthetic; one with a single ``transforms.json`` (or that file) a capture.
+NeRF-synthetic; one with a single ``transforms.json`` (or that file) a capture; one with
+``images/`` and ``sparse/0`` (or ``sparse``) and no transforms.json a COLMAP capture.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
-from . import capture, synthetic
+from . import capture, colmap, synthetic
 from .split import Split, write_poses
 
 __all__ = ["Split", "load_split", "write_poses"]
@@ -27,7 +29,10 @@ def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: in
         limit: read only the first ``limit`` frames.
     """
     folder = Path(folder)
-    if not (folder / f"transforms_{split}.json").is_file() and capture.find(folder) is not None:
-        return capture.load_split(folder, split, background=background, res=res, limit=limit)
+    if not (folder / f"transforms_{split}.json").is_file():
+        if capture.find(folder) is not None:
+            return capture.load_split(folder, split, background=background, res=res, limit=limit)
+        if colmap.find(folder) is not None:
+            return colmap.load_split(folder, split, background=background, res=res, limit=limit)
     return synthetic.load_split(folder, split, background=background, res=res, prefer_exr=prefer_exr,
                                 limit=limit)

@@ -81,7 +81,14 @@ def load_split(path, split: str = "train", background=(1.0, 1.0, 1.0), res: int 
     source = find(path)
     if source is None:
         raise MissingFileError(f"{path} holds no {FILE} (nor transforms_<split>.json)")
-    meta = read_json(source)
+    return from_meta(read_json(source), source, split, background, res, limit)
+
+
+def from_meta(meta: dict, source: Path, split: str, background=(1.0, 1.0, 1.0), res: int | None = None,
+              limit: int | None = None) -> Split:
+    """``load_split`` of a capture's ``meta`` (the contents of a transforms.json, or what another
+    format converts to) as if read from ``source``: image paths are relative to its folder, and
+    errors name it."""
     frames = meta.get("frames")
     if not isinstance(frames, list) or not frames:
         raise InputError(f"{source}: 'frames' must be a non-empty list")
@@ -112,7 +119,7 @@ def load_split(path, split: str = "train", background=(1.0, 1.0, 1.0), res: int 
     return Split(images=np.stack(rgbs), alpha=np.stack(alphas), poses=world, files=files,
                       background=tuple(background), frame=field_frame, near=near, far=far,
                       intrinsics=np.stack(intrinsics), bound=bound, capture=True, source=source,
-                      source_frames=list(chosen), applied=applied)
+                      source_frames=list(chosen), applied=applied, meta=meta)
 
 
 def pose(frame: dict, k: int, source) -> np.ndarray:

@@ -8,6 +8,7 @@ the same. Every malformed input raises an error that names the file (and frame) 
 """
 from __future__ import annotations
 
+import copy
 import json
 from dataclasses import dataclass, field as dc_field
 from pathlib import Path
@@ -39,6 +40,7 @@ class Split:
     source_frames: list = None  # each view's index in that file's ``frames``
     applied: np.ndarray = dc_field(default_factory=lambda: np.eye(4))  # the data's coordinates ->
                               # the file's (nerfstudio's ``applied_transform``)
+    meta: dict | None = None  # a capture's transforms, as read (or converted from a COLMAP model)
 
     def __post_init__(self):
         if self.intrinsics is None:
@@ -172,7 +174,7 @@ def write_poses(split: Split, poses, path) -> None:
     the data's coordinates) to ``path``, atomically, in the file's own layout and coordinates
     (refined poses: ``train``); image paths become absolute, so that the file reads from
     anywhere."""
-    meta = read_json(split.source)
+    meta = copy.deepcopy(split.meta) if split.meta is not None else read_json(split.source)
     frames = meta["frames"]
     for k, c2w in zip(split.source_frames, np.asarray(poses, np.float64)):
         frames[k]["transform_matrix"] = (split.applied @ c2w).tolist()
