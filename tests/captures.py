@@ -7,6 +7,7 @@ import json
 import imageio.v3 as iio
 import mitsuba as mi
 import numpy as np
+from skimage.transform import resize
 
 from mi_nerf.data import cameras, images
 from mi_nerf.plugins import sensor
@@ -57,6 +58,43 @@ def camera(size: float = 1) -> tuple:
     """(width, height, intrinsics) of the camera at ``size`` times the tests' resolution
     (7.5: a phone's 540x960)."""
     return int(round(W * size)), int(round(H * size)), np.concatenate([INTRINSICS[:4] * size, INTRINSICS[4:]])
+
+
+def noise_bitmap(seed: int, rgb, res: int = 512):
+    """A texture with detail at every scale (value noise, octaves 4 to 256 texels across, equal
+    weights, bilinear): what structure from motion needs, where a checkerboard repeats."""
+    rng = np.random.default_rng(seed)
+    value = np.zeros((res, res))
+    for octave in (4, 8, 16, 32, 64, 128, 256):
+        value += resize(rng.random((octave, octave)), (res, res), order=1, mode="reflect")
+    value = (value - value.min()) / (value.max() - value.min())
+    return mi.Bitmap(np.clip(np.asarray(rgb)[None, None] * (0.35 + 0.9 * value[..., None]), 0, 1).astype(np.float32))
+
+
+def textured_scene_dict() -> dict:
+    """The room with noise textures in place of the checkerboards, seen without light (the
+    albedo, noise free): photos for structure from motion."""
+    scene = scene_dict()
+    for k, name in enumerate(("floor", "table", "wall0", "wall1", "wall2", "wall3")):
+        rgb = scene[name]["bsdf"]["bsdf"]["reflectance"]["color0"]["value"]
+        scene[name]["bsdf"] = {"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": noise_bitmap(k, rgb)}}
+    scene["integrator"] = {"type": "aov", "aovs": "albedo:albedo"}
+    return scene
+
+
+def render_textured(folder, frames: int = 30, width: int = 320, height: int = 240, spp: int = 16) -> np.ndarray:
+    """``frames`` photos of the textured room from ``poses(frames)`` through a pinhole of focal
+    length 0.8 height, as JPEGs ``folder``/frame_<i>.jpg; returns the poses."""
+    folder.mkdir(parents=True, exist_ok=True)
+    scene = mi.load_dict(textured_scene_dict())
+    c2w = poses(frames)
+    fov = 2.0 * np.arctan(0.5 * width / (0.8 * height))
+    for i, pose in enumerate(c2w):
+        cam = mi.load_dict(cameras.perspective_sensor_dict(pose, width, height, fov, spp=spp))
+        rgb = np.array(mi.render(scene, sensor=cam, spp=spp, seed=i))[..., :3]
+        srgb = np.round(np.clip(images.linear_to_srgb(rgb), 0, 1) * 255).astype(np.uint8)
+        iio.imwrite(folder / f"frame_{i:04d}.jpg", srgb, extension=".jpg", quality=95)
+    return c2w
 
 
 def poses(count: int = FRAMES) -> np.ndarray:

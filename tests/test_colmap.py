@@ -139,3 +139,21 @@ def test_poses_written_back_read_as_a_capture(tmp_path):
     again = data.load_split(tmp_path / "run", "train")
     np.testing.assert_allclose(again.poses, moved, atol=1e-9)
     np.testing.assert_array_equal(again.images, split.images)
+
+
+def test_points_project_where_colmap_projects_them(tmp_path):
+    """The conventions, checked against COLMAP itself: 3D points projected by pycolmap through a
+    model's images (its OPENCV camera, distortion included) land where this project's camera
+    model (``cameras.project``) puts them with the poses and intrinsics read, to 1e-6 px."""
+    poses = captures.poses(4)
+    write_model(tmp_path, poses)
+    parts = data.load_split(tmp_path, "test"), data.load_split(tmp_path, "train")
+    rec = pycolmap.Reconstruction(str(tmp_path / "sparse" / "0"))
+    by_name = {im.name: im for im in rec.images.values()}
+    points = captures.CENTRE + np.random.default_rng(1).uniform(-0.2, 0.2, (20, 3))
+    for part in parts:
+        for file, c2w, intrinsics in zip(part.files, part.poses, part.intrinsics):
+            u, v, depth = cameras.project(intrinsics, c2w, points)
+            expected = np.array([by_name[file.name].project_point(p) for p in points])
+            assert np.all(depth > 0)
+            np.testing.assert_allclose(np.stack([u, v], 1), expected, atol=1e-6)

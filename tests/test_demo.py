@@ -67,3 +67,23 @@ def test_demo_on_a_capture(tmp_path, monkeypatch):
         to_centre, axis=1, keepdims=True)), 1.0, atol=1e-6)
     np.testing.assert_allclose(poses[:, 1, 3], poses[0, 1, 3], atol=1e-9)   # level: one height in Y
     assert sorted(p.name for p in (tmp_path / "capture").iterdir()) == ["images", "transforms.json"]  # untouched
+
+
+def test_demo_on_photos_finds_their_poses_first(tmp_path, monkeypatch):
+    """Given photos without poses, the demo's dataset is their capture from ``mi-nerf poses``,
+    in OUT/capture, made once and reused."""
+    calls = []
+
+    def fake_poses(photos, target, show_progress=True):
+        calls.append((photos, target))
+        target.mkdir(parents=True)
+        (target / "transforms.json").write_text("{}")
+        return {"registered": 3, "images": 3}
+    monkeypatch.setattr(demo.poses, "run_poses", fake_poses)
+    (tmp_path / "photos").mkdir()
+    for i in range(3):
+        (tmp_path / "photos" / f"p{i}.jpg").write_bytes(b"")
+    for _ in range(2):
+        found = demo._dataset("lego", None, tmp_path / "photos", tmp_path / "report", False)
+        assert found == (tmp_path / "report" / "capture", tmp_path / "report" / "run", "photos", None)
+    assert calls == [(tmp_path / "photos", tmp_path / "report" / "capture")]

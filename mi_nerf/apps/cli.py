@@ -1,4 +1,4 @@
-"""The ``mi-nerf`` command line: dataset, train, eval, render, export, bench and demo.
+"""The ``mi-nerf`` command line: dataset, train, eval, render, export, bench, demo and poses.
 
 Every command takes ``--variant`` (default: ``MI_NERF_VARIANT``, else ``llvm_ad_rgb``;
 ``cuda_ad_rgb`` runs the same code on an NVIDIA GPU). Errors in the input (a bad file,
@@ -14,11 +14,11 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from . import export
+from . import export, poses
 from .bench import run_bench
 from .demo import run_demo
 from .evaluate import evaluate
-from ..data import groundtruth, images, scenes
+from ..data import colmap, groundtruth, images, scenes, sfm
 from ..errors import InputError, MissingFileError, UserError, scene_message, user_cause
 from ..plugins.variant import use_variant
 from ..train import TrainingDiverged, rundir, train
@@ -93,7 +93,26 @@ def build_parser() -> argparse.ArgumentParser:
     _export_parser(sub, fmt)
     _bench_parser(sub, fmt)
     _demo_parser(sub, fmt)
+    _poses_parser(sub, fmt)
     return p
+
+
+def _poses_parser(sub, fmt) -> None:
+    """``mi-nerf poses``: structure from motion."""
+    x = sub.add_parser("poses", formatter_class=fmt, help="poses of photos or a video by structure from motion",
+                       description="Recover the camera poses of PHOTOS (a folder of images, or a video) with "
+                                   "COLMAP's structure from motion (pycolmap, in this process): OUT gets images/, "
+                                   "the COLMAP model in sparse/0 and a transforms.json that train, eval and demo "
+                                   "--data read.")
+    x.add_argument("photos", help="a folder of images (.jpg, .png) or a video file")
+    x.add_argument("out", help="a new folder for the capture")
+    x.add_argument("--camera-model", default="OPENCV", choices=list(colmap.CAMERA_MODELS),
+                   help="COLMAP's camera model, one shared by every image")
+    x.add_argument("--matcher", default="auto", choices=list(sfm.MATCHERS),
+                   help="image pairs to match: auto is exhaustive for photos, sequential for a video")
+    x.add_argument("--max-size", type=_positive_int, default=1000,
+                   help="the longer side, pixels, images are resized to for feature extraction")
+    x.add_argument("--frames", type=_positive_int, default=100, help="frames sampled from a video")
 
 
 def _dataset_parser(sub, fmt) -> None:
@@ -200,7 +219,9 @@ def _demo_parser(sub, fmt) -> None:
     m.add_argument("--out", default="report", help="report folder")
     m.add_argument("--data", default="data",
                    help="folder that caches datasets and runs; or a dataset or a capture (a folder with "
-                        "transforms_train.json or transforms.json) to train on, whose run goes into OUT/run")
+                        "transforms_train.json or transforms.json, or a COLMAP model) to train on, whose run goes "
+                        "into OUT/run; or photos or a video without poses, posed first by mi-nerf poses into "
+                        "OUT/capture")
 
 
 def _train_parser(sub) -> None:
@@ -312,8 +333,16 @@ def cmd_export(args):
     print(f"{args.out}: {detail}; wrote {', '.join(info['files'])}")
 
 
+def cmd_poses(args):
+    s = poses.run_poses(args.photos, args.out, camera_model=args.camera_model, matcher=args.matcher,
+                        max_size=args.max_size, frames=args.frames)
+    times = ", ".join(f"{k} {v:.1f} s" for k, v in s["seconds"].items())
+    print(f"{args.out}: {s['registered']} of {s['images']} images registered, {s['points']} points, mean "
+          f"reprojection error {s['reprojection_error']:.2f} px ({s['matcher']} matching; {times})")
+
+
 COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "render": cmd_render,
-            "export": cmd_export, "bench": cmd_bench, "demo": cmd_demo}
+            "export": cmd_export, "bench": cmd_bench, "demo": cmd_demo, "poses": cmd_poses}
 
 
 def main(argv=None) -> int:

@@ -23,9 +23,9 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from ..data import cameras, capture, frame, groundtruth, images, scenes
+from ..data import cameras, capture, colmap, frame, groundtruth, images, scenes
 from .. import data, train
-from . import evaluate
+from . import evaluate, poses
 from ..train import rundir
 from ..errors import ExistsError
 
@@ -95,9 +95,16 @@ def _report(run: Path, data_dir: Path, name: str, m: dict, out: Path, progress: 
 def _dataset(scene: str, res: int | None, cache: Path, out: Path, progress: bool) -> tuple:
     """(data folder, run folder, name, the width to train at or None): the given dataset or
     capture ``cache``, or ``scene``'s dataset rendered at ``res`` (default 200) into it."""
-    if capture.find(cache) is not None or (cache / "transforms_train.json").is_file():
+    if capture.find(cache) is not None or colmap.find(cache) is not None or (cache / "transforms_train.json").is_file():
         print(f"[1/4] dataset {cache} (given)")
         return cache, out / "run", cache.name, res
+    if poses.are_photos(cache):  # photos or a video without poses: structure from motion first
+        target = out / "capture"
+        if capture.find(target) is None:
+            print(f"[1/4] poses of {cache} by structure from motion, into {target}")
+            s = poses.run_poses(cache, target, show_progress=progress)
+            print(f"      {s['registered']} of {s['images']} images registered")
+        return target, out / "run", cache.stem, res
     path = scenes.resolve(scene)
     res = res or 200
     data_dir = cache / f"{path.stem}-{res}"
