@@ -299,8 +299,9 @@ def cmd_eval(args):
     m = evaluate(args.run, args.data, split=args.split, views=args.views, res=args.res, samples=args.samples,
                  pose_steps=args.pose_steps)
     print(f"{args.run}: {m['split']} split, {m['views']} views at {m['width']}x{m['height']}: "
-          f"PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.3f}, {m['seconds_per_view_after_first']:.2f} s per view "
-          f"-> {Path(args.run) / 'metrics.json'}")
+          f"PSNR {m['psnr']:.2f} dB, SSIM {m['ssim']:.3f}, {m['seconds_per_view_after_first']:.2f} s per view"
+          + (f"; at each frame's own exposure {m['psnr_own_exposure']:.2f} dB" if "psnr_own_exposure" in m else "")
+          + f" -> {Path(args.run) / 'metrics.json'}")
 
 
 def cmd_render(args):

@@ -4,7 +4,8 @@
 and whose sensor matches the dataset's cameras, renders every view of the split (or the
 first ``views``), and writes into the run folder::
 
-    metrics.json                 mean psnr / ssim, per-view values, render seconds per view
+    metrics.json                 mean psnr / ssim (a capture's also at each frame's own exposure:
+                                 ``metrics.psnr_own_exposure``), per-view values, render seconds
     eval_<split>/r_<i>.png       ground truth | render | error (|difference| x 4), side by side
     eval_<split>/transforms*.json  the poses scored on, where they were refined
 """
@@ -108,6 +109,8 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
         per_view.append({"view": i, "file": str(truth.files[i]), "psnr": metrics.psnr(render, gt),
                          "ssim": metrics.ssim(render, gt), "seconds": seconds,
                          "samples_per_ray": evaluated / (truth.width * truth.height)})
+        if truth.capture:  # photos: also at the frame's own exposure (fitted on one half)
+            per_view[-1]["psnr_own_exposure"] = metrics.psnr_own_exposure(render, gt)
         error = np.clip(np.abs(render - gt) * 4.0, 0, 1)
         images.write_png(out_dir / f"r_{i}.png", np.concatenate([gt, render, error], axis=1))
     result = {
@@ -120,6 +123,7 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
         "samples_per_ray": float(np.mean([v["samples_per_ray"] for v in per_view])),
         "psnr": float(np.mean([v["psnr"] for v in per_view])),
         "ssim": float(np.mean([v["ssim"] for v in per_view])),
+        **({"psnr_own_exposure": float(np.mean([v["psnr_own_exposure"] for v in per_view]))} if truth.capture else {}),
         # The first view includes kernel compilation; report the steady-state time as well.
         "seconds_per_view": float(np.mean([v["seconds"] for v in per_view])),
         "seconds_per_view_after_first": float(np.mean([v["seconds"] for v in per_view[1:]]))
