@@ -67,6 +67,9 @@ def test_demo_on_a_capture(tmp_path, monkeypatch):
         to_centre, axis=1, keepdims=True)), 1.0, atol=1e-6)
     np.testing.assert_allclose(poses[:, 1, 3], poses[0, 1, 3], atol=1e-9)   # level: one height in Y
     assert sorted(p.name for p in (tmp_path / "capture").iterdir()) == ["images", "transforms.json"]  # untouched
+    # Photos are scored at their own exposure too: the gain fitted on one half helps the other.
+    m = json.loads((tmp_path / "report" / "run" / "metrics.json").read_text())
+    assert m["psnr_own_exposure"] > m["psnr"] - 1.0 and "psnr_own_exposure" in m["per_view"][0]
 
 
 def test_demo_on_photos_finds_their_poses_first(tmp_path, monkeypatch):
