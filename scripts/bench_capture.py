@@ -66,12 +66,14 @@ for name in args.configs.split(","):
     m = json.loads((run / "metrics.json").read_text())
     last = (run / "train_log.csv").read_text().splitlines()[-1].split(",")
     rows.append({"config": name, "layout": layout, "options": " ".join(extra), "psnr": m["psnr"], "ssim": m["ssim"],
+                 "psnr_own_exposure": m.get("psnr_own_exposure", float("nan")),
                  "views": m["views"], "steps": int(last[0]), "seconds_per_view": m["seconds_per_view_after_first"],
                  "samples_per_ray": m["samples_per_ray"]})
     print(rows[-1], flush=True)
-lines = ["| configuration | layout | options | held-out PSNR (dB) | SSIM | steps | render s/view | samples/ray |",
-         "|---|---|---|---|---|---|---|---|"]
-lines += [f"| {r['config']} | {r['layout']} | {r['options'] or 'defaults'} | {r['psnr']:.2f} | {r['ssim']:.3f} | "
+lines = ["| configuration | layout | options | held-out PSNR (dB) | at each frame's own exposure (dB) | SSIM | steps | "
+         "render s/view | samples/ray |", "|---|---|---|---|---|---|---|---|---|"]
+lines += [f"| {r['config']} | {r['layout']} | {r['options'] or 'defaults'} | {r['psnr']:.2f} | "
+          f"{r['psnr_own_exposure']:.2f} | {r['ssim']:.3f} | "
           f"{r['steps']} | {r['seconds_per_view']:.2f} | {r['samples_per_ray']:.1f} |" for r in rows]
 (out / "capture.md").write_text("\n".join(lines) + "\n")
 (out / "capture.json").write_text(json.dumps(rows, indent=2))
