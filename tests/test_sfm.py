@@ -19,7 +19,8 @@ def test_photos_register_and_their_poses_align(tmp_path):
     """16 photos (240x180) around the textured room: all register; after the similarity that
     best aligns the camera centres (Umeyama), rotations within 0.5 degrees and centres within
     1% of the orbit's diameter on average (measured: 0.27 degrees, 0.34%); the capture reads
-    with the recovered poses and COLMAP's camera (focal length 0.8 x 180 = 144 px, to 2%)."""
+    with the recovered poses and COLMAP's camera (focal length 0.8 x 180 = 144 px, to 5%; measured
+    0.3-2.2%: the multi-threaded mapping is not deterministic)."""
     truth = captures.render_textured(tmp_path / "photos", frames=16, width=240, height=180)
     summary = poses.run_poses(tmp_path / "photos", tmp_path / "capture", show_progress=False)
     assert summary["registered"] == 16 and summary["matcher"] == "exhaustive", summary
@@ -35,7 +36,7 @@ def test_photos_register_and_their_poses_align(tmp_path):
     rotation, position = pose_math.errors(aligned, truth)
     diameter = 2.0 * np.linalg.norm(truth[:, :3, 3] - truth[:, :3, 3].mean(0), axis=1).max()
     assert rotation.mean() < 0.5 and position.mean() / diameter < 0.01, (rotation, position / diameter)
-    np.testing.assert_allclose(np.array(intrinsics)[:, :2], 144.0, rtol=0.02)
+    np.testing.assert_allclose(np.array(intrinsics)[:, :2], 144.0, rtol=0.05)
     on_disk = sorted(p.name for p in (tmp_path / "capture").iterdir())
     assert on_disk == ["database.db", "images", "sparse", "transforms.json"], on_disk
     assert len(json.loads((tmp_path / "capture" / "transforms.json").read_text())["frames"]) == 16

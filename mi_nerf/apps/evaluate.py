@@ -106,11 +106,8 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
     for i, img, seconds, evaluated in render_views(scene, view_poses, progress, desc=f"evaluating {split}",
                                                    intrinsics=intrinsics):
         render, gt = np.clip(img[..., :3], 0, 1), truth.images[i]
-        per_view.append({"view": i, "file": str(truth.files[i]), "psnr": metrics.psnr(render, gt),
-                         "ssim": metrics.ssim(render, gt), "seconds": seconds,
-                         "samples_per_ray": evaluated / (truth.width * truth.height)})
-        if truth.capture:  # photos: also at the frame's own exposure (fitted on one half)
-            per_view[-1]["psnr_own_exposure"] = metrics.psnr_own_exposure(render, gt)
+        per_view.append({"view": i, "file": str(truth.files[i]), **_scores(render, gt, truth.capture),
+                         "seconds": seconds, "samples_per_ray": evaluated / (truth.width * truth.height)})
         error = np.clip(np.abs(render - gt) * 4.0, 0, 1)
         images.write_png(out_dir / f"r_{i}.png", np.concatenate([gt, render, error], axis=1))
     result = {
@@ -134,6 +131,14 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
         data.write_poses(truth, view_poses, out_dir / truth.source.name)
     images.atomic_write_text(rundir.metrics_path(run), json.dumps(result, indent=2))
     return result
+
+
+def _scores(render, truth, capture: bool) -> dict:
+    """PSNR and SSIM of a view; of a capture's (photos) also the PSNR at its own exposure."""
+    scores = {"psnr": metrics.psnr(render, truth), "ssim": metrics.ssim(render, truth)}
+    if capture:
+        scores["psnr_own_exposure"] = metrics.psnr_own_exposure(render, truth)
+    return scores
 
 
 def _refined_poses(run, ckpt, meta, arrays, truth, split: str, steps: int, progress: bool) -> tuple:
