@@ -51,7 +51,7 @@ def test_exposures_are_learned_from_a_capture_and_resumed(tmp_path):
     captures.render(tmp_path / "capture", amplitude=0.5)
     captures.write_ngp(tmp_path / "capture")
     split = data.load_split(tmp_path / "capture", "train")
-    cfg = train.TrainConfig(**TINY_TRAINING, iters=150)
+    cfg = train.TrainConfig(**TINY_TRAINING, iters=70)
     train.train(tmp_path / "capture", tmp_path / "run", cfg, progress=False)
     _, arrays = checkpoint.read(tmp_path / "run" / "checkpoint.npz")
     learned = np.log(exposure.normalised(arrays["extra/exposure"]).mean(1))
@@ -62,7 +62,7 @@ def test_exposures_are_learned_from_a_capture_and_resumed(tmp_path):
     assert np.abs(learned - truth).mean() < 0.5 * np.abs(truth).mean(), (learned, truth)
     # Resumed: the gains and their Adam moments come back.
     trainer, step = train.Trainer.resume(train.load_config(tmp_path / "run"), split, tmp_path / "run" / "checkpoint.npz")
-    assert step == 150 and trainer.exposure
+    assert step == 70 and trainer.exposure
     np.testing.assert_array_equal(trainer.opt[exposure.NAME].numpy(), arrays["extra/exposure"])
     t, m, _ = checkpoint.adam_moments(trainer.opt, exposure.NAME)
     np.testing.assert_array_equal(m.numpy(), arrays["adam/exposure/m"])

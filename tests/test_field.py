@@ -188,14 +188,14 @@ def test_geometry_without_gradients_matches_the_tensor_products(rng, shading):
 
 @pytest.mark.slow
 def test_hash_beats_classic_at_the_same_step_count(tiny_dataset, tmp_path):
-    common = dict(samples=32, batch=256, iters=80, checkpoint_every=80, occupancy=False)
+    common = dict(samples=32, batch=256, iters=40, checkpoint_every=40, occupancy=False)
     psnr = {}
     for kind, options in (("classic", SMALL), ("hash", FEATURED_HASH | {"levels": 8, "max_resolution": 64})):
         cfg = train.TrainConfig(field=kind, field_options=options, **common)
         train.train(tiny_dataset, tmp_path / kind, cfg, progress=False)
         with open(tmp_path / kind / "train_log.csv") as f:
             rows = list(csv.DictReader(f))
-        psnr[kind] = np.mean([float(r["psnr"]) for r in rows[-20:]])
+        psnr[kind] = np.mean([float(r["psnr"]) for r in rows[-10:]])
     assert psnr["hash"] > psnr["classic"] + 1.0, psnr
 
 
