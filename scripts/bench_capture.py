@@ -60,9 +60,11 @@ for name in args.configs.split(","):
     data, run = (ngp if layout == "ngp" else ns), out / name
     if not (run / "metrics.json").exists():
         t0 = time.perf_counter()
-        subprocess.run(["mi-nerf", "train", str(data), str(run), "--res", str(args.res), "--minutes", str(args.minutes),
-                        *extra], check=True)
-        subprocess.run(["mi-nerf", "eval", str(run), str(data)], check=True)
+        cli = [sys.executable, "-m", "mi_nerf.apps.cli"]  # this tree's, whatever mi-nerf is on PATH
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        subprocess.run([*cli, "train", str(data), str(run), "--res", str(args.res), "--minutes", str(args.minutes),
+                        *extra], check=True, env=env)
+        subprocess.run([*cli, "eval", str(run), str(data)], check=True, env=env)
     m = json.loads((run / "metrics.json").read_text())
     last = (run / "train_log.csv").read_text().splitlines()[-1].split(",")
     rows.append({"config": name, "layout": layout, "options": " ".join(extra), "psnr": m["psnr"], "ssim": m["ssim"],
