@@ -124,6 +124,25 @@ def stop_counts(sigma, samples, stop: float) -> "mi.UInt32":
         return count
 
 
+def depth_to_target(sigma, samples, tau, target):
+    """The rays' optical depth ``tau`` (R,) carried on over their packed samples until it
+    reaches ``target`` (R,): (the new tau, whether it reached it, the distance t of the sample
+    where it did, 0 where not). Free flights and shadow rays (``flight.optical_depth``), a few
+    samples at a time; not differentiated."""
+    with dr.suspend_grad():
+        sigma = dr.detach(sigma)
+
+        def body(j, tau_sum):
+            _, _, tau_sum, _, _ = _sample(sigma, samples.t, samples.delta, samples.offset + j, tau_sum)
+            return j + 1, tau_sum
+
+        j, tau = dr.while_loop((dr.zeros(mi.UInt32, dr.width(tau)), mi.Float(tau)),
+                               lambda j, tau_sum: (j < samples.count) & (tau_sum < target), body,
+                               label="depth_to_target")
+        reached = (tau >= target) & (j > 0)
+        return tau, reached, dr.gather(mi.Float, samples.t, samples.offset + j - 1, reached)
+
+
 def _front_to_back(sigma, values, t, delta, offset, count, stop, state=None, distortion=False):
     """The compositing loop: (optical depth sum_i tau_i, per-channel sums sum_i w_i c_i,
     sum_i w_i t_i) per ray over its samples offset .. offset + count - 1, while T > stop,

@@ -18,8 +18,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from . import march
-from .compositing import MAX_DENSITY
+from . import compositing, march
 
 # Samples per ray of the waves, the last repeated: shadow rays and flights mostly end within
 # their first samples (they start on the field's surface or miss its content).
@@ -52,7 +51,7 @@ def optical_depth(field, grid, origin, direction, near: float, far: float, steps
                 ray = dr.gather(mi.UInt32, s.ray, src)
                 x = dr.gather(mi.Point3f, o, ray) + dr.gather(mi.Vector3f, d, ray) * dr.gather(mi.Float, s.t, src)
                 dr.scatter(sigma, field.density(x), src, valid, mode=dr.ReduceMode.NoConflicts)
-            tau, reached, t_hit = _accumulate(sigma, s, tau, dr.gather(mi.Float, target, alive))
+            tau, reached, t_hit = compositing.depth_to_target(sigma, s, tau, dr.gather(mi.Float, target, alive))
             dr.scatter(tau_out, tau, alive)
             dr.scatter(hit_out, reached, alive)
             dr.scatter(t_out, t_hit, alive)
@@ -62,17 +61,3 @@ def optical_depth(field, grid, origin, direction, near: float, far: float, steps
             wave += 1
     return tau_out, hit_out, t_out
 
-
-def _accumulate(sigma, s: march.PackedSamples, tau, target):
-    """The rays' optical depth ``tau`` carried over their samples ``s`` (densities ``sigma``)
-    until it reaches ``target``: (the new tau, reached, the distance of the sample where it
-    did, 0 where not)."""
-    def body(j, tau):
-        idx = s.offset + j
-        sig = dr.minimum(dr.maximum(dr.gather(mi.Float, sigma, idx), 0.0), MAX_DENSITY)
-        return j + 1, tau + sig * dr.gather(mi.Float, s.delta, idx)
-
-    j, tau = dr.while_loop((dr.zeros(mi.UInt32, dr.width(tau)), mi.Float(tau)),
-                           lambda j, tau: (j < s.count) & (tau < target), body, label="optical_depth")
-    reached = (tau >= target) & (j > 0)
-    return tau, reached, dr.gather(mi.Float, s.t, s.offset + j - 1, reached)

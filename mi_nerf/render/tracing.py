@@ -106,6 +106,11 @@ class FieldRenderer:
     evaluated: int = 0
     colored: int = 0
 
+    @property
+    def step(self) -> float:
+        """The march's step dt = (far - near) / samples, field units."""
+        return (self.far - self.near) / self.samples
+
     def chunk_size(self, gradients: bool) -> int:
         """Bins per pass: ``chunk``, or 2^18 for the classic field; for the hash field 2^26,
         and 2^24 in passes with gradients (its march keeps only the samples in occupied
@@ -233,12 +238,12 @@ class FieldRenderer:
             return out
         normal = dr.zeros(mi.Vector3f, dr.width(hit))
         dr.scatter(normal, self._normal(x, dr.gather(mi.Vector3f, d, src)), src, valid)
-        return (*out, normal, (self.far - self.near) / self.samples / rays.get("scale", 1.0))
+        return (*out, normal, self.step / rays.get("scale", 1.0))
 
     def _normal(self, x, d):
         """The unit world normal -grad sigma at field points ``x`` facing the world rays of unit
         direction ``d``, or -d where sigma is flat (see ``scatter``)."""
-        h = (self.far - self.near) / self.samples
+        h = self.step
         with dr.suspend_grad():
             grad = [self.field.density(x + h * e) - self.field.density(x - h * e)
                     for e in (mi.Vector3f(1, 0, 0), mi.Vector3f(0, 1, 0), mi.Vector3f(0, 0, 1))]
@@ -259,7 +264,7 @@ class FieldRenderer:
             o, d, scale = self.placement.rays(o, d)
             # Sample the box's chord at the trained step: start each ray where it enters.
             bound = self.grid.bound if self.grid is not None else self.field.bound
-            dt = (self.far - self.near) / self.samples
+            dt = self.step
             t_in, t_out = march.box_interval(o, d, bound)
             hits = t_in <= t_out
             start = dr.select(hits, dr.maximum(t_in, 0.0), 0.0)

@@ -36,6 +36,7 @@ the albedo, not the density.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import drjit as dr
 import mitsuba as mi
@@ -79,9 +80,11 @@ def render_paths(renderer, scene, sampler, ray, seed: int, max_depth: int, strat
     for depth in range(max_depth):
         si = scene.ray_intersect(ray, ray_flags=mi.RayFlags.All, coherent=depth == 0, active=active)
         t_end = dr.select(active, dr.select(si.is_valid(), si.t, dr.inf), -1.0)
-        medium, t_s, albedo, facing, radiance, beta, field_aovs = _segment(
-            renderer, scene, sampler, ray, t_end, active, seed + 7919 * depth, appearance, phase, radiance, beta)
-        aovs = field_aovs if depth == 0 else aovs
+        seg = _segment(renderer, scene, sampler, ray, t_end, active, seed + 7919 * depth, appearance, phase)
+        radiance += dr.select(active, beta * seg.emitted, 0.0)
+        beta *= seg.transmittance
+        aovs = (seg.depth, seg.opacity) if depth == 0 else aovs
+        medium = seg.medium
         surface = active & ~medium
         radiance += _emitter_hit(scene, si, prev, beta, surface, depth == 0, strategies)
         active &= si.is_valid() | medium
@@ -89,14 +92,13 @@ def render_paths(renderer, scene, sampler, ray, seed: int, max_depth: int, strat
             break
         surface &= si.is_valid()
         vertex = mi.Interaction3f(si)
-        # (a diffuse phase's vertex is lifted out of the field's surface, as a surface's rays are)
-        vertex.p = dr.select(medium, ray(t_s) if facing is None else ray(t_s) + facing[0] * facing[1], si.p)
+        vertex.p = dr.select(medium, seg.point, si.p)
         vertex.n = dr.select(medium, mi.Normal3f(0.0), si.n)
-        beta = dr.select(medium, beta * albedo, beta)
+        beta = dr.select(medium, beta * seg.albedo, beta)
         bsdf = si.bsdf(ray)
-        radiance += _next_event(renderer, scene, sampler, vertex, si, bsdf, ctx, beta, surface, (medium, facing),
-                                strategies)
-        ray, weight, prev = _scattered(sampler, vertex, si, bsdf, ctx, surface, (medium, facing))
+        radiance += _next_event(renderer, scene, sampler, vertex, si, bsdf, ctx, beta, surface,
+                                (medium, seg.normal), strategies)
+        ray, weight, prev = _scattered(sampler, vertex, si, bsdf, ctx, surface, (medium, seg.normal))
         beta *= weight
         if depth + 1 >= RR_DEPTH:
             q = dr.minimum(dr.max(beta), 0.95)
@@ -108,26 +110,42 @@ def render_paths(renderer, scene, sampler, ray, seed: int, max_depth: int, strat
     return (radiance, *aovs)
 
 
-def _segment(renderer, scene, sampler, ray, t_end, active, seed: int, appearance: str, phase: str, radiance, beta):
-    """A path segment through the field up to the next surface (``t_end``): (whether the
-    path scatters in the field, where (scene distance), the albedo there, for the diffuse
-    phase function its (normal, lift) there (``FieldRenderer.scatter``; None: isotropic), the radiance and throughput after the
-    segment, the segment's (depth, opacity)). ``emissive``: the field's
-    radiance is added and its transmittance multiplies the throughput; ``lit``: the path
-    scatters with probability 1 - T (free-flight sampling), otherwise passes unchanged;
-    the depth and opacity are those of the sampled event (their mean over a pixel's samples
-    is the emissive segment's)."""
+class Segment(NamedTuple):
+    """A path segment through the field (``_segment``): the field's radiance it adds (times the
+    throughput) and the transmittance that multiplies the throughput (``emissive``), or whether
+    the path scatters in the field, the scattering vertex's point, albedo and, for the diffuse
+    phase function, normal (None: isotropic) (``lit``); and the segment's depth and opacity
+    (the camera segment's are the AOVs)."""
+    emitted: object
+    transmittance: object
+    medium: object
+    point: object
+    albedo: object
+    normal: object
+    depth: object
+    opacity: object
+
+
+def _segment(renderer, scene, sampler, ray, t_end, active, seed: int, appearance: str, phase: str) -> Segment:
+    """The path segments ``ray`` up to the next surface (``t_end``) through the field.
+    ``emissive``: the field's radiance and transmittance along them (``FieldRenderer.trace``);
+    ``lit``: a free flight (``FieldRenderer.scatter``): the path scatters with probability 1 - T,
+    otherwise passes unchanged; a diffuse phase's vertex is lifted one march step along its
+    normal, out of the field's surface, as a surface's rays are offset. The lit segment's depth
+    and opacity are those of the sampled event (their mean over a pixel's samples is the
+    emissive segment's)."""
     n = dr.width(ray.o)
     if appearance == "lit":
         medium, t_s, albedo, *facing = renderer.scatter(ray.o, ray.d, t_end, sampler.next_1d(active), seed,
                                                         normals=phase == "diffuse")
         medium &= active
-        return (medium, t_s, albedo, facing or None, radiance, beta,
-                (dr.select(medium, t_s, 0.0), dr.select(medium, 1.0, 0.0)))
+        normal = facing[0] if facing else None
+        point = ray(t_s) if normal is None else ray(t_s) + normal * facing[1]
+        return Segment(0.0, 1.0, medium, point, albedo, normal, dr.select(medium, t_s, 0.0),
+                       dr.select(medium, 1.0, 0.0))
     emitted, depth, opacity = renderer.trace(scene, ray, seed, behind=(t_end, dr.zeros(mi.Color3f, n)))
-    radiance = radiance + dr.select(active, beta * emitted, 0.0)
-    return (dr.full(mi.Bool, False, n), mi.Float(0.0), mi.Color3f(0.0), None, radiance, beta * (1.0 - opacity),
-            (depth, opacity))
+    return Segment(emitted, 1.0 - opacity, dr.full(mi.Bool, False, n), mi.Point3f(0.0), mi.Color3f(0.0), None, depth,
+                   opacity)
 
 
 def _emitter_hit(scene, si, prev, beta, active, first: bool, strategies: str):
@@ -151,16 +169,16 @@ def _next_event(renderer, scene, sampler, vertex, si, bsdf, ctx, beta, surface, 
     """The radiance of an emitter sampled from ``vertex`` (visibility by the scene's shapes and
     the field's transmittance along the shadow ray), times the BSDF of the ``surface`` lanes'
     interaction ``si`` or the phase function of the lanes that scattered in the field
-    (``in_field``: their mask, the phase function's (normal, lift) or None), MIS-weighted against BSDF or phase
-    sampling."""
-    medium, facing = in_field
+    (``in_field``: their mask, the phase function's normal or None), MIS-weighted against BSDF
+    or phase sampling."""
+    medium, normal = in_field
     active = (surface & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)) | medium
     if strategies == "bsdf":
         return dr.zeros(mi.Color3f, dr.width(si.p))
     ds, em_weight = scene.sample_emitter_direction(vertex, sampler.next_2d(active), True, active)
     active &= ds.pdf != 0.0
     value, pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), active & ~medium)
-    phase_value = phase_pdf(facing, ds.d)
+    phase_value = phase_pdf(normal, ds.d)
     value, pdf = dr.select(medium, phase_value, value), dr.select(medium, phase_value, pdf)
     mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, pdf)) if strategies == "mis" else 1.0
     shadow = renderer.transmittance(vertex.p, ds.d, dr.select(active, ds.dist, -1.0))
@@ -171,9 +189,9 @@ def _scattered(sampler, vertex, si, bsdf, ctx, surface, in_field):
     """The next ray of each path (BSDF sampling at surfaces, phase sampling in the field:
     weight 1), its throughput weight, and the vertex's (interaction, pdf of the direction,
     delta) for the next emitter hit's MIS weight."""
-    medium, facing = in_field
+    medium, normal = in_field
     sample, weight = bsdf.sample(ctx, si, sampler.next_1d(surface), sampler.next_2d(surface), surface)
-    wo, wo_pdf = sample_phase(facing, sampler.next_2d(medium))
+    wo, wo_pdf = sample_phase(normal, sampler.next_2d(medium))
     d = dr.select(medium, wo, si.to_world(sample.wo))
     ray = si.spawn_ray(d)
     ray.o = dr.select(medium, vertex.p, ray.o)
@@ -181,18 +199,18 @@ def _scattered(sampler, vertex, si, bsdf, ctx, surface, in_field):
     return ray, dr.select(medium, 1.0, weight), (vertex, dr.select(medium, wo_pdf, sample.pdf), delta)
 
 
-def phase_pdf(facing, wo):
+def phase_pdf(normal, wo):
     """The lit field's phase function at unit direction ``wo`` (per steradian; it is its own
-    sampling density): isotropic, 1 / (4 pi), where ``facing`` is None; else diffuse about the
-    unit normal n of ``facing`` = (n, lift), max(0, n . wo) / pi."""
-    if facing is None:
+    sampling density): isotropic, 1 / (4 pi), where ``normal`` is None; else diffuse about the
+    unit ``normal``, max(0, n . wo) / pi."""
+    if normal is None:
         return ISOTROPIC
-    return dr.maximum(dr.dot(facing[0], wo), 0.0) * dr.inv_pi
+    return dr.maximum(dr.dot(normal, wo), 0.0) * dr.inv_pi
 
 
-def sample_phase(facing, sample):
+def sample_phase(normal, sample):
     """(unit direction, its density) drawn from ``phase_pdf`` with a 2D uniform ``sample``."""
-    if facing is None:
+    if normal is None:
         return mi.warp.square_to_uniform_sphere(sample), mi.Float(ISOTROPIC)
     local = mi.warp.square_to_cosine_hemisphere(sample)
-    return mi.Frame3f(facing[0]).to_world(local), local.z * dr.inv_pi
+    return mi.Frame3f(normal).to_world(local), local.z * dr.inv_pi
