@@ -23,7 +23,7 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from ..data import cameras, capture, colmap, frame, groundtruth, images, scenes
+from ..data import cameras, capture, frame, groundtruth, images, scenes
 from .. import data, train
 from . import evaluate, poses
 from ..train import rundir
@@ -95,7 +95,7 @@ def _report(run: Path, data_dir: Path, name: str, m: dict, out: Path, progress: 
 def _dataset(scene: str, res: int | None, cache: Path, out: Path, progress: bool) -> tuple:
     """(data folder, run folder, name, the width to train at or None): the given dataset or
     capture ``cache``, or ``scene``'s dataset rendered at ``res`` (default 200) into it."""
-    if capture.find(cache) is not None or colmap.find(cache) is not None or (cache / "transforms_train.json").is_file():
+    if data.format_of(cache) is not None:
         print(f"[1/4] dataset {cache} (given)")
         return cache, out / "run", cache.name, res
     if poses.are_photos(cache):  # photos or a video without poses: structure from motion first

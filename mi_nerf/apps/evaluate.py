@@ -118,9 +118,7 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
         "param_bytes": 4 * scene.integrator().field.n_params(),
         "occupied": scene.integrator().grid.occupied_fraction() if scene.integrator().grid else 1.0,
         "samples_per_ray": float(np.mean([v["samples_per_ray"] for v in per_view])),
-        "psnr": float(np.mean([v["psnr"] for v in per_view])),
-        "ssim": float(np.mean([v["ssim"] for v in per_view])),
-        **({"psnr_own_exposure": float(np.mean([v["psnr_own_exposure"] for v in per_view]))} if truth.capture else {}),
+        **{key: float(np.mean([v[key] for v in per_view])) for key in SCORES if key in per_view[0]},
         # The first view includes kernel compilation; report the steady-state time as well.
         "seconds_per_view": float(np.mean([v["seconds"] for v in per_view])),
         "seconds_per_view_after_first": float(np.mean([v["seconds"] for v in per_view[1:]]))
@@ -131,6 +129,10 @@ def evaluate(run_dir, data_dir, split: str = "test", views: int | None = None,
         data.write_poses(truth, view_poses, out_dir / truth.source.name)
     images.atomic_write_text(rundir.metrics_path(run), json.dumps(result, indent=2))
     return result
+
+
+# The per-view scores whose means metrics.json holds (``_scores``).
+SCORES = ("psnr", "ssim", "psnr_own_exposure")
 
 
 def _scores(render, truth, capture: bool) -> dict:

@@ -21,6 +21,7 @@ import imageio.v3 as iio
 import numpy as np
 
 from .. import progress
+from .. import data
 from ..data import capture, colmap, images, sfm
 from ..errors import InputError, MissingFileError
 
@@ -35,7 +36,7 @@ def are_photos(path) -> bool:
     path = Path(path)
     if path.is_file():
         return path.suffix.lower() in VIDEO_EXTENSIONS
-    return (path.is_dir() and capture.find(path) is None and colmap.find(path) is None
+    return (path.is_dir() and data.format_of(path) is None
             and any(p.suffix.lower() in IMAGE_EXTENSIONS for p in path.iterdir()))
 
 
@@ -56,8 +57,7 @@ def run_poses(photos, out, camera_model: str = "OPENCV", matcher: str = "auto", 
     try:
         video = photos.is_file()
         names = _video_frames(photos, work / "images", frames) if video else _copy_images(photos, work / "images")
-        summary = _reconstruct(work, names, photos, camera_model, "sequential" if video and matcher == "auto"
-                               else matcher, max_size, show_progress)
+        summary = _reconstruct(work, names, photos, camera_model, matcher, video, max_size, show_progress)
         if out.exists():
             out.rmdir()
         os.replace(work, out)
@@ -67,8 +67,8 @@ def run_poses(photos, out, camera_model: str = "OPENCV", matcher: str = "auto", 
     return summary
 
 
-def _reconstruct(work: Path, names: list, photos: Path, camera_model: str, matcher: str, max_size: int,
-                 show_progress: bool) -> dict:
+def _reconstruct(work: Path, names: list, photos: Path, camera_model: str, matcher: str, ordered: bool,
+                 max_size: int, show_progress: bool) -> dict:
     """The three stages in ``work``, the model and transforms.json written there; the summary."""
     sfm.quiet()
     database, seconds = work / "database.db", {}
@@ -78,7 +78,7 @@ def _reconstruct(work: Path, names: list, photos: Path, camera_model: str, match
     bar.update(len(names))
     seconds["features"], start = time.perf_counter() - start, time.perf_counter()
     bar.set_description("poses: matching")
-    used = sfm.match(database, matcher, len(names))
+    used = sfm.match(database, matcher, len(names), ordered)
     seconds["matching"], start = time.perf_counter() - start, time.perf_counter()
     bar.close()
     # (registrations counted as they come: a model the mapper gives up on counts too)

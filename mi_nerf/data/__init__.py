@@ -15,7 +15,7 @@ from pathlib import Path
 from . import capture, colmap, synthetic
 from .split import Split, write_poses
 
-__all__ = ["Split", "load_split", "write_poses"]
+__all__ = ["Split", "format_of", "load_split", "write_poses"]
 
 
 def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: int | None = None,
@@ -28,11 +28,23 @@ def load_split(folder, split: str = "train", background=(1.0, 1.0, 1.0), res: in
         prefer_exr: NeRF-synthetic frames without an extension read EXR before PNG.
         limit: read only the first ``limit`` frames.
     """
-    folder = Path(folder)
-    if not (folder / f"transforms_{split}.json").is_file():
-        if capture.find(folder) is not None:
-            return capture.load_split(folder, split, background=background, res=res, limit=limit)
-        if colmap.find(folder) is not None:
-            return colmap.load_split(folder, split, background=background, res=res, limit=limit)
+    kind = format_of(folder, split)
+    if kind == "capture":
+        return capture.load_split(folder, split, background=background, res=res, limit=limit)
+    if kind == "colmap":
+        return colmap.load_split(folder, split, background=background, res=res, limit=limit)
     return synthetic.load_split(folder, split, background=background, res=res, prefer_exr=prefer_exr,
-                                limit=limit)
+                                limit=limit)  # (a folder of no format: its error names the missing file)
+
+
+def format_of(folder, split: str = "train") -> str | None:
+    """The format ``load_split`` reads ``folder`` (or a transforms.json) as: "synthetic",
+    "capture", "colmap", or None where it holds none of them."""
+    folder = Path(folder)
+    if (folder / f"transforms_{split}.json").is_file():
+        return "synthetic"
+    if capture.find(folder) is not None:
+        return "capture"
+    if colmap.find(folder) is not None:
+        return "colmap"
+    return None

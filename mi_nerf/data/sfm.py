@@ -10,7 +10,8 @@ The stages, each COLMAP's with its defaults unless named here:
    nerfstudio's ``ns-process-data`` asks for);
 2. matching: ``exhaustive`` (every pair: robust for up to a few hundred photos in any order) or
    ``sequential`` (each image against its next ``SEQUENTIAL_OVERLAP``: frames of a video, in
-   order); ``auto`` takes exhaustive up to ``EXHAUSTIVE_MAX`` images;
+   order); ``auto`` takes sequential for ordered frames (a video's) or more than
+   ``EXHAUSTIVE_MAX`` images, exhaustive otherwise;
 3. mapping: incremental mapping; of the reconstructions it makes, the one that registers the
    most images is kept.
 
@@ -29,27 +30,26 @@ SEQUENTIAL_OVERLAP = 10
 MIN_REGISTERED = 3
 
 
-def features(database: Path, images: Path, names: list, camera_model: str = "OPENCV", max_size: int = 1000,
-             threads: int = -1) -> None:
+def features(database: Path, images: Path, names: list, camera_model: str = "OPENCV", max_size: int = 1000) -> None:
     """Stage 1: SIFT features of ``names`` (files in ``images``) into the ``database``."""
     import pycolmap
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = camera_model
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.max_image_size = int(max_size)
-    extraction.num_threads = threads
     pycolmap.extract_features(str(database), str(images), image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
 
 
-def match(database: Path, matcher: str, count: int) -> str:
+def match(database: Path, matcher: str, count: int, ordered: bool = False) -> str:
     """Stage 2: the image pairs of ``matcher`` (``MATCHERS``; ``auto`` by the ``count`` of
-    images) matched and verified into the ``database``; returns the matcher used."""
+    images and whether they are ``ordered`` frames) matched and verified into the
+    ``database``; returns the matcher used."""
     import pycolmap
     if matcher not in MATCHERS:
         raise InputError(f"poses: matcher must be one of {', '.join(MATCHERS)}, not {matcher!r}")
     if matcher == "auto":
-        matcher = "exhaustive" if count <= EXHAUSTIVE_MAX else "sequential"
+        matcher = "sequential" if ordered or count > EXHAUSTIVE_MAX else "exhaustive"
     if matcher == "exhaustive":
         pycolmap.match_exhaustive(str(database), device=pycolmap.Device.cpu)
     else:
@@ -59,12 +59,11 @@ def match(database: Path, matcher: str, count: int) -> str:
     return matcher
 
 
-def mapping(database: Path, images: Path, work: Path, on_image=None, threads: int = -1):
+def mapping(database: Path, images: Path, work: Path, on_image=None):
     """Stage 3: incremental mapping; the reconstruction that registers the most images, or None
     where none was made. ``on_image``: called after each image is registered."""
     import pycolmap
     options = pycolmap.IncrementalPipelineOptions()
-    options.num_threads = threads
     options.random_seed = 0
     work.mkdir(parents=True, exist_ok=True)
     found = pycolmap.incremental_mapping(str(database), str(images), str(work), options,
