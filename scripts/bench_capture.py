@@ -30,6 +30,8 @@ CONFIGS = {
     "ngp-no-exposure": ("ngp", ["--no-exposure"]),
     "nerfstudio": ("nerfstudio", []),
     "ngp-object-box": ("ngp", ["--bound", "1.5"]),
+    # nerfstudio's layout has no aabb_scale: contracted by default; bounded as before contraction.
+    "nerfstudio-bounded": ("nerfstudio", ["--contract", "0"]),
 }
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

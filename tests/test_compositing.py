@@ -162,17 +162,20 @@ def test_accumulated_channels_match_float64_and_finite_differences(rng, k):
         np.testing.assert_allclose(np.array(dr.grad(v_dr[c])), fd, rtol=1e-3, atol=1e-4)
 
 
-@pytest.mark.parametrize("stop", [0.0, 1e-2])
-def test_distortion_matches_float64_and_finite_differences(rng, stop):
+@pytest.mark.parametrize("stop, own", [(0.0, False), (1e-2, False), (1e-2, True)])
+def test_distortion_matches_float64_and_finite_differences(rng, stop, own):
     """Each ray's distortion equals the double sum in float64, and the gradient of a loss
     mixing it with the composited outputs equals central differences (also where rays
-    stop early: what lies behind the stop counts for neither)."""
+    stop early: what lies behind the stop counts for neither). ``own``: measured in
+    coordinates of its own (u, du: a contracted march's s and ds), not in t and delta."""
     counts = [7, 0, 12, 1, 30]
     n = sum(counts)
     sigma = rng.exponential(6.0, n)
     delta = rng.uniform(0.02, 0.08, n)
     t = np.concatenate([2.0 + np.cumsum(delta[sum(counts[:r]):sum(counts[:r + 1])]) for r in range(len(counts))])
     values = rng.random((2, n))
+    # Own coordinates: a monotone map of t (as s is of t beyond the box), intervals of their own.
+    u, du = (8.0 - 16.0 / t, rng.uniform(0.01, 0.05, n)) if own else (t, delta)
     g_acc, g_d, g_o, g_dist = (rng.normal(size=(2, len(counts))), rng.normal(size=len(counts)),
                                rng.normal(size=len(counts)), rng.uniform(0.5, 2.0, len(counts)))
 
@@ -193,16 +196,18 @@ def test_distortion_matches_float64_and_finite_differences(rng, stop):
                                   np.zeros(3))[0][:, 0] for v in values])
         _, depth, opacity = reference(*sub[:2], np.zeros((len(sel), 3)), *sub[2:], np.zeros(3))
         return (np.sum(acc * g_acc) + np.sum(depth * g_d) + np.sum(opacity * g_o)
-                + np.sum(numpy_distortion(*sub) * g_dist))
+                + np.sum(numpy_distortion(*sub, u[sel], du[sel]) * g_dist))
 
     s_dr = mi.Float(sigma)
     dr.enable_grad(s_dr)
-    acc, depth, opacity, dist = compositing.accumulate_packed(s_dr, tuple(mi.Float(v) for v in values),
-                                                              packed(counts, t, delta), stop, distortion=True)
-    np.testing.assert_allclose(np.array(dist), numpy_distortion(k, sigma[sel], t[sel], delta[sel]), rtol=1e-5, atol=1e-6)
-    one = sum(counts[:3])  # ray 3 has one sample: w^2 delta / 3; ray 1 none
+    acc, depth, opacity, dist = compositing.accumulate_packed(
+        s_dr, tuple(mi.Float(v) for v in values), packed(counts, t, delta), stop,
+        distortion=(mi.Float(u), mi.Float(du)) if own else True)
+    np.testing.assert_allclose(np.array(dist), numpy_distortion(k, sigma[sel], t[sel], delta[sel], u[sel], du[sel]),
+                               rtol=1e-5, atol=1e-6)
+    one = sum(counts[:3])  # ray 3 has one sample: w^2 du / 3; ray 1 none
     w = 1 - np.exp(-sigma[one] * delta[one])
-    assert np.array(dist)[1] == 0.0 and np.array(dist)[3] == pytest.approx(w * w * delta[one] / 3, rel=1e-5)
+    assert np.array(dist)[1] == 0.0 and np.array(dist)[3] == pytest.approx(w * w * du[one] / 3, rel=1e-5)
     assert (sum(k) < n) == (stop > 0)  # the stop cuts the long rays
     loss = dr.sum(depth * mi.Float(g_d)) + dr.sum(opacity * mi.Float(g_o)) + dr.sum(dist * mi.Float(g_dist))
     for a, g in zip(acc, g_acc):
@@ -259,15 +264,17 @@ def reference(counts, sigma, rgb, t, delta, bg):
             np.concatenate([o[2] for o in out]))
 
 
-def numpy_distortion(counts, sigma, t, delta):
-    """Float64 Mip-NeRF 360 distortion per ray, by its definition (the double sum)."""
+def numpy_distortion(counts, sigma, t, delta, u=None, du=None):
+    """Float64 Mip-NeRF 360 distortion per ray, by its definition (the double sum), in the
+    coordinates u, du (default: t, delta); the weights from sigma delta."""
+    u, du = (t, delta) if u is None else (u, du)
     out, start = [], 0
     for c in counts:
         sl = slice(start, start + c)
         tau = sigma[sl] * delta[sl]
         w = np.exp(-np.concatenate([[0.0], np.cumsum(tau)[:-1]])) * (1 - np.exp(-tau))
-        ts = t[sl]
-        out.append(np.sum(w[:, None] * w[None, :] * np.abs(ts[:, None] - ts[None, :]))
-                   + np.sum(w ** 2 * delta[sl]) / 3.0)
+        us = u[sl]
+        out.append(np.sum(w[:, None] * w[None, :] * np.abs(us[:, None] - us[None, :]))
+                   + np.sum(w ** 2 * du[sl]) / 3.0)
         start += c
     return np.array(out)

@@ -185,6 +185,9 @@ def _export_parser(sub, fmt) -> None:
     x.add_argument("--threshold", type=_positive_float, default=None,
                    help="density of the mesh's surface, per scene unit (default: ln(2) / (2 dt), dt the trained "
                         "step (far - near) / samples: 22 for the hash field's defaults)")
+    x.add_argument("--crop", type=float, nargs=6, default=None, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="export only the box [X0, X1] x [Y0, Y1] x [Z0, Z1] of the field's frame (default: the "
+                        "field's box; for a contracted field, its inner box, not the world to the horizon)")
 
 
 def _bench_parser(sub, fmt) -> None:
@@ -327,7 +330,7 @@ def cmd_render(args):
 def cmd_export(args):
     run = Path(args.run)
     ckpt = run if run.suffix == ".npz" else rundir.checkpoint_path(run)
-    info = export.export(ckpt, args.out, res=args.res, threshold=args.threshold)
+    info = export.export(ckpt, args.out, res=args.res, threshold=args.threshold, crop=args.crop)
     detail = (f"{info['vertices']} vertices, {info['faces']} triangles at density {info['threshold']:.3g}"
               if "faces" in info
               else f"{'x'.join(map(str, info['shape']))} voxels of {info['voxel']:.4f}")

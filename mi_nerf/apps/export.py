@@ -68,18 +68,24 @@ class Lattice:
         return (self.lo + self.h * ijk).astype(np.float32)
 
 
-def occupied_box(grid, bound: float):
-    """(lo, hi) of the occupied cells plus one cell of margin, within [-bound, bound]^3."""
+def occupied_box(grid, crop):
+    """(lo, hi) (3,) of the occupied cells that meet the ``crop`` box (lo, hi) in field units,
+    plus one cell of margin, within it (a contracted grid's cells by their world corners)."""
+    lo_c, hi_c = (np.asarray(v, np.float64) for v in crop)
     if grid is None:
-        return np.full(3, -bound), np.full(3, bound)
+        return lo_c, hi_c
     g = grid.resolution
     occ = np.array(grid.occupied, dtype=bool).reshape(g, g, g)  # [z, y, x]
-    if not occ.any():
-        raise InputError("export: the field's occupancy grid is empty: there is nothing to export")
-    cell = 2.0 * grid.bound / g
+    cell = 2.0 * grid.extent / g
     idx = np.argwhere(occ)[:, ::-1]  # (x, y, z) cell indices
-    lo = np.maximum((idx.min(0) - 1) * cell - grid.bound, -grid.bound)
-    hi = np.minimum((idx.max(0) + 2) * cell - grid.bound, grid.bound)
+    a, b = idx * cell - grid.extent, (idx + 1) * cell - grid.extent
+    if grid.contract and len(idx):
+        a, b = (grid.unwarp(_to_drjit(mi.Point3f, v.astype(np.float32))).numpy().T for v in (a, b))
+    meets = np.all(b > lo_c, axis=1) & np.all(a < hi_c, axis=1)
+    if not meets.any():
+        raise InputError("export: the field's occupancy grid is empty in the crop box: there is nothing to export")
+    lo = np.maximum(a[meets].min(0) - cell, lo_c)
+    hi = np.minimum(b[meets].max(0) + cell, hi_c)
     return lo, hi
 
 
@@ -115,10 +121,23 @@ def field_colour(field, x: np.ndarray, d: np.ndarray) -> np.ndarray:
     return out
 
 
-def mesh(field, grid, res: int, threshold: float):
+def crop_box(field, crop=None):
+    """(lo, hi) of the box an export covers: ``crop`` (six numbers, x0 y0 z0 x1 y1 z1 in field
+    units), or the field's box (a contracted field's inner box: what its cameras surround,
+    not the world out to the horizon)."""
+    if crop is None:
+        return np.full(3, -field.bound), np.full(3, field.bound)
+    crop = np.asarray(crop, np.float64).reshape(-1)
+    if crop.shape != (6,) or not np.all(np.isfinite(crop)) or not np.all(crop[3:] > crop[:3]):
+        raise InputError(f"export: crop must be six numbers x0 y0 z0 x1 y1 z1 with x1 > x0, y1 > y0, z1 > z0 "
+                         f"(got {crop.tolist()})")
+    return crop[:3], crop[3:]
+
+
+def mesh(field, grid, res: int, threshold: float, crop=None):
     """(vertices (V, 3), faces (F, 3), linear vertex colours (V, 3)) of sigma = threshold."""
     from skimage import measure
-    lattice = Lattice(*occupied_box(grid, field.bound), res)
+    lattice = Lattice(*occupied_box(grid, crop_box(field, crop)), res)
     sigma = sample_density(field, grid, lattice)
     if not sigma.max() > threshold:
         raise InputError(f"export: threshold {threshold:g} leaves nothing: the field's density reaches at most "
@@ -147,9 +166,9 @@ def write_ply(path, verts: np.ndarray, faces: np.ndarray, colour: np.ndarray) ->
         tmp.write_bytes(header.encode("ascii") + vd.tobytes() + fd.tobytes())
 
 
-def density_volume(field, grid, res: int):
+def density_volume(field, grid, res: int, crop=None):
     """(density (nz, ny, nx), linear albedo (nz, ny, nx, 3), lattice) of the field."""
-    lattice = Lattice(*occupied_box(grid, field.bound), res)
+    lattice = Lattice(*occupied_box(grid, crop_box(field, crop)), res)
     sigma = sample_density(field, grid, lattice)
     sigma = np.minimum(sigma, MAX_VOXEL_DEPTH / lattice.h)
     albedo = np.zeros(sigma.shape + (3,), np.float32)
@@ -168,9 +187,10 @@ def write_vol(path, data: np.ndarray) -> None:
         mi.VolumeGrid(data).write(str(tmp))
 
 
-def export(checkpoint_path, out, res: int | None = None, threshold: float | None = None) -> dict:
+def export(checkpoint_path, out, res: int | None = None, threshold: float | None = None, crop=None) -> dict:
     """Write ``out`` (.ply or .vol; and for a volume ``*_albedo.vol``) and ``out``.xml, a scene
-    that renders it. Returns a summary (files, lattice, counts)."""
+    that renders it, of the field within ``crop`` (``crop_box``). Returns a summary (files,
+    lattice, counts)."""
     out = Path(out)
     if out.suffix not in FORMATS:
         raise InputError(f"export: {out} is neither .ply (mesh) nor .vol (volume)")
@@ -184,11 +204,11 @@ def export(checkpoint_path, out, res: int | None = None, threshold: float | None
         raise InputError(f"export: threshold must be positive (got {threshold})")
     scene = out.with_name(out.name + ".xml")  # lego.ply.xml beside lego.vol.xml
     if out.suffix == ".ply":
-        verts, faces, colour = mesh(field, grid, res, threshold)
+        verts, faces, colour = mesh(field, grid, res, threshold, crop)
         write_ply(out, frame.points_to_world(verts).astype(np.float32), faces, colour)
         images.atomic_write_text(scene, mesh_scene_xml(out.name, verts.min(0), verts.max(0), frame))
         return dict(files=[str(out), str(scene)], vertices=len(verts), faces=len(faces), threshold=threshold)
-    sigma, albedo, lattice = density_volume(field, grid, res)
+    sigma, albedo, lattice = density_volume(field, grid, res, crop)
     albedo_path = out.with_name(out.stem + "_albedo.vol")
     write_vol(out, sigma * frame.scale)  # per world unit: t_field = scale t_world
     write_vol(albedo_path, albedo)

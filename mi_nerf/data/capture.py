@@ -37,6 +37,12 @@ farthest one's + the box's half diagonal), field units; training keeps the step 
 the standard range (4 / samples) by taking more steps (``TrainConfig.take_range``), and
 the march leaps over the empty cells.
 
+A capture without an ``aabb_scale`` says nothing of how far its scene reaches (COLMAP's models,
+poses from photos, most phone captures): it is taken to reach the horizon, and training
+contracts space beyond the box that holds the cameras (``Split.contract``: the largest
+||eye||_inf, at least 1.5 field units; ``TrainConfig.contract``), as mip-NeRF 360 and nerfstudio
+do. One with an ``aabb_scale`` keeps the bounded box it states.
+
 Every malformed input raises an ``InputError`` naming the file, the frame and the key;
 nothing is written.
 """
@@ -101,7 +107,7 @@ def from_meta(meta: dict, source: Path, split: str, background=(1.0, 1.0, 1.0), 
     order = sorted(range(len(frames)), key=lambda k: frames[k]["file_path"])
     applied = applied_transform(meta, source)
     poses = np.stack([pose(frames[k], k, source) for k in range(len(frames))])
-    field_frame, near, far, bound = capture_frame(meta, poses, applied, source)
+    field_frame, near, far, bound, contract = capture_frame(meta, poses, applied, source)
     chosen = split_frames(meta, frames, order, split, source)[:limit]
 
     rgbs, alphas, intrinsics, files = [], [], [], []
@@ -118,7 +124,7 @@ def from_meta(meta: dict, source: Path, split: str, background=(1.0, 1.0, 1.0), 
     world = np.linalg.inv(applied) @ poses[chosen]   # in the capture's own coordinates
     return Split(images=np.stack(rgbs), alpha=np.stack(alphas), poses=world, files=files,
                       background=tuple(background), frame=field_frame, near=near, far=far,
-                      intrinsics=np.stack(intrinsics), bound=bound, capture=True, source=source,
+                      intrinsics=np.stack(intrinsics), bound=bound, contract=contract, capture=True, source=source,
                       source_frames=list(chosen), applied=applied, meta=meta)
 
 
@@ -248,8 +254,8 @@ def _normal(file_path: str) -> str:
 
 
 def capture_frame(meta: dict, poses: np.ndarray, applied: np.ndarray, source) -> tuple:
-    """(Frame from the capture's own coordinates to the field's, near, far, bound in field
-    units) of all the frames' ``poses`` (N, 4, 4) in the file's coordinates (the module's
+    """(Frame from the capture's own coordinates to the field's, near, far, bound, contract in
+    field units) of all the frames' ``poses`` (N, 4, 4) in the file's coordinates (the module's
     rule)."""
     up = poses[:, :3, 1].mean(0)
     if np.linalg.norm(up) < 1e-6:
@@ -266,16 +272,18 @@ def capture_frame(meta: dict, poses: np.ndarray, applied: np.ndarray, source) ->
     in_file = Frame(rotation_to_z(up), centre, s)
     world_to_field = Frame.from_matrix(in_file.matrix @ applied)
     eyes = in_file.poses_to_field(poses)[:, :3, 3]
+    contract = 0.0
     if "aabb_scale" in meta:
         aabb_scale = _json_number(meta["aabb_scale"], source, None, "aabb_scale", positive=True)
     else:  # the cameras, and as far again beyond them: the room they stand in
         aabb_scale = 2.0 ** math.ceil(math.log2(max(2.0 * float(np.abs(eyes).max()) / BOX, 1.0)))
+        contract = max(BOX, float(np.abs(eyes).max()))
     bound = BOX * aabb_scale
     distance = np.linalg.norm(eyes, axis=1)
     near = max(0.05 * RADIUS, min(NEAR, float(distance.min()) - BOX))
     # Far enough for the box's farthest corner (for the object's box alone: its sphere).
     far = max(FAR, float(distance.max()) + (math.sqrt(3.0) * bound if aabb_scale > 1 else BOX))
-    return world_to_field, near, far, bound
+    return world_to_field, near, far, bound, contract
 
 
 def look_at_point(poses: np.ndarray) -> np.ndarray:

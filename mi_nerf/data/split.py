@@ -35,6 +35,8 @@ class Split:
     intrinsics: np.ndarray | None = None  # (N, 9) ``cameras.INTRINSICS`` per view (None:
                                           # the pinhole of ``camera_angle_x``)
     bound: float = BOX        # the box [-bound, bound]^3 the field models, field units
+    contract: float = 0.0     # where the scene reaches the horizon: the inner half-size of a
+                              # scene contraction (``fields.contraction``) to train with; 0: none
     capture: bool = False     # photos (a capture), not renders
     source: Path | None = None  # the transforms file the views were read from
     source_frames: list = None  # each view's index in that file's ``frames``

@@ -39,6 +39,9 @@ class Field:
     # The box [-bound, bound]^3 the field is defined in (the training scenes' box; the hash
     # field sets its own). Placement in a scene and export sample within it.
     bound = 1.5
+    # Whether the field reaches beyond its box to infinity (``contraction``: the box is then
+    # the inner one, kept as it is; the hash field's option).
+    contract = False
 
     # How colour is made, which decides how ``render.volume`` composites a ray's samples:
     # "joint": ``__call__(x, d)`` gives sigma and rgb per sample together (``ClassicField``);

@@ -5,7 +5,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import encoding, mlp
+from . import contraction, encoding, mlp
 from .base import Field, evaluates_per_sample
 from .frozen import FrozenFunction
 from ..errors import InputError
@@ -23,6 +23,9 @@ class HashField(Field):
     ``features`` values; training sets ``max_resolution`` to what its images resolve,
     ``config.finest_resolution``) -> density MLP (one hidden ReLU layer of ``hidden``) -> log-density
     and more outputs; sigma = exp(log-density) (clamped at e^15), zero outside the box.
+    With ``contract`` the field reaches to infinity: x is first ``contraction.warp``ed with
+    inner half-size ``bound`` (the box is kept, the rest of space fills the shell out to
+    [-2 bound, 2 bound]^3), and the encoding spans that cube.
 
     How colour is made (``shading``):
 
@@ -41,7 +44,7 @@ class HashField(Field):
     def __init__(self, levels: int = 12, features: int = 2, log2_table: int = 17, base_resolution: int = 16,
                  max_resolution: int = 1024, hidden: int = 32, geo_features: int | None = None,
                  color_hidden: int = 64, color_layers: int = 2, sh_degree: int = 3, bound: float = 1.5,
-                 shading: str = "deferred", seed: int = 0):
+                 shading: str = "deferred", seed: int = 0, contract: bool = False):
         super().__init__()
         if shading not in SHADINGS:
             raise InputError(f"hash field: shading must be one of {', '.join(SHADINGS)}, not {shading!r}")
@@ -53,7 +56,8 @@ class HashField(Field):
         self.options = dict(levels=levels, features=features, log2_table=log2_table,
                             base_resolution=base_resolution, max_resolution=max_resolution, hidden=hidden,
                             geo_features=geo_features, color_hidden=color_hidden, color_layers=color_layers,
-                            sh_degree=sh_degree, bound=bound, shading=shading, seed=seed)
+                            sh_degree=sh_degree, bound=bound, shading=shading, seed=seed, contract=bool(contract))
+        self.contract = bool(contract)
         self.bound, self.sh_degree, self.color_layers = bound, sh_degree, color_layers
         self.shading = shading
         # Per-sample outputs of the density MLP after the log-density: the features, and
@@ -89,7 +93,10 @@ class HashField(Field):
         products, and gives a list: its rows are computed together where they are evaluated
         together (a tensor would evaluate them one kernel each)."""
         p = self.params
-        u = (mi.Vector3f(x) + self.bound) * (0.5 / self.bound)
+        if self.contract:
+            u = (mi.Vector3f(contraction.warp(x, self.bound)) + 2.0 * self.bound) * (0.25 / self.bound)
+        else:
+            u = (mi.Vector3f(x) + self.bound) * (0.5 / self.bound)
         inside = dr.all((u >= 0.0) & (u <= 1.0))
         features = encoding.hash_grid_features(self.grid, p["grid"].array, dr.clip(u, 0.0, 1.0))
         if evaluates_per_sample(p, x):  # rendering, the density pre-pass, grid updates: one kernel

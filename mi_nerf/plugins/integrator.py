@@ -124,7 +124,10 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         self.renderer = tracing.FieldRenderer(
             field, grid if bool(props.get("occupancy", True)) else None, *_range(props, trained),
             placement=placement, jitter=bool(props.get("jitter", False)), chunk=_chunk(props),
-            background=_background(props, trained))
+            background=_background(props, trained),
+            # A contracted field is seen whole by the cameras of its own frame; placed in a
+            # scene (to_world) or in its light transport, it is its inner box.
+            whole=field.contract and "to_world" not in props and self.transport == "camera")
         self.aovs = _aovs(props)
         self.surfaces = props.get("surfaces", None)
         if self.surfaces is not None and not isinstance(self.surfaces, mi.SamplingIntegrator):

@@ -143,11 +143,12 @@ def depth_to_target(sigma, samples, tau, target):
         return tau, reached, dr.gather(mi.Float, samples.t, samples.offset + j - 1, reached)
 
 
-def _front_to_back(sigma, values, t, delta, offset, count, stop, state=None, distortion=False):
+def _front_to_back(sigma, values, t, delta, offset, count, stop, state=None, distortion=None):
     """The compositing loop: (optical depth sum_i tau_i, per-channel sums sum_i w_i c_i,
     sum_i w_i t_i) per ray over its samples offset .. offset + count - 1, while T > stop,
     going on from ``state`` (those three, of the ray's samples before these) or from 0.
-    With ``distortion``, also (sum_i w_i, the distortion defined below)."""
+    With ``distortion`` = (u, du), the samples' coordinates and intervals the distortion is
+    measured in, also (sum_i w_i, sum_i w_i u_i, the distortion defined below)."""
     n = dr.width(offset)
     zeros = lambda: dr.zeros(mi.Float, n)  # noqa: E731
 
@@ -155,15 +156,17 @@ def _front_to_back(sigma, values, t, delta, offset, count, stop, state=None, dis
         idx = offset + j
         _, _, tau_sum, w, t_i = _sample(sigma, t, delta, idx, tau_sum)
         acc = tuple(a + w * dr.gather(mi.Float, c, idx) for a, c in zip(acc, values))
-        if distortion:  # the pairs (i, j < i) twice, and the sample with itself
-            w_sum, dist = more
-            dist = dist + w * (2.0 * (t_i * w_sum - depth) + w * dr.gather(mi.Float, delta, idx) * (1.0 / 3.0))
-            more = w_sum + w, dist
+        if distortion is not None:  # the pairs (i, j < i) twice, and the sample with itself
+            w_sum, wu_sum, dist = more
+            u_i, du_i = (dr.gather(mi.Float, a, idx) for a in distortion)
+            dist = dist + w * (2.0 * (u_i * w_sum - wu_sum) + w * du_i * (1.0 / 3.0))
+            more = w_sum + w, wu_sum + w * u_i, dist
         return j + 1, tau_sum, acc, depth + w * t_i, *more
 
     if state is None:
         state = zeros(), tuple(zeros() for _ in values), zeros()
-    out = dr.while_loop((dr.zeros(mi.UInt32, n), *state, *((zeros(), zeros()) if distortion else ())),
+    more = (zeros(), zeros(), zeros()) if distortion is not None else ()
+    out = dr.while_loop((dr.zeros(mi.UInt32, n), *state, *more),
                         lambda j, tau_sum, *rest: (j < count) & (dr.exp(-tau_sum) > stop), body,
                         label="composite")
     return out[1:]
@@ -187,9 +190,9 @@ class _PackedAccumulate(dr.CustomOp):
         out = _front_to_back(sigma, values, t, delta, offset, count, stop, distortion=distortion)
         tau_sum, acc, depth = out[:3]
         self.outputs = acc, depth, 1.0 - dr.exp(-tau_sum)
-        if distortion:
-            self.w_sum = out[3]
-            self.outputs += (out[4],)
+        if distortion is not None:
+            self.w_sum, self.wu_sum = out[3], out[4]
+            self.outputs += (out[5],)
         return self.outputs
 
     def backward(self):
@@ -200,8 +203,8 @@ class _PackedAccumulate(dr.CustomOp):
         total = g_depth * depth + g_opacity * opacity
         for g, a in zip(g_acc, acc):
             total += g * a
-        if distortion:
-            g_dist, w_total = g_dist[0], self.w_sum
+        if distortion is not None:
+            g_dist, w_total, wu_total = g_dist[0], self.w_sum, self.wu_sum
             total += 2.0 * g_dist * dist[0]
         d_sigma = dr.zeros(mi.Float, dr.width(sigma))
         d_values = tuple(dr.zeros(mi.Float, dr.width(sigma)) for _ in values)
@@ -214,20 +217,21 @@ class _PackedAccumulate(dr.CustomOp):
             for g, c, d_c in zip(g_acc, values, d_values):
                 v += g * dr.gather(mi.Float, c, idx)
                 dr.scatter(d_c, g * w, idx)
-            if distortion:
-                # dL/dw_i = 2 sum_k w_k |t_i - t_k| + 2/3 w_i delta_i, from the sums before i
-                # and the totals (sum_k w_k t_k is the depth)
-                w_before, wt_before = before
-                d_dist = 2.0 * (2.0 * (t_i * w_before - wt_before) + depth - t_i * w_total)
-                v += g_dist * (d_dist + w * dr.gather(mi.Float, delta, idx) * (2.0 / 3.0))
-                before = w_before + w, wt_before + w * t_i
+            if distortion is not None:
+                # dL/dw_i = 2 sum_k w_k |u_i - u_k| + 2/3 w_i du_i, from the sums before i
+                # and the totals
+                w_before, wu_before = before
+                u_i, du_i = (dr.gather(mi.Float, a, idx) for a in distortion)
+                d_dist = 2.0 * (2.0 * (u_i * w_before - wu_before) + wu_total - u_i * w_total)
+                v += g_dist * (d_dist + w * du_i * (2.0 / 3.0))
+                before = w_before + w, wu_before + w * u_i
             partial = partial + w * v
             d_tau = dr.exp(-tau_sum) * v - (total - partial)
             unclamped = (s >= 0.0) & (s <= MAX_DENSITY)
             dr.scatter(d_sigma, dr.select(unclamped, d_tau * dr.gather(mi.Float, delta, idx), 0.0), idx)
             return j + 1, tau_sum, partial, *before
 
-        dr.while_loop((dr.zeros(mi.UInt32, n), *(dr.zeros(mi.Float, n) for _ in range(4 if distortion else 2))),
+        dr.while_loop((dr.zeros(mi.UInt32, n), *(dr.zeros(mi.Float, n) for _ in range(2 if distortion is None else 4))),
                       lambda j, tau_sum, *rest: (j < count) & (dr.exp(-tau_sum) > stop), body,
                       label="composite_backward")
         self.set_grad_in("sigma", d_sigma)
@@ -237,27 +241,33 @@ class _PackedAccumulate(dr.CustomOp):
         return "composite_packed"
 
 
-def accumulate_packed(sigma, values, samples, stop: float = 0.0, distortion: bool = False):
+def accumulate_packed(sigma, values, samples, stop: float = 0.0, distortion=False):
     """(tuple of per-ray sums sum_i w_i c_i, one per channel of ``values``; depth; opacity
     [; distortion]) of packed samples (``march.PackedSamples``), front to back, stopping
     where the transmittance falls below ``stop`` (0: never).
 
     Args: sigma ``mi.Float`` per packed sample; values: a tuple of K ``mi.Float`` per
     packed sample (K may be 0: opacity and depth alone); distortion: also return each ray's
-    distortion (Mip-NeRF 360's, defined below). Differentiable in sigma and values.
+    distortion (Mip-NeRF 360's, defined below), True: in the samples' distances t and
+    intervals delta, or (u, du) ``mi.Float`` per packed sample: in those coordinates (a
+    contracted march's s, ``spacing.coordinates``). Differentiable in sigma and values.
     """
+    if distortion is True:
+        distortion = (samples.t, samples.delta)
     return dr.custom(_PackedAccumulate, sigma, tuple(values), samples.t, samples.delta, samples.offset,
-                     samples.count, stop, distortion)
+                     samples.count, stop, distortion or None)
 
 
 # Mip-NeRF 360's distortion of a ray's weights (Barron et al. 2022, eq. 15), with each
-# sample the interval of width delta_i around t_i (in scene units):
+# sample the interval of width du_i around u_i (its distance t_i and interval delta_i in scene
+# units; through a contracted grid, its march coordinate s and bin width ds, which stay
+# finite where t runs to infinity, as mip-NeRF 360 measures it in normalised s):
 #
-#     L = sum_{i,j} w_i w_j |t_i - t_j| + 1/3 sum_i w_i^2 delta_i
+#     L = sum_{i,j} w_i w_j |u_i - u_j| + 1/3 sum_i w_i^2 du_i
 #
 # small when the weight is concentrated in a few nearby samples (a sharp surface), large
 # when it is spread along the ray (a haze, floaters). With the samples in order along the
-# ray, sum_{i,j} = 2 sum_i w_i (t_i W_<i - sum_{j<i} w_j t_j): one pass, O(samples). Its
+# ray, sum_{i,j} = 2 sum_i w_i (u_i W_<i - sum_{j<i} w_j u_j): one pass, O(samples). Its
 # gradient joins the compositing gradient above: v_i gains dL/dw_i, and S gains
 # sum_i w_i dL/dw_i = 2 L (L is quadratic in the weights).
 

@@ -20,6 +20,12 @@ a few kept samples at a time, and stops marching a ray once it is opaque.
 Jitter: sample k of ray r is jittered by element ``jitter_offset + r * S + k`` of
 the stream of ``sampler.jitter``, so that with a full grid the marched samples are
 exactly the dense ones (tests compare the two paths on that).
+
+Through a contracted grid (``OccupancyGrid.contract``) the bins are those of
+``spacing.Spacing``: evenly in t inside the inner box, where the cells are the world's and
+the march leaps as above, and evenly in disparity beyond it out to infinity, where it steps
+bin by bin (a warped cell is no box in the world); each sample then has its own interval
+delta, and ray r's jitter stream starts at r * ``spacing.CONTRACTED_STRIDE`` * S.
 """
 from __future__ import annotations
 
@@ -30,6 +36,7 @@ import mitsuba as mi
 
 from .compositing import stop_counts
 from .sampler import jitter
+from .spacing import Spacing, box_interval  # noqa: F401 (box_interval: the march's box test, re-exported)
 
 # A jump to a cell's exit stops this many bins short of it, so that rounding in the exit
 # distance can never skip a sample of the next cell (it only costs a look-up).
@@ -68,7 +75,8 @@ def padded_indices(mask):
 class PackedSamples:
     """Kept samples of R rays, packed ray by ray (N kept, padded to ``size`` >= N)."""
     t: "mi.Float"        # (size,) distance along the ray
-    delta: "mi.Float"    # (size,) the sample's interval: the bin width dt (0 in padding)
+    delta: "mi.Float"    # (size,) the sample's interval: the bin width dt, or its own where
+                         # contracted (0 in padding)
     ray: "mi.UInt32"     # (size,) ray of each sample (0 in padding)
     valid: "mi.Bool"     # (size,) False in padding
     offset: "mi.UInt32"  # (R,) first sample of each ray
@@ -76,63 +84,53 @@ class PackedSamples:
     total: int           # N
 
 
-def box_interval(origin, direction, bound: float):
-    """(t_enter, t_exit) of rays with the box [-bound, bound]^3; t_enter > t_exit: a miss.
-
-    Slab method; axis-parallel rays (a zero direction component) give +-inf slabs,
-    which min/max handle (a ray exactly on a slab plane counts as inside).
-    """
-    inv = dr.rcp(mi.Vector3f(direction))
-    a = (-bound - mi.Vector3f(origin)) * inv
-    b = (bound - mi.Vector3f(origin)) * inv
-    lo = dr.select(dr.isnan(a), -dr.inf, dr.minimum(a, b))
-    hi = dr.select(dr.isnan(b), dr.inf, dr.maximum(a, b))
-    return dr.max(lo), dr.min(hi)
-
-
 def bins(grid, origin, direction, near: float, far: float, steps: int, t_max=None):
     """(first, last) ``mi.UInt32`` (R,): each ray's bins [first, last) that may meet the
-    grid's box (and lie in front of ``t_max``); first == last for a ray that misses it."""
-    dt = (far - near) / steps
-    t_in, t_out = box_interval(mi.Point3f(origin), mi.Vector3f(direction), grid.bound)
+    grid's box (and lie in front of ``t_max``); first == last for a ray that misses it.
+    Through a contracted grid: from ``near`` to the end of the bins (``spacing``)."""
+    spacing = Spacing(grid, origin, direction, near, far, steps)
+    if spacing.contract:
+        t_in, t_out = mi.Float(near) + dr.zeros(mi.Float, dr.width(origin)), mi.Float(dr.inf)
+    else:
+        t_in, t_out = box_interval(mi.Point3f(origin), mi.Vector3f(direction), grid.bound)
     if t_max is not None:
         t_out = dr.minimum(t_out, t_max)
-    lo = dr.clip(dr.floor((t_in - near) / dt), 0.0, float(steps))
-    hi = dr.clip(dr.ceil((t_out - near) / dt), 0.0, float(steps))
-    first = mi.UInt32(lo)
-    return first, dr.select(t_in <= t_out, mi.UInt32(dr.maximum(hi, lo)), first)
+    return spacing.bins(t_in, t_out)
 
 
 def _stepper(grid, o, d, ray_id, near: float, far: float, steps: int, jitter_seed, jitter_offset, t_max):
-    """step(k) -> (is the sample of bin k kept, its distance t, the next bin to look at),
-    for rays ``o``, ``d`` (R,) whose indices in the jitter stream are ``ray_id``."""
-    dt = (far - near) / steps
+    """step(k) -> (is the sample of bin k kept, its distance t, its interval delta, the next
+    bin to look at), for rays ``o``, ``d`` (R,) whose indices in the jitter stream are ``ray_id``."""
+    spacing = Spacing(grid, o, d, near, far, steps)
     g = grid.resolution
-    cell_size = 2.0 * grid.bound / g
+    cell_size = 2.0 * grid.extent / g
     inv_d = dr.rcp(d)
     occupied = grid.occupied
     b, n_b = BLOCK, -(-g // BLOCK)
     blocks = grid.blocks(b)
 
     def step(k):
-        u = 0.5 if jitter_seed is None else jitter(jitter_seed, jitter_offset + ray_id * steps + k)
-        t = near + (mi.Float(k) + u) * dt
-        c, inside = grid.cell_coords(o + d * t)
+        u = 0.5 if jitter_seed is None else jitter(jitter_seed, jitter_offset + ray_id * spacing.stride + k)
+        t, delta = spacing.sample(k, u)
+        x = o + d * t
+        c, inside = grid.cell_coords(x)
         keep = inside & dr.gather(mi.Bool, occupied, grid.index(c), inside)
-        # An empty cell in an empty block: leave the block, not just the cell.
+        # Where cells are boxes in the world (everywhere, or a contracted grid's inner box),
+        # an empty cell is left at its exit, and an empty cell in an empty block leaves the block.
+        boxed = inside & ~keep
+        if spacing.contract:
+            boxed &= dr.max(dr.abs(mi.Vector3f(x))) < grid.bound
         cb = c // b
-        leap = inside & ~keep & ~dr.gather(mi.Bool, blocks, mi.UInt32((cb.z * n_b + cb.y) * n_b + cb.x),
-                                           inside & ~keep)
+        leap = boxed & ~dr.gather(mi.Bool, blocks, mi.UInt32((cb.z * n_b + cb.y) * n_b + cb.x), boxed)
         if t_max is not None:
             keep &= t < t_max
         # Exit of the cell (or block) holding x: the nearest of its three far faces.
         lo, span = dr.select(leap, cb * b, c), dr.select(leap, b, 1)
-        face = mi.Vector3f(lo + dr.select(d > 0.0, span, 0)) * cell_size - grid.bound
+        face = mi.Vector3f(lo + dr.select(d > 0.0, span, 0)) * cell_size - grid.extent
         t_face = dr.select(d == 0.0, dr.inf, (face - o) * inv_d)
-        t_exit = dr.min(t_face)
-        jump = mi.UInt32(dr.clip(dr.floor((t_exit - near) / dt - _EXIT_MARGIN), 0.0, float(steps)))
-        nxt = dr.select(keep | ~inside, k + 1, dr.maximum(jump, k + 1))
-        return keep, t, nxt
+        jump = mi.UInt32(dr.clip(dr.floor(spacing.bin_of(dr.min(t_face)) - _EXIT_MARGIN), 0.0, 1e9))
+        nxt = dr.select(boxed, dr.maximum(jump, k + 1), k + 1)
+        return keep, t, delta, nxt
 
     return step
 
@@ -157,7 +155,7 @@ def march(grid, origin, direction, near: float, far: float, steps: int, jitter_s
                     jitter_offset, t_max)
 
     def count_body(k, n):
-        keep, _, nxt = step(k)
+        keep, _, _, nxt = step(k)
         return nxt, dr.select(keep, n + 1, n)
 
     with dr.suspend_grad():
@@ -169,17 +167,22 @@ def march(grid, origin, direction, near: float, far: float, steps: int, jitter_s
         size = bucket(total)
         t = dr.zeros(mi.Float, size)
         ray = dr.zeros(mi.UInt32, size)
+        contract = bool(getattr(grid, "contract", False))
+        delta = dr.zeros(mi.Float, size)
 
         def write_body(k, j):
-            keep, t_k, nxt = step(k)
+            keep, t_k, delta_k, nxt = step(k)
             dr.scatter(t, t_k, offset + j, keep)
             dr.scatter(ray, ray_id, offset + j, keep)
+            if contract:
+                dr.scatter(delta, delta_k, offset + j, keep)
             return nxt, dr.select(keep, j + 1, j)
 
         dr.while_loop((mi.UInt32(first), dr.zeros(mi.UInt32, n_rays)),
                       lambda k, j: k < last, write_body, label="march_write")
         valid = dr.arange(mi.UInt32, size) < dr.opaque(mi.UInt32, total)
-        delta = dr.select(valid, mi.Float(dt), 0.0)
+        if not contract:
+            delta = dr.select(valid, mi.Float(dt), 0.0)
         dr.eval(t, ray, delta, valid)
     return PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=total)
 
@@ -204,10 +207,14 @@ def advance(grid, origin, direction, ray_id, k, last, near: float, far: float, s
     with dr.suspend_grad():
         t = dr.zeros(mi.Float, size)
         offset = dr.arange(mi.UInt32, n_rays) * width
+        contract = bool(getattr(grid, "contract", False))
+        delta = dr.zeros(mi.Float, size)
 
         def body(k, n):
-            keep, t_k, nxt = step(k)
+            keep, t_k, delta_k, nxt = step(k)
             dr.scatter(t, t_k, offset + n, keep)
+            if contract:
+                dr.scatter(delta, delta_k, offset + n, keep)
             return nxt, dr.select(keep, n + 1, n)
 
         k, count = dr.while_loop((mi.UInt32(k), dr.zeros(mi.UInt32, n_rays)),
@@ -215,7 +222,7 @@ def advance(grid, origin, direction, ray_id, k, last, near: float, far: float, s
         slot = dr.arange(mi.UInt32, size)
         ray = slot // width
         valid = slot - ray * width < dr.gather(mi.UInt32, count, ray)
-        delta = dr.select(valid, mi.Float((far - near) / steps), 0.0)
+        delta = dr.select(valid, delta if contract else mi.Float((far - near) / steps), 0.0)
         dr.eval(t, k, count, delta)
         total = int(dr.sum(count)[0]) if n_rays else 0
     return PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=total), k

@@ -8,6 +8,13 @@ one random point per cell and sets
     occupied = estimate > clip(mean estimate, 0.05 threshold, threshold)
 
 Rays then evaluate the field only at samples in occupied cells (``volume.render_rays``).
+With ``contract`` the grid covers all of space: its cells are laid over the cube
+[-2 bound, 2 bound]^3 of ``contraction.warp`` (the box [-bound, bound]^3 is its inner half,
+with cells of world size; beyond it, cells grow with distance), as the contracted field's.
+Its estimates are then densities per unit of the warped space, sigma m^2 / r^2 beyond the
+box (m = ||x||_inf; m^2 / r^2 world units per warped one, along the radius): the march's
+bins there are ~ds warped units long, so the threshold still bounds one bin's opacity, where a
+density per world unit would cull the far content that a small density makes opaque.
 A cell whose density at the sampled point exceeds the threshold is never culled (the
 maximum keeps it, whatever the decay). ``threshold`` is a density (per scene unit): at
 1.0 a step of 0.01 units through an unoccupied cell would have had opacity below 1%.
@@ -30,6 +37,7 @@ import numpy as np
 
 from ..data import cameras
 from ..errors import InputError
+from ..fields import contraction
 from .march import padded_indices
 
 
@@ -52,10 +60,17 @@ BACKGROUND_ALPHA = 1e-3
 
 class OccupancyGrid:
     def __init__(self, bound: float = 1.5, resolution: int = 64, threshold: float = 1.0,
-                 decay: float = DEFAULT_DECAY, empty_check: float = DEFAULT_EMPTY_CHECK):
+                 decay: float = DEFAULT_DECAY, empty_check: float = DEFAULT_EMPTY_CHECK, contract: bool = False):
         if resolution < 1 or not bound > 0 or threshold < 0 or not 0 < decay <= 1 or not 0 < empty_check <= 1:
             raise InputError("occupancy grid: need resolution >= 1, bound > 0, threshold >= 0, 0 < decay <= 1, "
                              "0 < empty_check <= 1")
+        if contract and resolution % 16:
+            # The inner box is the middle half of the cells, in whole blocks of the march's leaps.
+            raise InputError(f"occupancy grid: a contracted grid needs a resolution divisible by 16 "
+                             f"(got {resolution})")
+        self.contract = bool(contract)
+        # Half size of the cube the cells cover, in the grid's (warped) coordinates.
+        self.extent = 2.0 * float(bound) if contract else float(bound)
         self.bound, self.resolution, self.threshold, self.decay = float(bound), int(resolution), float(threshold), float(decay)
         self.empty_check = float(empty_check)
         self.estimate = dr.full(mi.Float, np.inf, resolution ** 3)  # unknown: occupied
@@ -65,13 +80,29 @@ class OccupancyGrid:
 
     def config(self) -> dict:
         return dict(bound=self.bound, resolution=self.resolution, threshold=self.threshold, decay=self.decay,
-                    empty_check=self.empty_check)
+                    empty_check=self.empty_check, contract=self.contract)
+
+    def warp(self, x):
+        """World points ``mi.Point3f`` in the grid's coordinates (``contraction.warp`` where
+        contracted, else as they are)."""
+        return contraction.warp(x, self.bound) if self.contract else mi.Point3f(x)
+
+    def stretch(self, x):
+        """World length per grid length at points ``x`` along the radius: m^2 / r^2 beyond a
+        contracted grid's inner box, else 1 (the estimates' unit, above)."""
+        if not self.contract:
+            return 1.0
+        return dr.square(dr.maximum(contraction.norm_inf(mi.Vector3f(x)) / self.bound, 1.0))
+
+    def unwarp(self, y):
+        """The world points of grid coordinates ``y`` (``warp``'s inverse)."""
+        return contraction.unwarp(y, self.bound) if self.contract else mi.Point3f(y)
 
     def cell_coords(self, x):
         """(integer cell coordinates ``mi.Vector3i``, clipped to the grid; inside-the-box
         ``mi.Bool``) of points ``mi.Point3f``."""
         g = self.resolution
-        u = (mi.Vector3f(x) + self.bound) * (g / (2.0 * self.bound))
+        u = (mi.Vector3f(self.warp(x)) + self.extent) * (g / (2.0 * self.extent))
         inside = dr.all((u >= 0.0) & (u < g))
         return dr.clip(mi.Vector3i(dr.floor(u)), 0, g - 1), inside
 
@@ -119,8 +150,10 @@ class OccupancyGrid:
         if np.ndim(intrinsics) == 0:
             intrinsics = cameras.pinhole(width, height, 2.0 * math.atan(0.5 * width / intrinsics), len(poses))
         g = self.resolution
-        axis = np.linspace(-self.bound, self.bound, g + 1)
+        axis = np.linspace(-self.extent, self.extent, g + 1)
         corners = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)  # (x, y, z)
+        if self.contract:
+            corners = self.unwarp(mi.Point3f(*corners.T.astype(np.float32))).numpy().T.astype(np.float64)
         corner_seen = np.zeros(len(corners), bool)
         carved = np.zeros((g, g, g), bool)
         for k, c2w in enumerate(np.asarray(poses, np.float64)):
@@ -161,7 +194,7 @@ class OccupancyGrid:
         rng = mi.PCG32(size=n, initstate=mi.UInt64(idx), initseq=mi.UInt64(dr.opaque(mi.UInt32, seed)))
         c = mi.Vector3f(mi.Float(idx % g), mi.Float((idx // g) % g), mi.Float(idx // (g * g)))
         u = c + mi.Vector3f(rng.next_float32(), rng.next_float32(), rng.next_float32())
-        return mi.Point3f(u * (2.0 * self.bound / g) - self.bound)
+        return self.unwarp(u * (2.0 * self.extent / g) - self.extent)
 
     def cells_to_check(self, seed: int):
         """``mi.Bool`` per cell: evaluated by the next update (the occupied cells and their
@@ -198,7 +231,8 @@ class OccupancyGrid:
                 k = dr.arange(mi.UInt32, min(chunk, size - start)) + dr.opaque(mi.UInt32, start)
                 idx = dr.gather(mi.UInt32, cells, k)
                 ok = dr.gather(mi.Bool, valid, k)
-                dr.scatter(sigma, density_fn(dr.gather(mi.Point3f, points, idx)), idx, ok)
+                x = dr.gather(mi.Point3f, points, idx)
+                dr.scatter(sigma, density_fn(x) * self.stretch(x), idx, ok)
                 dr.eval(sigma)
             previous = dr.select(dr.isinf(self.estimate), 0.0, self.estimate)
             self.estimate = dr.select(self.seen, dr.maximum(previous * self.decay, sigma), 0.0)
@@ -214,7 +248,20 @@ class OccupancyGrid:
         # itself tiny, and half the (empty) cells would stay above it. (At 1%, cells that
         # cameras see only in part kept ~0.012 on the empty scene, a density that changes a
         # ray crossing one 64^3 cell of the +-1.5 box by 0.06%; at 5%, 0.2%.)
-        return dr.clip(dr.mean(self.estimate), MIN_THRESHOLD_FRACTION * self.threshold, self.threshold)
+        # (Contracted: the mean over the inner box, whose densities are those of a bounded
+        # grid; beyond it the estimates are stretched, m^2 / r^2, and would lift the mean.)
+        mean = dr.mean(self.estimate) if not self.contract else \
+            dr.sum(dr.select(self._inner(), self.estimate, 0.0)) / (self.resolution ** 3 / 8)
+        return dr.clip(mean, MIN_THRESHOLD_FRACTION * self.threshold, self.threshold)
+
+    def _inner(self):
+        """``mi.Bool`` per cell: it lies in a contracted grid's inner box (the middle half of
+        the cells along each axis)."""
+        g = self.resolution
+        idx = dr.arange(mi.UInt32, g ** 3)
+        lo, hi = g // 4, 3 * g // 4
+        return dr.all(mi.Vector3u(idx % g, idx // g % g, idx // (g * g)) >= lo) & \
+            dr.all(mi.Vector3u(idx % g, idx // g % g, idx // (g * g)) < hi)
 
     def occupied_fraction(self) -> float:
         return float(dr.mean(mi.Float(self.occupied)).numpy().reshape(-1)[0])

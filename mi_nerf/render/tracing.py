@@ -88,7 +88,9 @@ class FieldRenderer:
     march's ``samples`` steps over [near, far], the field's ``placement`` in the scene (or
     None: the scene's coordinates are the field's), ``jitter`` (jittered samples, seeded by
     the render's seed), ``chunk`` (bins per pass; None: ``chunk_size``'s default) and the
-    ``background`` (an rgb, or "environment": the scene's environment emitter).
+    ``background`` (an rgb, or "environment": the scene's environment emitter); ``whole``: a
+    contracted field's camera rays march as in training, to infinity (its horizon and sky),
+    not only through its box, which a placement otherwise crops it to.
 
     ``generated``, ``evaluated`` and ``colored`` count, of the last ``trace``, the samples
     placed, the field evaluations and the colour network's evaluations (per sample, or per
@@ -102,6 +104,7 @@ class FieldRenderer:
     jitter: bool = False
     chunk: int | None = None
     background: object = (1.0, 1.0, 1.0)
+    whole: bool = False
     generated: int = 0
     evaluated: int = 0
     colored: int = 0
@@ -206,7 +209,8 @@ class FieldRenderer:
 
     def _grid_or_full(self):
         """The occupancy grid, or one with every cell occupied."""
-        return self.grid if self.grid is not None else occupancy.OccupancyGrid(self.field.bound, march.BLOCK)
+        return self.grid if self.grid is not None else occupancy.OccupancyGrid(
+            self.field.bound, 16 if self.field.contract else march.BLOCK, contract=self.field.contract)
 
     def scatter(self, o, d, t_end, u, seed=0, normals: bool = False):
         """Free-flight sampling through the field (the ``lit`` appearance): along rays from
@@ -260,7 +264,12 @@ class FieldRenderer:
         centre) and scale (field units per scene unit)."""
         rays = dict(o=o, d=d, near=self.near, far=self.far, steps=self.samples)
         scale = 1.0
-        if self.placement is not None:
+        if self.placement is not None and self.whole:
+            # A contracted field seen whole: the trained range from the camera centre, to infinity.
+            o, d, scale = self.placement.rays(o, d)
+            zero = dr.zeros(mi.Float, dr.width(o))
+            rays.update(o=o, d=d, start=zero, scale=mi.Float(scale) + zero)
+        elif self.placement is not None:
             o, d, scale = self.placement.rays(o, d)
             # Sample the box's chord at the trained step: start each ray where it enters.
             bound = self.grid.bound if self.grid is not None else self.field.bound

@@ -131,10 +131,11 @@ def render_rays(field, origin, direction, near: float, far: float, samples: int,
 
 
 def shade_packed(field, x, direction, s, background, stop_transmittance=STOP_TRANSMITTANCE,
-                 distortion: bool = False) -> compositing.Composited:
+                 distortion=False) -> compositing.Composited:
     """The field at every packed sample (positions x; padding counts as empty), composited
     per ray (unit directions ``direction`` (R,)): training's forward pass (with gradients,
-    where the field has them); with ``distortion``, each ray's distortion too."""
+    where the field has them); with ``distortion`` (True, or the coordinates of
+    ``compositing.accumulate_packed``), each ray's distortion too."""
     sigma, values = _sample_values(field, x, lambda: dr.gather(mi.Vector3f, direction, s.ray))
     acc, depth, opacity, *dist = compositing.accumulate_packed(dr.select(s.valid, sigma, 0.0), values, s,
                                                                stop_transmittance, distortion)

@@ -64,7 +64,8 @@ FIELD_DEFAULTS = {
 }
 
 # Settings of runs saved before they existed (resumed, such a run goes on as it was trained).
-LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "stop_transmittance": 1e-4, "batch_growth": 1.0}
+LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "stop_transmittance": 1e-4, "batch_growth": 1.0,
+                   "contract": 0.0}
 # Field options of checkpoints written before they existed.
 LEGACY_OPTIONS = {"hash": {"shading": "sample"}}
 
@@ -203,6 +204,12 @@ class TrainConfig:
         None, "half size of the box of the grid and the hash field, in the field's frame, where a dataset's "
         "aabb is [-1.5, 1.5]^3 (default: the dataset's: 1.5, or for a capture 1.5 times its aabb_scale, which "
         "reaches the room behind the object)", "positive_float")
+    contract: float | None = setting(
+        None, "contract space beyond the box [-R, R]^3 (field units) into a shell around it (mip-NeRF 360's scene "
+        "contraction, for captures that reach the horizon; the hash field and the grid then span all of space, "
+        "and samples beyond the box are spaced in disparity); 0: a bounded box (default: the data's: for a "
+        "capture without Instant-NGP's aabb_scale, the box that holds the cameras; else off, as with --bound)",
+        "float")
     grid_resolution: int = setting(64, "occupancy grid cells per axis", "positive_int")
     grid_threshold: float = 1.0      # density below which a cell is empty (per unit)
     grid_every: int = 16             # steps between grid updates
@@ -264,6 +271,7 @@ class TrainConfig:
                                ("lr_end", 0 < self.lr_end <= 1, "in (0, 1]"), ("distortion", self.distortion >= 0, ">= 0"),
                                ("distortion_from", 0 <= self.distortion_from <= 1, "in [0, 1]"),
                                ("bound", self.bound is None or self.bound > 0, "positive"),
+                               ("contract", self.contract is None or self.contract >= 0, ">= 0"),
                                ("pose_lr", self.pose_lr > 0, "positive"),
                                ("pose_lr_end", 0 < self.pose_lr_end <= 1, "in (0, 1]"),
                                ("pose_from", 0 <= self.pose_from < 1, "in [0, 1)"),
@@ -273,6 +281,8 @@ class TrainConfig:
                 raise InputError(f"{name} must be {rule} (got {getattr(self, name)})")
         if self.distortion and not self.occupancy:
             raise InputError("distortion needs the occupancy grid (its samples are composited ray by ray)")
+        if self.contract and not (self.field == "hash" and self.occupancy):
+            raise InputError("contract needs the hash field with the occupancy grid (--field hash --occupancy)")
         near, far = (NEAR if self.near is None else self.near), (FAR if self.far is None else self.far)
         if not (near >= 0 and far > near):
             raise InputError(f"need 0 <= near < far (got near={near}, far={far})")
@@ -282,12 +292,21 @@ class TrainConfig:
                 raise InputError(f"{name} must be positive (got {v})")
 
     def take_range(self, split) -> None:
-        """Fill an unset near/far and bound with ``split``'s (field units); with a sampling
-        range longer than the standard one, more steps, for the same step length (unless
-        ``samples`` was given)."""
+        """Fill an unset near/far, bound and contraction with ``split``'s (field units); with a
+        sampling range longer than the standard one, more steps, for the same step length
+        (unless ``samples`` was given).
+
+        Contraction (``contract``, the inner half-size R): unset, the data's (``split.contract``)
+        unless a ``bound`` was given or the field cannot be contracted; where on, the box of
+        the field and the grid is [-R, R]^3."""
         standard = self.near is None and self.far is None
         self.near = split.near if self.near is None else self.near
         self.far = split.far if self.far is None else self.far
+        if self.contract is None:
+            contractible = self.bound is None and self.field == "hash" and self.occupancy
+            self.contract = float(getattr(split, "contract", 0.0)) if contractible else 0.0
+        if self.contract:
+            self.bound = self.contract
         self.bound = split.bound if self.bound is None else self.bound
         if standard and not self._samples_given and self.far - self.near > (FAR - NEAR) * (1.0 + 1e-6):
             self.samples = int(math.ceil(self.samples * (self.far - self.near) / (FAR - NEAR)))
@@ -297,11 +316,17 @@ class TrainConfig:
         """How the trained field is rendered (stored in its checkpoint)."""
         return dict(samples=self.samples, near=self.near, far=self.far, background=list(self.background))
 
+    @property
+    def extent(self) -> float:
+        """Half size of the cube the field's encoding and the grid span: the box's, or twice
+        it where contracted (``fields.contraction``)."""
+        return (self.bound or BOX) * (2.0 if self.contract else 1.0)
+
     def new_grid(self):
         if not self.occupancy:
             return None
         return OccupancyGrid(self.bound or BOX, self.grid_resolution, self.grid_threshold, self.grid_decay,
-                             self.grid_empty_check)
+                             self.grid_empty_check, contract=bool(self.contract))
 
     def new_field(self, split=None):
         """A fresh field. For hash, the finest resolution of its encoding, unless given,
@@ -309,12 +334,14 @@ class TrainConfig:
         ``field_options`` (the run's config.json then says what it was trained with)."""
         if self.field == "hash" and split is not None and "max_resolution" not in self.field_options:
             self.field_options = {**self.field_options,
-                                  "max_resolution": finest_resolution(split, self.bound or BOX)}
+                                  "max_resolution": finest_resolution(split, self.extent)}
         options = dict(self.field_options)
         if self.field == "classic":
             options.setdefault("encoding", self.encoding)
         else:
             options.setdefault("bound", self.bound or BOX)  # the field's box is the grid's
+            if self.contract:
+                options.setdefault("contract", True)
         options.setdefault("seed", self.seed)
         try:
             return make_field(self.field, **options)

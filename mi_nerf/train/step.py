@@ -27,7 +27,7 @@ from ..data import cameras
 from ..data.frame import Frame
 from ..fields.frozen import FrozenFunction
 from ..progress import bar as progress_bar
-from ..render import march, volume
+from ..render import march, spacing, volume
 
 
 class TrainingDiverged(RuntimeError):
@@ -231,12 +231,13 @@ class Trainer:
         ``__init__``: replayed, it launches the recorded kernels of the field, compositing
         and the backward pass without tracing them again."""
         s = march.PackedSamples(t=t, delta=delta, ray=ray, valid=valid, offset=offset, count=count, total=0)
+        c = self.config
+        distortion = weight > 0 and spacing.coordinates(self.grid, o, d, s, c.near, c.far, c.samples)
         if poses.NAME in params:
             o, d = poses.correct(params[poses.NAME], fixed["pivots"], o, d, image)
         x, _ = volume.sample_points(o, d, s)
         with self.field.using({k: v for k, v in params.items() if k in self.field.params}):
-            out = volume.shade_packed(self.field, x, d, s, background, self.config.stop_transmittance,
-                                      distortion=weight > 0)
+            out = volume.shade_packed(self.field, x, d, s, background, c.stop_transmittance, distortion=distortion)
         rgb = out.rgb * exposure.gains(params[exposure.NAME], image) if exposure.NAME in params else out.rgb
         return _loss_backward(rgb, target, out.distortion, weight, self._pose_penalty(params, fixed))
 
