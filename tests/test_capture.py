@@ -95,6 +95,12 @@ def test_both_layouts_share_the_frame_and_it_is_normalised(rendered):
     for split in (ngp, ns):
         assert split.near < np.min(np.linalg.norm(split.field_poses[:, :3, 3], axis=1)) - 1.0
         assert 0 < split.near < split.far
+    # Instant-NGP's says how far the scene reaches (aabb_scale) and where the object is (its
+    # cube): bounded, exports crop to the object. nerfstudio's says neither: contracted about
+    # the cameras' box.
+    assert (ngp.contract, ngp.object_box) == (0.0, frame.BOX)
+    eyes = np.abs(ns.field_poses[:, :3, 3]).max()  # (of the training frames; the box is all frames')
+    assert max(frame.BOX, eyes) * (1 - 1e-6) <= ns.contract < 1.1 * max(frame.BOX, eyes) and ns.object_box is None
 
 
 def test_downscaling_follows_the_intrinsics(rendered):

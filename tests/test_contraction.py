@@ -220,6 +220,10 @@ def test_exports_crop_a_contracted_field_to_its_box(rng):
     np.testing.assert_allclose(lo, [-0.2, -0.2, -0.2]) and np.testing.assert_allclose(hi, [0.2, 0.4, 0.2])
     with pytest.raises(InputError, match="crop must be six numbers"):
         export.crop_box(None, [1, 0, 0, 0, 1, 1])
+    # The object's box where the data has one (a capture's mesh is its object, not its room).
+    room = HashField(**TINY_HASH, bound=6.0)
+    np.testing.assert_array_equal(export.crop_box(room, box=1.5)[1], [1.5, 1.5, 1.5])
+    np.testing.assert_array_equal(export.crop_box(room)[1], [6.0, 6.0, 6.0])
 
 
 def test_the_nerf_integrator_renders_a_contracted_field(tmp_path, rng):
@@ -306,4 +310,5 @@ def test_a_capture_without_aabb_scale_trains_contracted(tmp_path):
     train(folder, tmp_path / "run", TrainConfig(**TINY_TRAINING, iters=3), progress=False)
     field, meta, grid = checkpoint.load(rundir.checkpoint_path(tmp_path / "run"))
     assert field.contract and grid.contract and field.bound == grid.bound == pytest.approx(split.contract)
+    assert split.object_box is None and meta["render"]["box"] is None  # no object box without scale/offset
     assert json.loads(rundir.config_path(tmp_path / "run").read_text())["contract"] == pytest.approx(split.contract)

@@ -1,9 +1,9 @@
 """A trained field as geometry any Mitsuba integrator can light: a mesh or a volume.
 
 Both start from the density sampled on a lattice of isotropic spacing h over the occupied
-part of the field's box (the bounding box of the occupancy grid's occupied cells, one cell
-of margin; the whole box for a field without a grid), zero in cells the grid marks empty,
-as rendering treats them.
+part of the crop box (``crop_box``: the data's object box, the field's box, or one given; the
+bounding box of the occupancy grid's occupied cells there, one cell of margin; the whole crop
+box for a field without a grid), zero in cells the grid marks empty, as rendering treats them.
 
 - ``.ply``: the level set sigma = threshold by marching cubes (scikit-image), triangles
   wound counter-clockwise seen from outside (normals point out of the content), and a
@@ -121,12 +121,15 @@ def field_colour(field, x: np.ndarray, d: np.ndarray) -> np.ndarray:
     return out
 
 
-def crop_box(field, crop=None):
+def crop_box(field, crop=None, box=None):
     """(lo, hi) of the box an export covers: ``crop`` (six numbers, x0 y0 z0 x1 y1 z1 in field
-    units), or the field's box (a contracted field's inner box: what its cameras surround,
-    not the world out to the horizon)."""
+    units); else the object's box where the data has one (``box``, its half size: the
+    checkpoint's ``render["box"]``: a capture's mesh is its object, not its room), within the
+    field's box (a contracted field's inner box: what its cameras surround, not the world out
+    to the horizon)."""
     if crop is None:
-        return np.full(3, -field.bound), np.full(3, field.bound)
+        half = field.bound if box is None else min(float(box), field.bound)
+        return np.full(3, -half), np.full(3, half)
     crop = np.asarray(crop, np.float64).reshape(-1)
     if crop.shape != (6,) or not np.all(np.isfinite(crop)) or not np.all(crop[3:] > crop[:3]):
         raise InputError(f"export: crop must be six numbers x0 y0 z0 x1 y1 z1 with x1 > x0, y1 > y0, z1 > z0 "
@@ -134,10 +137,10 @@ def crop_box(field, crop=None):
     return crop[:3], crop[3:]
 
 
-def mesh(field, grid, res: int, threshold: float, crop=None):
+def mesh(field, grid, res: int, threshold: float, crop=None, box=None):
     """(vertices (V, 3), faces (F, 3), linear vertex colours (V, 3)) of sigma = threshold."""
     from skimage import measure
-    lattice = Lattice(*occupied_box(grid, crop_box(field, crop)), res)
+    lattice = Lattice(*occupied_box(grid, crop_box(field, crop, box)), res)
     sigma = sample_density(field, grid, lattice)
     if not sigma.max() > threshold:
         raise InputError(f"export: threshold {threshold:g} leaves nothing: the field's density reaches at most "
@@ -166,9 +169,9 @@ def write_ply(path, verts: np.ndarray, faces: np.ndarray, colour: np.ndarray) ->
         tmp.write_bytes(header.encode("ascii") + vd.tobytes() + fd.tobytes())
 
 
-def density_volume(field, grid, res: int, crop=None):
+def density_volume(field, grid, res: int, crop=None, box=None):
     """(density (nz, ny, nx), linear albedo (nz, ny, nx, 3), lattice) of the field."""
-    lattice = Lattice(*occupied_box(grid, crop_box(field, crop)), res)
+    lattice = Lattice(*occupied_box(grid, crop_box(field, crop, box)), res)
     sigma = sample_density(field, grid, lattice)
     sigma = np.minimum(sigma, MAX_VOXEL_DEPTH / lattice.h)
     albedo = np.zeros(sigma.shape + (3,), np.float32)
@@ -199,16 +202,17 @@ def export(checkpoint_path, out, res: int | None = None, threshold: float | None
         raise InputError(f"export: res must be at least 2 (got {res})")
     field, meta, grid = checkpoint.load(checkpoint_path)
     frame = checkpoint.frame_of(meta, checkpoint_path)
-    threshold = default_threshold(meta.get("render") or {}) if threshold is None else float(threshold)
+    render = meta.get("render") or {}
+    threshold = default_threshold(render) if threshold is None else float(threshold)
     if not threshold > 0:
         raise InputError(f"export: threshold must be positive (got {threshold})")
     scene = out.with_name(out.name + ".xml")  # lego.ply.xml beside lego.vol.xml
     if out.suffix == ".ply":
-        verts, faces, colour = mesh(field, grid, res, threshold, crop)
+        verts, faces, colour = mesh(field, grid, res, threshold, crop, render.get("box"))
         write_ply(out, frame.points_to_world(verts).astype(np.float32), faces, colour)
         images.atomic_write_text(scene, mesh_scene_xml(out.name, verts.min(0), verts.max(0), frame))
         return dict(files=[str(out), str(scene)], vertices=len(verts), faces=len(faces), threshold=threshold)
-    sigma, albedo, lattice = density_volume(field, grid, res, crop)
+    sigma, albedo, lattice = density_volume(field, grid, res, crop, render.get("box"))
     albedo_path = out.with_name(out.stem + "_albedo.vol")
     write_vol(out, sigma * frame.scale)  # per world unit: t_field = scale t_world
     write_vol(albedo_path, albedo)

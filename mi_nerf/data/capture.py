@@ -124,7 +124,8 @@ def from_meta(meta: dict, source: Path, split: str, background=(1.0, 1.0, 1.0), 
     world = np.linalg.inv(applied) @ poses[chosen]   # in the capture's own coordinates
     return Split(images=np.stack(rgbs), alpha=np.stack(alphas), poses=world, files=files,
                       background=tuple(background), frame=field_frame, near=near, far=far,
-                      intrinsics=np.stack(intrinsics), bound=bound, contract=contract, capture=True, source=source,
+                      intrinsics=np.stack(intrinsics), bound=bound, contract=contract,
+                      object_box=BOX if "scale" in meta or "offset" in meta else None, capture=True, source=source,
                       source_frames=list(chosen), applied=applied, meta=meta)
 
 

@@ -37,6 +37,8 @@ class Split:
     bound: float = BOX        # the box [-bound, bound]^3 the field models, field units
     contract: float = 0.0     # where the scene reaches the horizon: the inner half-size of a
                               # scene contraction (``fields.contraction``) to train with; 0: none
+    object_box: float | None = BOX  # half size of the box that holds the object (the dataset's
+                              # aabb, Instant-NGP's unit cube), field units; None: not known
     capture: bool = False     # photos (a capture), not renders
     source: Path | None = None  # the transforms file the views were read from
     source_frames: list = None  # each view's index in that file's ``frames``

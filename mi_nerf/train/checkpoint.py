@@ -4,8 +4,9 @@ The file is a zip of ``.npy`` arrays that loads with ``allow_pickle=False``:
 
     format               "mi-nerf-checkpoint/1"
     meta                 JSON: {"kind", "config", "step", "info", "occupancy", "render", "frame"};
-                         "render" holds samples, near, far and background of training,
-                         "frame" the map from the data's coordinates to the field's
+                         "render" holds samples, near, far and background of training and
+                         box (the half size of the data's object box, field units, or null:
+                         exports crop to it), "frame" the map from the data's coordinates to the field's
                          (``frame.Frame.to_json``; absent: the identity)
     param/<name>         float32 parameter arrays of the field
     extra/<name>         other trained arrays (optional): extra/exposure, per-image log-gains

@@ -118,6 +118,7 @@ class Trainer:
         self.config = config
         config.take_range(split)
         self.frame = split.frame
+        self.object_box = getattr(split, "object_box", None)
         self.given_poses = split.field_poses    # (N, 4, 4) float64, in the field's frame
         self.batches = RayBatches(split, config.seed, config.random_background)
         self.field = field if field is not None else config.new_field(split)
@@ -266,7 +267,7 @@ class Trainer:
         """Write the checkpoint (field, Adam's state, grid, render settings), atomically."""
         self.field.set_params({k: self.opt[k] for k in self.field.params})
         checkpoint.save(path, self.field, step=step, optimizer=self.opt, grid=self.grid,
-                        render=self.config.render_settings(), frame=self.aligned_frame(),
+                        render=dict(self.config.render_settings(), box=self.object_box), frame=self.aligned_frame(),
                         extra=[name for name, on in ((exposure.NAME, self.exposure), (poses.NAME, self.refine)) if on])
 
     def world_poses(self) -> np.ndarray:
