@@ -8,7 +8,6 @@ a 32-64-16 MLP as tensors in both layouts and as drjit.nn cooperative vectors, a
 rate that bounds the classic field.
 Each figure is the best of 3 timed repetitions after one warm-up (so compilation is excluded).
 """
-import time
 
 import drjit as dr
 import drjit.nn as nn
@@ -18,21 +17,10 @@ import numpy as np
 import mi_nerf  # noqa: F401
 from mi_nerf.fields import encoding
 from mi_nerf import fields
+from harness import best_seconds
 
 M = 1 << 17
 rng = np.random.default_rng(0)
-
-
-def best(fn, reps=3):
-    fn()
-    times = []
-    for _ in range(reps):
-        dr.sync_thread()
-        t = time.perf_counter()
-        fn()
-        dr.sync_thread()
-        times.append(time.perf_counter() - t)
-    return min(times)
 
 
 def points(m=M):
@@ -57,7 +45,7 @@ def field_rates(f, m):
         dr.eval(loss)
         dr.backward(loss)
         dr.eval([f.params[k].grad for k in f.params])
-    return m / best(fwd), m / best(fwd_bwd)
+    return m / best_seconds(fwd), m / best_seconds(fwd_bwd)
 
 
 def hash_rate(expand: bool):
@@ -73,7 +61,7 @@ def hash_rate(expand: bool):
         out = g(u)
         dr.backward(dr.sum(sum(out[i] for i in range(len(out)))))
         dr.eval(dr.grad(data))
-    r = M / best(run)
+    r = M / best_seconds(run)
     dr.set_expand_threshold(old)
     return r
 
@@ -107,7 +95,7 @@ def mlp_rates():
         out = list(net(nn.CoopVec(*feats)))
         dr.backward(dr.sum(sum(out)))
         dr.eval(dr.grad(net["weights"]))
-    return M / best(fm), M / best(mf), M / best(coop)
+    return M / best_seconds(fm), M / best_seconds(mf), M / best_seconds(coop)
 
 
 def matmul_gflops(layout):
@@ -122,7 +110,7 @@ def matmul_gflops(layout):
             h = dr.maximum(W @ h if layout == "FM" else h @ W, 0)
         dr.backward(dr.sum(h.array))
         dr.eval(W.grad)
-    return 3 * 4 * 2 * n * 256 * 256 / best(run) / 1e9
+    return 3 * 4 * 2 * n * 256 * 256 / best_seconds(run) / 1e9
 
 
 if __name__ == "__main__":

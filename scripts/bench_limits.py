@@ -13,30 +13,18 @@ access into a hash table, measured with Dr.Jit on this CPU (the LLVM backend, ev
 Each figure is the best of ``--repeat`` evaluations after one that compiles. Prints a markdown table.
 """
 import argparse
-import time
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 import mi_nerf  # noqa: F401  (sets the variant)
+from harness import best_seconds
 
 # Dr.Jit's reduction modes for scatter-adds on the LLVM backend: atomics (Direct), a private
 # copy of the target per thread reduced at the end (Expand), a reduction within each packet
 # before the atomic (Local).
 MODES = ("Direct", "Local", "Expand")
-
-
-def best_seconds(fn, repeat: int) -> float:
-    fn()  # compiles
-    times = []
-    for _ in range(repeat):
-        dr.sync_thread()
-        t0 = time.perf_counter()
-        fn()
-        dr.sync_thread()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def product(a: int, b: int, n: int, repeat: int) -> float:

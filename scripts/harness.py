@@ -1,4 +1,5 @@
-"""What the benchmark scripts share: the hypervisor's stolen CPU time, and turn-taking.
+"""What the benchmark scripts share: the hypervisor's stolen CPU time, turn-taking, and the
+best time of a few evaluations (``best_seconds``).
 
 This VM's speed drifts from minute to minute (a hypervisor steals CPU time), so the scripts
 that compare configurations let them take turns in blocks of steps, which spreads any drift
@@ -6,6 +7,22 @@ over all of them alike (``take_turns``), and report the share of CPU time stolen
 (``cpu_ticks``, ``steal_percent``). Imported by the scripts beside it (``import harness``).
 """
 import time
+
+import drjit as dr
+
+
+def best_seconds(fn, repeat: int = 3) -> float:
+    """The least wall time of ``repeat`` calls of ``fn`` after one that compiles, each between
+    ``dr.sync_thread()`` calls (so that every kernel it launched has finished)."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        dr.sync_thread()
+        t0 = time.perf_counter()
+        fn()
+        dr.sync_thread()
+        times.append(time.perf_counter() - t0)
+    return min(times)
 
 
 def cpu_ticks() -> tuple:
