@@ -13,7 +13,6 @@ sensor (``mi-nerf eval``). Writes OUT/capture.md (the table) and OUT/capture.jso
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import mi_nerf  # noqa: E402,F401
 import captures  # noqa: E402
+from harness import train_and_score  # noqa: E402
 
 # name -> (layout, extra options of mi-nerf train)
 CONFIGS = {
@@ -60,19 +60,8 @@ rows = []
 for name in args.configs.split(","):
     layout, extra = CONFIGS[name]
     data, run = (ngp if layout == "ngp" else ns), out / name
-    if not (run / "metrics.json").exists():
-        t0 = time.perf_counter()
-        cli = [sys.executable, "-m", "mi_nerf.apps.cli"]  # this tree's, whatever mi-nerf is on PATH
-        env = {**os.environ, "PYTHONPATH": str(ROOT)}
-        subprocess.run([*cli, "train", str(data), str(run), "--res", str(args.res), "--minutes", str(args.minutes),
-                        *extra], check=True, env=env)
-        subprocess.run([*cli, "eval", str(run), str(data)], check=True, env=env)
-    m = json.loads((run / "metrics.json").read_text())
-    last = (run / "train_log.csv").read_text().splitlines()[-1].split(",")
-    rows.append({"config": name, "layout": layout, "options": " ".join(extra), "psnr": m["psnr"], "ssim": m["ssim"],
-                 "psnr_own_exposure": m.get("psnr_own_exposure", float("nan")),
-                 "views": m["views"], "steps": int(last[0]), "seconds_per_view": m["seconds_per_view_after_first"],
-                 "samples_per_ray": m["samples_per_ray"]})
+    scores = train_and_score(data, run, ["--res", args.res, "--minutes", args.minutes, *extra])
+    rows.append({"config": name, "layout": layout, "options": " ".join(extra), **scores})
     print(rows[-1], flush=True)
 lines = ["| configuration | layout | options | held-out PSNR (dB) | at each frame's own exposure (dB) | SSIM | steps | "
          "render s/view | samples/ray |", "|---|---|---|---|---|---|---|---|---|"]

@@ -15,8 +15,6 @@ Writes OUT/unbounded.md (the table) and OUT/unbounded.json.
 import argparse
 import json
 import math
-import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -26,6 +24,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 import mi_nerf  # noqa: E402,F401
 import captures  # noqa: E402
+from harness import train_and_score  # noqa: E402
 import imageio.v3 as iio  # noqa: E402
 import mitsuba as mi  # noqa: E402
 import numpy as np  # noqa: E402
@@ -104,19 +103,8 @@ def main():
         print(f"rendered {args.frames} frames in {time.perf_counter() - t0:.0f} s", flush=True)
     rows = []
     for name in args.configs.split(","):
-        run = out / name
-        if not (run / "metrics.json").exists():
-            cli = [sys.executable, "-m", "mi_nerf.apps.cli"]  # this tree's, whatever mi-nerf is on PATH
-            env = {**os.environ, "PYTHONPATH": str(ROOT)}
-            subprocess.run([*cli, "train", str(data), str(run), "--res", str(args.width), "--minutes",
-                            str(args.minutes), *CONFIGS[name]], check=True, env=env)
-            subprocess.run([*cli, "eval", str(run), str(data)], check=True, env=env)
-        m = json.loads((run / "metrics.json").read_text())
-        last = (run / "train_log.csv").read_text().splitlines()[-1].split(",")
-        rows.append({"config": name, "options": " ".join(CONFIGS[name]), "psnr": m["psnr"], "ssim": m["ssim"],
-                     "psnr_own_exposure": m.get("psnr_own_exposure", float("nan")), "views": m["views"],
-                     "steps": int(last[0]), "seconds_per_view": m["seconds_per_view_after_first"],
-                     "samples_per_ray": m["samples_per_ray"]})
+        scores = train_and_score(data, out / name, ["--res", args.width, "--minutes", args.minutes, *CONFIGS[name]])
+        rows.append({"config": name, "options": " ".join(CONFIGS[name]), **scores})
         print(rows[-1], flush=True)
     lines = ["| configuration | options | held-out PSNR (dB) | at each frame's own exposure (dB) | SSIM | steps | "
              "render s/view | samples/ray |", "|---|---|---|---|---|---|---|---|"]

@@ -1,14 +1,40 @@
-"""What the benchmark scripts share: the hypervisor's stolen CPU time, turn-taking, and the
-best time of a few evaluations (``best_seconds``).
+"""What the benchmark scripts share: the hypervisor's stolen CPU time, turn-taking, the
+best time of a few evaluations (``best_seconds``), and a run trained and scored by this tree's
+command line (``train_and_score``).
 
 This VM's speed drifts from minute to minute (a hypervisor steals CPU time), so the scripts
 that compare configurations let them take turns in blocks of steps, which spreads any drift
 over all of them alike (``take_turns``), and report the share of CPU time stolen meanwhile
 (``cpu_ticks``, ``steal_percent``). Imported by the scripts beside it (``import harness``).
 """
+import json
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import drjit as dr
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def train_and_score(data, run, options) -> dict:
+    """``mi-nerf train DATA RUN OPTIONS`` then ``mi-nerf eval RUN DATA``, each in a fresh process
+    of this tree's command line (whatever mi-nerf is on PATH), unless RUN holds its scores
+    already; returns them: psnr, ssim, psnr_own_exposure (NaN where not scored), views, steps,
+    seconds_per_view (after the first), samples_per_ray."""
+    run = Path(run)
+    if not (run / "metrics.json").exists():
+        cli = [sys.executable, "-m", "mi_nerf.apps.cli"]
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        subprocess.run([*cli, "train", str(data), str(run), *map(str, options)], check=True, env=env)
+        subprocess.run([*cli, "eval", str(run), str(data)], check=True, env=env)
+    m = json.loads((run / "metrics.json").read_text())
+    last = (run / "train_log.csv").read_text().splitlines()[-1].split(",")
+    return {"psnr": m["psnr"], "ssim": m["ssim"], "psnr_own_exposure": m.get("psnr_own_exposure", float("nan")),
+            "views": m["views"], "steps": int(last[0]), "seconds_per_view": m["seconds_per_view_after_first"],
+            "samples_per_ray": m["samples_per_ray"]}
 
 
 def best_seconds(fn, repeat: int = 3) -> float:
