@@ -187,7 +187,8 @@ def _export_parser(sub, fmt) -> None:
                         "step (far - near) / samples: 22 for the hash field's defaults)")
     x.add_argument("--crop", type=float, nargs=6, default=None, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
                    help="export only the box [X0, X1] x [Y0, Y1] x [Z0, Z1] of the field's frame (default: the "
-                        "field's box; for a contracted field, its inner box, not the world to the horizon)")
+                        "data's object box where it has one, e.g. Instant-NGP's unit cube, else the field's box; for "
+                        "a contracted field, its inner box, not the world to the horizon)")
 
 
 def _bench_parser(sub, fmt) -> None:

@@ -273,12 +273,12 @@ def capture_frame(meta: dict, poses: np.ndarray, applied: np.ndarray, source) ->
     in_file = Frame(rotation_to_z(up), centre, s)
     world_to_field = Frame.from_matrix(in_file.matrix @ applied)
     eyes = in_file.poses_to_field(poses)[:, :3, 3]
-    contract = 0.0
+    contract, reach = 0.0, float(np.abs(eyes).max())  # the cameras' box
     if "aabb_scale" in meta:
         aabb_scale = _json_number(meta["aabb_scale"], source, None, "aabb_scale", positive=True)
     else:  # the cameras, and as far again beyond them: the room they stand in
-        aabb_scale = 2.0 ** math.ceil(math.log2(max(2.0 * float(np.abs(eyes).max()) / BOX, 1.0)))
-        contract = max(BOX, float(np.abs(eyes).max()))
+        aabb_scale = 2.0 ** math.ceil(math.log2(max(2.0 * reach / BOX, 1.0)))
+        contract = max(BOX, reach)
     bound = BOX * aabb_scale
     distance = np.linalg.norm(eyes, axis=1)
     near = max(0.05 * RADIUS, min(NEAR, float(distance.min()) - BOX))

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 
+from ..fields.contraction import norm_inf
 from .compositing import stop_counts
 from .sampler import jitter
 from .spacing import Spacing, box_interval  # noqa: F401 (box_interval: the march's box test, re-exported)
@@ -119,7 +120,7 @@ def _stepper(grid, o, d, ray_id, near: float, far: float, steps: int, jitter_see
         # an empty cell is left at its exit, and an empty cell in an empty block leaves the block.
         boxed = inside & ~keep
         if spacing.contract:
-            boxed &= dr.max(dr.abs(mi.Vector3f(x))) < grid.bound
+            boxed &= norm_inf(x) < grid.bound
         cb = c // b
         leap = boxed & ~dr.gather(mi.Bool, blocks, mi.UInt32((cb.z * n_b + cb.y) * n_b + cb.x), boxed)
         if t_max is not None:
@@ -167,7 +168,7 @@ def march(grid, origin, direction, near: float, far: float, steps: int, jitter_s
         size = bucket(total)
         t = dr.zeros(mi.Float, size)
         ray = dr.zeros(mi.UInt32, size)
-        contract = bool(getattr(grid, "contract", False))
+        contract = grid.contract
         delta = dr.zeros(mi.Float, size)
 
         def write_body(k, j):
@@ -207,7 +208,7 @@ def advance(grid, origin, direction, ray_id, k, last, near: float, far: float, s
     with dr.suspend_grad():
         t = dr.zeros(mi.Float, size)
         offset = dr.arange(mi.UInt32, n_rays) * width
-        contract = bool(getattr(grid, "contract", False))
+        contract = grid.contract
         delta = dr.zeros(mi.Float, size)
 
         def body(k, n):

@@ -53,6 +53,9 @@ DEFAULT_DECAY = 0.8
 # early in training).
 DEFAULT_EMPTY_CHECK = 0.125
 FULL_UPDATES = 16
+# A contracted grid's resolution is a multiple of this: its inner box is the middle half of the
+# cells along each axis, in whole blocks of the march's leaps (``march.BLOCK`` = 4).
+CONTRACTED_MULTIPLE = 16
 # A pixel with less alpha than this shows background (``carve``): whatever lies along its
 # ray contributes less than that to it.
 BACKGROUND_ALPHA = 1e-3
@@ -64,10 +67,9 @@ class OccupancyGrid:
         if resolution < 1 or not bound > 0 or threshold < 0 or not 0 < decay <= 1 or not 0 < empty_check <= 1:
             raise InputError("occupancy grid: need resolution >= 1, bound > 0, threshold >= 0, 0 < decay <= 1, "
                              "0 < empty_check <= 1")
-        if contract and resolution % 16:
-            # The inner box is the middle half of the cells, in whole blocks of the march's leaps.
-            raise InputError(f"occupancy grid: a contracted grid needs a resolution divisible by 16 "
-                             f"(got {resolution})")
+        if contract and resolution % CONTRACTED_MULTIPLE:
+            raise InputError(f"occupancy grid: a contracted grid needs a resolution divisible by "
+                             f"{CONTRACTED_MULTIPLE} (got {resolution})")
         self.contract = bool(contract)
         # Half size of the cube the cells cover, in the grid's (warped) coordinates.
         self.extent = 2.0 * float(bound) if contract else float(bound)
@@ -259,9 +261,8 @@ class OccupancyGrid:
         the cells along each axis)."""
         g = self.resolution
         idx = dr.arange(mi.UInt32, g ** 3)
-        lo, hi = g // 4, 3 * g // 4
-        return dr.all(mi.Vector3u(idx % g, idx // g % g, idx // (g * g)) >= lo) & \
-            dr.all(mi.Vector3u(idx % g, idx // g % g, idx // (g * g)) < hi)
+        c = mi.Vector3u(idx % g, idx // g % g, idx // (g * g))
+        return dr.all(c >= g // 4) & dr.all(c < 3 * g // 4)
 
     def occupied_fraction(self) -> float:
         return float(dr.mean(mi.Float(self.occupied)).numpy().reshape(-1)[0])

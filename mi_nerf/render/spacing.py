@@ -50,7 +50,7 @@ class Spacing:
 
     def __init__(self, grid, origin, direction, near: float, far: float, steps: int):
         self.near, self.ds, self.steps = float(near), (far - near) / steps, int(steps)
-        self.contract = bool(getattr(grid, "contract", False))
+        self.contract = grid.contract
         self.stride = steps * (CONTRACTED_STRIDE if self.contract else 1)
         if self.contract:
             r = grid.bound
@@ -105,7 +105,7 @@ def coordinates(grid, origin, direction, samples, near: float, far: float, steps
     ``direction``): where the distortion loss measures it. Through a contracted grid the
     sample's march coordinate s and its bin's width ds (finite where t and delta run to
     infinity); else its distance t and interval delta."""
-    if not getattr(grid, "contract", False):
+    if not grid.contract:
         return samples.t, samples.delta
     sp = Spacing(grid, dr.gather(mi.Point3f, origin, samples.ray), dr.gather(mi.Vector3f, direction, samples.ray),
                  near, far, steps)

@@ -210,7 +210,8 @@ class FieldRenderer:
     def _grid_or_full(self):
         """The occupancy grid, or one with every cell occupied."""
         return self.grid if self.grid is not None else occupancy.OccupancyGrid(
-            self.field.bound, 16 if self.field.contract else march.BLOCK, contract=self.field.contract)
+            self.field.bound, occupancy.CONTRACTED_MULTIPLE if self.field.contract else march.BLOCK,
+            contract=self.field.contract)
 
     def scatter(self, o, d, t_end, u, seed=0, normals: bool = False):
         """Free-flight sampling through the field (the ``lit`` appearance): along rays from
@@ -264,23 +265,20 @@ class FieldRenderer:
         centre) and scale (field units per scene unit)."""
         rays = dict(o=o, d=d, near=self.near, far=self.far, steps=self.samples)
         scale = 1.0
-        if self.placement is not None and self.whole:
-            # A contracted field seen whole: the trained range from the camera centre, to infinity.
+        if self.placement is not None:
             o, d, scale = self.placement.rays(o, d)
             zero = dr.zeros(mi.Float, dr.width(o))
             rays.update(o=o, d=d, start=zero, scale=mi.Float(scale) + zero)
-        elif self.placement is not None:
-            o, d, scale = self.placement.rays(o, d)
-            # Sample the box's chord at the trained step: start each ray where it enters.
-            bound = self.grid.bound if self.grid is not None else self.field.bound
-            dt = self.step
-            t_in, t_out = march.box_interval(o, d, bound)
-            hits = t_in <= t_out
-            start = dr.select(hits, dr.maximum(t_in, 0.0), 0.0)
-            steps = box_steps(bound, dt)
-            rays.update(o=mi.Point3f(o + d * start), d=d, near=0.0, far=steps * dt, steps=steps, start=start,
-                        scale=mi.Float(scale) + dr.zeros(mi.Float, dr.width(o)),
-                        t_max=dr.select(hits, t_out - start, -1.0))
+            if not self.whole:  # (whole: a contracted field, the trained range to infinity)
+                # Sample the box's chord at the trained step: start each ray where it enters.
+                bound = self.grid.bound if self.grid is not None else self.field.bound
+                dt = self.step
+                t_in, t_out = march.box_interval(o, d, bound)
+                hits = t_in <= t_out
+                start = dr.select(hits, dr.maximum(t_in, 0.0), 0.0)
+                steps = box_steps(bound, dt)
+                rays.update(o=mi.Point3f(o + d * start), near=0.0, far=steps * dt, steps=steps, start=start,
+                            t_max=dr.select(hits, t_out - start, -1.0))
         if t_hit is not None:
             t_hit = t_hit * scale - rays.get("start", 0.0)
             rays["t_max"] = dr.minimum(rays["t_max"], t_hit) if "t_max" in rays else t_hit

@@ -304,7 +304,7 @@ class TrainConfig:
         self.far = split.far if self.far is None else self.far
         if self.contract is None:
             contractible = self.bound is None and self.field == "hash" and self.occupancy
-            self.contract = float(getattr(split, "contract", 0.0)) if contractible else 0.0
+            self.contract = float(split.contract) if contractible else 0.0
         if self.contract:
             self.bound = self.contract
         self.bound = split.bound if self.bound is None else self.bound

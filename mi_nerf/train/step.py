@@ -118,7 +118,7 @@ class Trainer:
         self.config = config
         config.take_range(split)
         self.frame = split.frame
-        self.object_box = getattr(split, "object_box", None)
+        self.object_box = split.object_box
         self.given_poses = split.field_poses    # (N, 4, 4) float64, in the field's frame
         self.batches = RayBatches(split, config.seed, config.random_background)
         self.field = field if field is not None else config.new_field(split)
