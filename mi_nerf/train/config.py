@@ -32,6 +32,7 @@ FIELD_DEFAULTS = {
         batch_samples=None,       # fixed rays per step: ``batch`` (the report's 1 024)
         batch_growth=1.0,
         growth_per_minute=0.0,
+        error_map=0.0,            # the report's uniform drawing
     ),
     "hash": dict(
         # Each value is the best of those raced side by side (the ablation in
@@ -60,12 +61,15 @@ FIELD_DEFAULTS = {
         # is more.
         batch_growth=8.0,
         growth_per_minute=4.0,
+        # The share of rays drawn by the error map (``errormap``), the rest uniformly: none, as
+        # drawing by the error was level with uniform drawing at 2 and at 10 minutes.
+        error_map=0.0,
     ),
 }
 
 # Settings of runs saved before they existed (resumed, such a run goes on as it was trained).
 LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "stop_transmittance": 1e-4, "batch_growth": 1.0,
-                   "contract": 0.0}
+                   "contract": 0.0, "error_map": 0.0}
 # Field options of checkpoints written before they existed.
 LEGACY_OPTIONS = {"hash": {"shading": "sample"}}
 
@@ -185,6 +189,11 @@ class TrainConfig:
     stop_transmittance: float | None = setting(
         None, "with the grid, samples behind the point where a ray's transmittance falls below this get no "
         "gradient (default: {default}; rendering stops at %g)" % STOP_TRANSMITTANCE, "float")
+    error_map: float | None = setting(
+        None, "the share of training rays drawn in proportion to a running error per image tile (Instant-NGP's "
+        "error map), each weighted so that the loss stays the mean over all pixels; the rest uniformly "
+        "(default: {default})", "float")
+    error_map_tile: int = 8          # pixels per side of the error map's tiles
     epochs: float | None = setting(None, "passes over all training pixels", "positive_float")
     iters: int | None = setting(None, "training steps (in all, counting those before --resume)", "positive_int")
     minutes: float | None = setting(None, "wall-clock budget of this invocation (with none of the three: 3 "
@@ -242,7 +251,7 @@ class TrainConfig:
         defaults = FIELD_DEFAULTS[self.field]
         self._samples_given = self.samples is not None
         for name in ("samples", "lr", "lr_end", "random_background", "occupancy", "stop_transmittance",
-                     "batch_samples"):
+                     "batch_samples", "error_map"):
             if getattr(self, name) is None:
                 setattr(self, name, defaults[name])
         if self.distortion is None:
@@ -270,6 +279,7 @@ class TrainConfig:
                                ("stop_transmittance", 0 <= self.stop_transmittance < 1, "in [0, 1)"),
                                ("lr_end", 0 < self.lr_end <= 1, "in (0, 1]"), ("distortion", self.distortion >= 0, ">= 0"),
                                ("distortion_from", 0 <= self.distortion_from <= 1, "in [0, 1]"),
+                               ("error_map", 0 <= self.error_map < 1, "in [0, 1)"),
                                ("bound", self.bound is None or self.bound > 0, "positive"),
                                ("contract", self.contract is None or self.contract >= 0, ">= 0"),
                                ("pose_lr", self.pose_lr > 0, "positive"),

@@ -1,7 +1,8 @@
 """The training step: random rays across all training views, rendered through the field,
 an Adam step on the mean squared error.
 
-Each step draws pixels uniformly over every pixel of every training image (``RayBatches``),
+Each step draws pixels over every pixel of every training image (``batches.RayBatches``:
+uniformly, or by their error, ``errormap``),
 jitters the ray inside its pixel (the ground truth integrates the pixel's area), renders the
 rays through ``render.volume`` with jittered stratified samples, and takes an Adam step on
 the mean squared error (the report's SSD divided by 3 * rays, which only rescales the
@@ -20,10 +21,11 @@ import mitsuba as mi
 import numpy as np
 
 from . import checkpoint, exposure, poses
+from .batches import RayBatches
+from .errormap import ErrorMap
 from .config import TrainConfig
 from .schedule import distortion_weight, learning_rate, pose_learning_rate, pose_penalty_share, rays_for
 from ..data import Split
-from ..data import cameras
 from ..data.frame import Frame
 from ..fields.frozen import FrozenFunction
 from ..progress import bar as progress_bar
@@ -43,58 +45,6 @@ def new_optimizer(config: TrainConfig):
     if config.field == "hash":
         return mi.ad.Adam(lr=config.lr, **HASH_ADAM)
     return mi.ad.Adam(lr=config.lr)
-
-
-def draw_pixels(rng, pixels: int):
-    """Uniform pixel indices in [0, pixels) (``mi.UInt32``, one per lane of ``rng``).
-
-    An integer draw: a float32 in [0, 1) has 23 random bits, so scaling one would reach
-    only every other pixel of a split of more than 2^23 pixels (100 views of 400x400).
-    """
-    return rng.next_uint32_bounded(pixels)
-
-
-class RayBatches:
-    """Draws random training rays (and their target colours) from a split held in memory.
-
-    With ``random_background`` and images that have transparent pixels, every ray gets
-    its own uniformly random background colour, and its target is the pixel composited
-    over that colour (Instant-NGP trains so): over one fixed colour, a haze of that colour
-    in empty space would cost nothing, and would keep empty cells of the grid occupied.
-    """
-
-    def __init__(self, split: Split, seed: int = 0, random_background: bool = False):
-        self.n, self.h, self.w = split.images.shape[:3]
-        self.seed = seed
-        self.intrinsics = cameras.flatten_intrinsics(split.intrinsics)
-        self.distorted = split.distorted
-        self.pixels = self.n * self.h * self.w
-        self.colors = mi.Float(split.images.reshape(-1))
-        self.background = mi.Color3f(split.background)
-        self.random_background = bool(random_background) and bool(np.any(split.alpha < 1.0))
-        self.transparency = mi.Float((1.0 - split.alpha).reshape(-1)) if self.random_background else None
-        self.poses = cameras.flatten_poses(split.field_poses)
-
-    def draw(self, step: int, rays: int):
-        """(origin, direction, target rgb, jitter seed, background, image index) of ``rays``
-        rays for ``step``.
-
-        The background is ``mi.Color3f`` of width 1 (the split's) or ``rays`` (random).
-        """
-        seed = dr.opaque(mi.UInt32, (step * 0x9E3779B1 + self.seed) & 0xFFFFFFFF)
-        rng = mi.PCG32(size=rays, initstate=mi.UInt64(dr.arange(mi.UInt32, rays)), initseq=mi.UInt64(seed))
-        pixel = draw_pixels(rng, self.pixels)
-        image = pixel // (self.h * self.w)
-        rest = pixel - image * (self.h * self.w)
-        py, px = rest // self.w, rest % self.w
-        pos = mi.Point2f(mi.Float(px) + rng.next_float32(), mi.Float(py) + rng.next_float32())
-        o, d = cameras.rays(self.poses, self.intrinsics, image, pos, self.distorted)
-        target = dr.gather(mi.Color3f, self.colors, pixel)
-        background = self.background
-        if self.random_background:
-            background = mi.Color3f(rng.next_float32(), rng.next_float32(), rng.next_float32())
-            target += dr.gather(mi.Float, self.transparency, pixel) * (background - self.background)
-        return o, d, target, seed, background, image
 
 
 @dataclass
@@ -120,7 +70,11 @@ class Trainer:
         self.frame = split.frame
         self.object_box = split.object_box
         self.given_poses = split.field_poses    # (N, 4, 4) float64, in the field's frame
-        self.batches = RayBatches(split, config.seed, config.random_background)
+        n, h, w = split.images.shape[:3]
+        # Pixels drawn by their error (``errormap``) where the field learns and it is asked for.
+        error_map = (ErrorMap(n, h, w, config.error_map_tile, config.error_map)
+                     if learn_field and config.error_map else None)
+        self.batches = RayBatches(split, config.seed, config.random_background, error_map)
         self.field = field if field is not None else config.new_field(split)
         self.learn_field = learn_field
         if optimizer is None:
@@ -164,26 +118,13 @@ class Trainer:
         manager that each phase of the step runs in (``scripts/bench_phases.py`` times them)."""
         phase = phase or volume.no_phase
         config, field, opt, grid = self.config, self.field, self.opt, self.grid
-        lr = learning_rate(config, progress)
-        with phase("learning rate, parameters"):
-            opt.set_learning_rate(lr)
-            if self.refine:
-                opt.set_learning_rate({poses.NAME: pose_learning_rate(config, progress)})
-            if self.learn_field:
-                field.set_params({k: opt[k] for k in field.params})
-        with phase("occupancy update"):
-            if grid is not None and self.learn_field:
-                grid.update_every_n_steps(step, field.density, config.grid_every, config.grid_warmup)
+        lr = self._prepare(step, progress, phase)
         rays = rays or rays_for(config, self.samples_per_ray, progress)
         with phase("drawing rays"):
-            o, d, target, seed, background, image = self.batches.draw(step, rays)
-        params = dict(field.params)
-        for name, learned in ((exposure.NAME, self.exposure), (poses.NAME, self.refine)):
-            if learned:
-                params[name] = opt[name]
-        # Inputs of the pose corrections that are not learned: the views' pivots, the penalty's share.
-        fixed = dict(pivots=self.pivots, penalty_share=dr.opaque(mi.Float, pose_penalty_share(config, progress))
-                     ) if self.refine else {}
+            batch = self.batches.draw(step, rays)
+        o, d, target, seed, background, image = (batch.o, batch.d, batch.target, batch.seed, batch.background,
+                                                 batch.image)
+        params, fixed = self._inputs(batch, progress)
         if grid is None:
             with phase("rendering, loss and backward pass"):
                 if self.refine:
@@ -191,7 +132,8 @@ class Trainer:
                 out = volume.render_rays(field, o, d, config.near, config.far, config.samples, background,
                                          jitter_seed=seed)
                 rgb = out.rgb * exposure.gains(params[exposure.NAME], image) if self.exposure else out.rgb
-                loss = _loss_backward(rgb, target, regulariser=self._pose_penalty(params, fixed))
+                loss, errors = _loss_backward(rgb, target, regulariser=self._pose_penalty(params, fixed),
+                                              ray_weight=batch.weight)
             evaluated = generated = out.generated
         else:
             # The march places samples along the corrected rays (no gradient in the cells'
@@ -203,10 +145,13 @@ class Trainer:
                                                   stop_transmittance=config.stop_transmittance, phase=phase)
             dr.eval(o, d)
             with phase("loss and backward pass (frozen)"):
-                loss = self._packed_loss[distortion_weight(config, progress)](
+                loss, errors = self._packed_loss[distortion_weight(config, progress)](
                     params, fixed, o, d, s.t, s.delta, s.ray, s.valid, s.offset, s.count, target, background,
                     image)
             evaluated = s.total
+        if batch.tile is not None:
+            with phase("error map"):
+                self.batches.error_map.record(step, batch.tile, errors)
         loss_value = float(loss.numpy().reshape(-1)[0])
         if not math.isfinite(loss_value):
             raise TrainingDiverged(f"loss became {loss_value} at step {step}")
@@ -215,6 +160,36 @@ class Trainer:
             dr.eval(*[opt[k] for k in params if k in opt])
         self.samples_per_ray = generated / rays
         return StepResult(loss_value, rays, evaluated, generated, lr)
+
+    def _prepare(self, step: int, progress: float, phase) -> float:
+        """Set this step's learning rates and the field's parameters, update the occupancy grid
+        where it is due; returns the field's learning rate."""
+        config, field, opt, grid = self.config, self.field, self.opt, self.grid
+        lr = learning_rate(config, progress)
+        with phase("learning rate, parameters"):
+            opt.set_learning_rate(lr)
+            if self.refine:
+                opt.set_learning_rate({poses.NAME: pose_learning_rate(config, progress)})
+            if self.learn_field:
+                field.set_params({k: opt[k] for k in field.params})
+        with phase("occupancy update"):
+            if grid is not None and self.learn_field:
+                grid.update_every_n_steps(step, field.density, config.grid_every, config.grid_warmup)
+        return lr
+
+    def _inputs(self, batch, progress: float):
+        """(the learned parameters of the loss: the field's, the exposures' and the poses' where
+        learned; its fixed inputs: the views' pivots and the pose penalty's share where poses are
+        refined, the rays' loss weights where drawn by the error map)."""
+        params = dict(self.field.params)
+        for name, learned in ((exposure.NAME, self.exposure), (poses.NAME, self.refine)):
+            if learned:
+                params[name] = self.opt[name]
+        fixed = dict(pivots=self.pivots, penalty_share=dr.opaque(mi.Float, pose_penalty_share(self.config, progress))
+                     ) if self.refine else {}
+        if batch.weight is not None:
+            fixed["ray_weight"] = batch.weight
+        return params, fixed
 
     def _plain_loss_fn(self, params, *arrays):
         return self._packed_loss_fn(0.0, params, *arrays)
@@ -240,7 +215,8 @@ class Trainer:
         with self.field.using({k: v for k, v in params.items() if k in self.field.params}):
             out = volume.shade_packed(self.field, x, d, s, background, c.stop_transmittance, distortion=distortion)
         rgb = out.rgb * exposure.gains(params[exposure.NAME], image) if exposure.NAME in params else out.rgb
-        return _loss_backward(rgb, target, out.distortion, weight, self._pose_penalty(params, fixed))
+        return _loss_backward(rgb, target, out.distortion, weight, self._pose_penalty(params, fixed),
+                              ray_weight=fixed.get("ray_weight"))
 
     def _pose_penalty(self, params, fixed):
         if poses.NAME not in params:
@@ -301,12 +277,17 @@ def refine_views(checkpoint_path, split: Split, config: TrainConfig, steps: int,
     return trainer.world_poses()
 
 
-def _loss_backward(rgb, target, distortion=None, weight: float = 0.0, regulariser=None):
-    """The mean squared error (``mi.Float`` of width 1), evaluated, and the backward pass of
-    it plus ``weight`` times the rays' mean ``distortion`` (where given) plus ``regulariser``
-    (width 1, where given). The MSE alone is returned: what the log's loss and PSNR report."""
+def _loss_backward(rgb, target, distortion=None, weight: float = 0.0, regulariser=None, ray_weight=None):
+    """(the mean squared error (``mi.Float`` of width 1), each ray's squared error averaged over
+    its channels (R,)), evaluated, and the backward pass of the MSE plus ``weight`` times the
+    rays' mean ``distortion`` (where given) plus ``regulariser`` (width 1, where given). With
+    ``ray_weight`` (R,) (``errormap``'s importance weights) the MSE is the weighted mean: an
+    unbiased estimate of the mean over every pixel. The MSE alone is returned as the loss:
+    what the log's loss and PSNR report."""
+    error = dr.square(rgb - target)
+    error = (error.x + error.y + error.z) * (1.0 / 3.0)
     # (A sum over a known count: dr.mean's element count cannot be recorded when frozen.)
-    mse = dr.sum(dr.square(rgb - target), axis=None) * (1.0 / (3 * dr.width(rgb)))
+    mse = dr.sum(error if ray_weight is None else error * ray_weight, axis=None) * (1.0 / dr.width(rgb))
     loss = mse
     if distortion is not None and weight:
         loss = mse + dr.sum(distortion, axis=None) * (weight / dr.width(rgb))
@@ -314,9 +295,7 @@ def _loss_backward(rgb, target, distortion=None, weight: float = 0.0, regularise
         loss = loss + regulariser
     # Evaluate the forward pass first: traced together with the backward pass, its
     # values are recomputed inside each backward kernel.
-    dr.eval(loss, mse)
+    dr.eval(loss, mse, error)
     # (A batch can miss every occupied cell; then there is no gradient this step.)
     dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-    return dr.detach(mse)
-
-
+    return dr.detach(mse), dr.detach(error)

@@ -1,0 +1,86 @@
+"""Training rays: a step's pixels drawn from every training image, uniformly or by an error
+map (``errormap``), the rays through them and their target colours."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from ..data import Split
+from ..data import cameras
+from .errormap import ErrorMap
+
+
+def draw_pixels(rng, pixels: int):
+    """Uniform pixel indices in [0, pixels) (``mi.UInt32``, one per lane of ``rng``).
+
+    An integer draw: a float32 in [0, 1) has 23 random bits, so scaling one would reach
+    only every other pixel of a split of more than 2^23 pixels (100 views of 400x400).
+    """
+    return rng.next_uint32_bounded(pixels)
+
+
+@dataclass
+class Batch:
+    """A step's rays: origins ``o``, unit directions ``d`` (``mi.Vector3f``, (R,)), target rgb,
+    the jitter seed of the march (width 1), the background (``mi.Color3f`` of width 1, the
+    split's, or R, random), the training image of each ray (``mi.UInt32``); with an error map
+    also each ray's tile and loss weight (``mi.UInt32``, ``mi.Float`` (R,)), else None."""
+    o: object
+    d: object
+    target: object
+    seed: object
+    background: object
+    image: object
+    tile: object = None
+    weight: object = None
+
+
+class RayBatches:
+    """Draws random training rays (and their target colours) from a split held in memory.
+
+    With ``random_background`` and images that have transparent pixels, every ray gets
+    its own uniformly random background colour, and its target is the pixel composited
+    over that colour (Instant-NGP trains so): over one fixed colour, a haze of that colour
+    in empty space would cost nothing, and would keep empty cells of the grid occupied.
+
+    With ``error_map`` (an ``ErrorMap`` of the split's images) pixels are drawn by it, each
+    ray with its tile and loss weight; else uniformly over every pixel of every image.
+    """
+
+    def __init__(self, split: Split, seed: int = 0, random_background: bool = False,
+                 error_map: ErrorMap | None = None):
+        self.n, self.h, self.w = split.images.shape[:3]
+        self.seed = seed
+        self.intrinsics = cameras.flatten_intrinsics(split.intrinsics)
+        self.distorted = split.distorted
+        self.pixels = self.n * self.h * self.w
+        self.colors = mi.Float(split.images.reshape(-1))
+        self.background = mi.Color3f(split.background)
+        self.random_background = bool(random_background) and bool(np.any(split.alpha < 1.0))
+        self.transparency = mi.Float((1.0 - split.alpha).reshape(-1)) if self.random_background else None
+        self.poses = cameras.flatten_poses(split.field_poses)
+        self.error_map = error_map
+
+    def draw(self, step: int, rays: int) -> Batch:
+        """The ``Batch`` of ``rays`` rays for ``step``."""
+        seed = dr.opaque(mi.UInt32, (step * 0x9E3779B1 + self.seed) & 0xFFFFFFFF)
+        rng = mi.PCG32(size=rays, initstate=mi.UInt64(dr.arange(mi.UInt32, rays)), initseq=mi.UInt64(seed))
+        tile = weight = None
+        if self.error_map is not None:
+            pixel, image, pos, tile, weight = self.error_map.draw(rng)
+        else:
+            pixel = draw_pixels(rng, self.pixels)
+            image = pixel // (self.h * self.w)
+            rest = pixel - image * (self.h * self.w)
+            py, px = rest // self.w, rest % self.w
+            pos = mi.Point2f(mi.Float(px) + rng.next_float32(), mi.Float(py) + rng.next_float32())
+        o, d = cameras.rays(self.poses, self.intrinsics, image, pos, self.distorted)
+        target = dr.gather(mi.Color3f, self.colors, pixel)
+        background = self.background
+        if self.random_background:
+            background = mi.Color3f(rng.next_float32(), rng.next_float32(), rng.next_float32())
+            target += dr.gather(mi.Float, self.transparency, pixel) * (background - self.background)
+        return Batch(o, d, target, seed, background, image, tile, weight)
