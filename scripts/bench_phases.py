@@ -1,6 +1,6 @@
 """Where a training step of the hash field spends its time, phase by phase.
 
-    .venv/bin/python scripts/bench_phases.py RUN DATA [--rays 1024,4096] [--steps 32]
+    .venv/bin/python scripts/bench_phases.py RUN DATA [--rays 1024,4096] [--steps 32] [--error-map A]
 
 Resumes the checkpoint of RUN on DATA's training split and runs ``train.Trainer.step`` with
 the ray count forced, each of its phases (its ``phase`` hook) between ``dr.sync_thread()``
@@ -28,9 +28,13 @@ p.add_argument("data")
 p.add_argument("--rays", default="1024,4096")
 p.add_argument("--steps", type=int, default=32)
 p.add_argument("--top", type=int, default=8)
+p.add_argument("--error-map", type=float, default=None, help="the run's steps with this share of rays drawn by "
+               "the error map (the map starts uniform at the resume)")
 args = p.parse_args()
 
 config = train.load_config(args.run)
+if args.error_map is not None:
+    config.error_map = args.error_map
 split = data.load_split(args.data, "train", background=config.background, res=config.res)
 
 
