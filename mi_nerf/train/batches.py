@@ -46,12 +46,12 @@ class RayBatches:
     over that colour (Instant-NGP trains so): over one fixed colour, a haze of that colour
     in empty space would cost nothing, and would keep empty cells of the grid occupied.
 
-    With ``error_map`` (an ``ErrorMap`` of the split's images) pixels are drawn by it, each
-    ray with its tile and loss weight; else uniformly over every pixel of every image.
+    With ``error_map`` > 0 a share ``error_map`` of the pixels is drawn by an ``ErrorMap`` of
+    the split's images (``self.error_map``; else None), each ray with its tile and loss weight;
+    else uniformly over every pixel of every image.
     """
 
-    def __init__(self, split: Split, seed: int = 0, random_background: bool = False,
-                 error_map: ErrorMap | None = None):
+    def __init__(self, split: Split, seed: int = 0, random_background: bool = False, error_map: float = 0.0):
         self.n, self.h, self.w = split.images.shape[:3]
         self.seed = seed
         self.intrinsics = cameras.flatten_intrinsics(split.intrinsics)
@@ -62,7 +62,7 @@ class RayBatches:
         self.random_background = bool(random_background) and bool(np.any(split.alpha < 1.0))
         self.transparency = mi.Float((1.0 - split.alpha).reshape(-1)) if self.random_background else None
         self.poses = cameras.flatten_poses(split.field_poses)
-        self.error_map = error_map
+        self.error_map = ErrorMap(self.n, self.h, self.w, share=error_map) if error_map else None
 
     def draw(self, step: int, rays: int) -> Batch:
         """The ``Batch`` of ``rays`` rays for ``step``."""

@@ -193,7 +193,6 @@ class TrainConfig:
         None, "the share of training rays drawn in proportion to a running error per image tile (Instant-NGP's "
         "error map), each weighted so that the loss stays the mean over all pixels; the rest uniformly "
         "(default: {default})", "float")
-    error_map_tile: int = 8          # pixels per side of the error map's tiles
     epochs: float | None = setting(None, "passes over all training pixels", "positive_float")
     iters: int | None = setting(None, "training steps (in all, counting those before --resume)", "positive_int")
     minutes: float | None = setting(None, "wall-clock budget of this invocation (with none of the three: 3 "

@@ -22,7 +22,6 @@ import numpy as np
 
 from . import checkpoint, exposure, poses
 from .batches import RayBatches
-from .errormap import ErrorMap
 from .config import TrainConfig
 from .schedule import distortion_weight, learning_rate, pose_learning_rate, pose_penalty_share, rays_for
 from ..data import Split
@@ -70,11 +69,9 @@ class Trainer:
         self.frame = split.frame
         self.object_box = split.object_box
         self.given_poses = split.field_poses    # (N, 4, 4) float64, in the field's frame
-        n, h, w = split.images.shape[:3]
         # Pixels drawn by their error (``errormap``) where the field learns and it is asked for.
-        error_map = (ErrorMap(n, h, w, config.error_map_tile, config.error_map)
-                     if learn_field and config.error_map else None)
-        self.batches = RayBatches(split, config.seed, config.random_background, error_map)
+        self.batches = RayBatches(split, config.seed, config.random_background,
+                                  config.error_map if learn_field else 0.0)
         self.field = field if field is not None else config.new_field(split)
         self.learn_field = learn_field
         if optimizer is None:
@@ -278,16 +275,21 @@ def refine_views(checkpoint_path, split: Split, config: TrainConfig, steps: int,
 
 
 def _loss_backward(rgb, target, distortion=None, weight: float = 0.0, regulariser=None, ray_weight=None):
-    """(the mean squared error (``mi.Float`` of width 1), each ray's squared error averaged over
-    its channels (R,)), evaluated, and the backward pass of the MSE plus ``weight`` times the
-    rays' mean ``distortion`` (where given) plus ``regulariser`` (width 1, where given). With
-    ``ray_weight`` (R,) (``errormap``'s importance weights) the MSE is the weighted mean: an
-    unbiased estimate of the mean over every pixel. The MSE alone is returned as the loss:
-    what the log's loss and PSNR report."""
-    error = dr.square(rgb - target)
-    error = (error.x + error.y + error.z) * (1.0 / 3.0)
-    # (A sum over a known count: dr.mean's element count cannot be recorded when frozen.)
-    mse = dr.sum(error if ray_weight is None else error * ray_weight, axis=None) * (1.0 / dr.width(rgb))
+    """(the mean squared error (``mi.Float`` of width 1), evaluated; with ``ray_weight`` each
+    ray's squared error averaged over its channels (R,), else None), and the backward pass of
+    the MSE plus ``weight`` times the rays' mean ``distortion`` (where given) plus
+    ``regulariser`` (width 1, where given). With ``ray_weight`` (R,) (``errormap``'s importance
+    weights) the MSE is the weighted mean: an unbiased estimate of the mean over every pixel,
+    and the rays' errors are what the map records. The MSE alone is returned as the loss: what
+    the log's loss and PSNR report."""
+    # (Sums over a known count: dr.mean's element count cannot be recorded when frozen.)
+    error = None
+    if ray_weight is None:
+        mse = dr.sum(dr.square(rgb - target), axis=None) * (1.0 / (3 * dr.width(rgb)))
+    else:
+        error = dr.square(rgb - target)
+        error = (error.x + error.y + error.z) * (1.0 / 3.0)
+        mse = dr.sum(error * ray_weight, axis=None) * (1.0 / dr.width(rgb))
     loss = mse
     if distortion is not None and weight:
         loss = mse + dr.sum(distortion, axis=None) * (weight / dr.width(rgb))
@@ -298,4 +300,4 @@ def _loss_backward(rgb, target, distortion=None, weight: float = 0.0, regularise
     dr.eval(loss, mse, error)
     # (A batch can miss every occupied cell; then there is no gradient this step.)
     dr.backward(loss, flags=dr.ADFlag.Default | dr.ADFlag.AllowNoGrad)
-    return dr.detach(mse), dr.detach(error)
+    return dr.detach(mse), None if error is None else dr.detach(error)
