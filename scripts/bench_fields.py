@@ -2,8 +2,9 @@
 
     .venv/bin/python scripts/bench_fields.py
 
-Prints a markdown table (the measurements behind ``fields.mlp``'s choice of layout): the
-classic and hash fields, the hash grid alone with the default and the Expand scatter strategy,
+Prints a markdown table (the measurements behind ``fields.mlp``'s choice of layout and
+``fields.fused``): the classic and hash fields (the hash field's gradients by ``fields.fused`` and
+by Dr.Jit's AD of tensor products), the hash grid alone with the default and the Expand scatter strategy,
 a 32-64-16 MLP as tensors in both layouts and as drjit.nn cooperative vectors, and the matmul
 rate that bounds the classic field.
 Each figure is the best of 3 timed repetitions after one warm-up (so compilation is excluded).
@@ -15,7 +16,7 @@ import mitsuba as mi
 import numpy as np
 
 import mi_nerf  # noqa: F401
-from mi_nerf.fields import encoding
+from mi_nerf.fields import encoding, fused
 from mi_nerf import fields
 from harness import best_seconds
 
@@ -123,6 +124,11 @@ if __name__ == "__main__":
     f, fb = field_rates(hashed, M)
     print(f"| hash field ({o['levels']} levels up to {o['max_resolution']}, 2^{o['log2_table']}, "
           f"{o['hidden']} / {o['color_hidden']}x{o['color_layers']} MLPs) | {f / 1e6:.2f} | {fb / 1e6:.2f} |")
+    applies, fused.applies = fused.applies, lambda *arrays: False
+    f, fb = field_rates(hashed, M)
+    fused.applies = applies
+    print(f"| the same, its gradients by Dr.Jit's AD of tensor products (``fields.fused`` off) | {f / 1e6:.2f} | "
+          f"{fb / 1e6:.2f} |")
     print(f"| hash grid alone, default scatter (Local) | | {hash_rate(False) / 1e6:.2f} |")
     print(f"| hash grid alone, Expand scatter (used) | | {hash_rate(True) / 1e6:.2f} |")
     fm, mf, coop = mlp_rates()

@@ -179,11 +179,17 @@ def test_geometry_without_gradients_matches_the_tensor_products(rng, shading):
     rgb = np.array(f(x, d)[1])
     for k in f.params:  # the colour network too
         dr.enable_grad(f.params[k])
-    sigma_t, out_t = f.geometry(x)
+    sigma_t, out_t = f.geometry(x)   # (training's evaluation: ``fused``)
+    assert isinstance(out_t, list)
+    np.testing.assert_allclose(np.array([np.array(v) for v in out_t]), got, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.array(sigma_t), np.array(sigma), rtol=1e-5)
+    np.testing.assert_allclose(np.array(f(x, d)[1]), rgb, atol=1e-5)
+    x_t = mi.Point3f(x)
+    dr.enable_grad(x_t)
+    sigma_t, out_t = f.geometry(x_t)   # (gradients through x: pose refinement's tensor products)
     assert isinstance(out_t, mi.TensorXf)
     np.testing.assert_allclose(out_t.numpy(), got, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(np.array(sigma_t), np.array(sigma), rtol=1e-5)
-    np.testing.assert_allclose(np.array(f(x, d)[1]), rgb, atol=1e-5)
 
 
 @pytest.mark.slow

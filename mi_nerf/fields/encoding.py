@@ -91,17 +91,10 @@ def hash_grid_features(grid, table, u) -> list:
     u0 = mi.Vector3f(dr.detach(u))
     features, jacobian = [], []
     for level in range(grid.n_levels):
-        scale = grid._level_scale(level)
-        pos = dr.fma(u0, scale, 0.5)  # vertices at cell corners, half a cell off (Instant-NGP's)
-        base = mi.Vector3u(dr.floor(pos))
-        w1 = pos - mi.Vector3f(base)
-        w = (1.0 - w1, w1)
+        scale, corners = level_corners(grid, u0, level)
         f = [mi.Float(0.0)] * n
         jac = [[mi.Float(0.0)] * 3 for _ in range(n)]
-        for corner in range(8):
-            o = [(corner >> k) & 1 for k in range(3)]
-            wk = [w[o[k]][k] for k in range(3)]
-            index = grid.indexing_function(base + mi.Vector3u(o), level)
+        for o, index, wk in corners:
             v = dr.gather(grid.StorageFloatXf, table, index, shape=(n, dr.width(index)))
             weight = wk[0] * wk[1] * wk[2]
             # d weight / d u_k: the other two dimensions' weights, signed, times the scale
@@ -115,6 +108,24 @@ def hash_grid_features(grid, table, u) -> list:
     dr.schedule(jacobian)  # (with the features: one pass over the corners)
     du = u - u0
     return [f + j[0] * du[0] + j[1] * du[1] + j[2] * du[2] for f, j in zip(features, jacobian)]
+
+
+def level_corners(grid, u, level: int):
+    """(the scale s of ``level``, its 8 corners of u's cell: (the corner's offset bits o, 3 ints;
+    its vertex index (M,), level offset included; the three per-axis weights w_k, whose product is
+    the trilinear weight)) for ``grid`` (``hash_grid``) at u in [0, 1]^3. Vertices lie at cell
+    corners half a cell off (Instant-NGP's layout): cell base floor(s u + 1/2), w_k = t_k for a
+    corner above u along k, 1 - t_k below (t the position inside the cell)."""
+    scale = grid._level_scale(level)
+    pos = dr.fma(u, scale, 0.5)
+    base = mi.Vector3u(dr.floor(pos))
+    w1 = pos - mi.Vector3f(base)
+    w = (1.0 - w1, w1)
+    corners = []
+    for corner in range(8):
+        o = [(corner >> k) & 1 for k in range(3)]
+        corners.append((o, grid.indexing_function(base + mi.Vector3u(o), level), [w[o[k]][k] for k in range(3)]))
+    return scale, corners
 
 
 def spherical_harmonics(d, degree: int) -> list:

@@ -5,7 +5,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import contraction, encoding, mlp
+from . import contraction, encoding, fused, mlp
 from .base import Field, evaluates_per_sample
 from .frozen import FrozenFunction
 from ..errors import InputError
@@ -91,20 +91,26 @@ class HashField(Field):
         Without gradients (nothing in the evaluation tracks them; LLVM backend) the density
         MLP runs per sample in the encoding's kernel (``mlp.per_sample``), not as tensor
         products, and gives a list: its rows are computed together where they are evaluated
-        together (a tensor would evaluate them one kernel each)."""
+        together (a tensor would evaluate them one kernel each). With gradients to the parameters
+        alone (training) the encoding and the density MLP are one custom operation with a
+        hand-derived backward pass (``fused``), also a list; with gradients through x (pose
+        refinement) tensor products."""
         p = self.params
         if self.contract:
             u = (mi.Vector3f(contraction.warp(x, self.bound)) + 2.0 * self.bound) * (0.25 / self.bound)
         else:
             u = (mi.Vector3f(x) + self.bound) * (0.5 / self.bound)
         inside = dr.all((u >= 0.0) & (u <= 1.0))
-        features = encoding.hash_grid_features(self.grid, p["grid"].array, dr.clip(u, 0.0, 1.0))
+        u = dr.clip(u, 0.0, 1.0)
         if evaluates_per_sample(p, x):  # rendering, the density pre-pass, grid updates: one kernel
-            out = mlp.per_sample(p, ["density0", "density1"], features)
-            log_density = out[0]
-        else:
+            out = mlp.per_sample(p, ["density0", "density1"], encoding.hash_grid_features(self.grid, p["grid"].array, u))
+        elif fused.applies(u):  # training: a hand-derived backward pass
+            out = fused.density_network(self.grid, p["grid"].array, *(p[f"density{i}.{k}"] for i in (0, 1)
+                                                                       for k in ("weight", "bias")), u)
+        else:  # pose refinement (gradients through u), CUDA
+            features = encoding.hash_grid_features(self.grid, p["grid"].array, u)
             out = mlp.dense(p, "density1", mlp.relu(mlp.dense(p, "density0", mlp.stack(features))))
-            log_density = mlp.row(out, 0)
+        log_density = mlp.row(out, 0)
         sigma = dr.select(inside, dr.exp(dr.minimum(log_density, 15.0)), 0.0)
         return sigma, out
 
