@@ -90,10 +90,12 @@ def test_the_reference_matches_finite_differences(case):
     assert (loss(t, w0 + e) - loss(t, w0 - e)) / (2 * eps) == pytest.approx(grads[1][2, 1], rel=1e-3)
 
 
-def test_the_field_gives_the_gradients_of_the_tensor_products(rng, monkeypatch):
+@pytest.mark.parametrize("shading", ["deferred", "sample"])
+def test_the_field_gives_the_gradients_of_the_tensor_products(rng, monkeypatch, shading):
     """The hash field's training evaluation (the fused operation) against the same field with
-    Dr.Jit's AD of the tensor products: equal losses and gradients to every parameter."""
-    f = fields.HashField(**TINY_HASH, seed=3)
+    Dr.Jit's AD of the tensor products: equal losses and gradients to every parameter, with the
+    colour network on the composited channels (deferred) or on each sample's features."""
+    f = fields.HashField(**TINY_HASH, shading=shading, seed=3)
     for k, v in f.params.items():
         f.params[k] = mi.TensorXf(np.asarray(v) + rng.normal(0, 0.3 if k == "grid" else 0.1, v.shape).astype(np.float32))
     x = mi.Point3f(rng.uniform(-1.6, 1.6, (3, 301)).astype(np.float32))   # some outside the box
