@@ -127,7 +127,7 @@ if __name__ == "__main__":
     applies, fused.applies = fused.applies, lambda *arrays: False
     f, fb = field_rates(hashed, M)
     fused.applies = applies
-    print(f"| the same, its gradients by Dr.Jit's AD of tensor products (``fields.fused`` off) | {f / 1e6:.2f} | "
+    print(f"| the same, its gradients by Dr.Jit's AD of tensor products (`fields.fused` off) | {f / 1e6:.2f} | "
           f"{fb / 1e6:.2f} |")
     print(f"| hash grid alone, default scatter (Local) | | {hash_rate(False) / 1e6:.2f} |")
     print(f"| hash grid alone, Expand scatter (used) | | {hash_rate(True) / 1e6:.2f} |")
