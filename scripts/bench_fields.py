@@ -16,9 +16,9 @@ import mitsuba as mi
 import numpy as np
 
 import mi_nerf  # noqa: F401
-from mi_nerf.fields import encoding, fused
+from mi_nerf.fields import encoding
 from mi_nerf import fields
-from harness import best_seconds
+from harness import best_seconds, without_fused
 
 M = 1 << 17
 rng = np.random.default_rng(0)
@@ -124,9 +124,8 @@ if __name__ == "__main__":
     f, fb = field_rates(hashed, M)
     print(f"| hash field ({o['levels']} levels up to {o['max_resolution']}, 2^{o['log2_table']}, "
           f"{o['hidden']} / {o['color_hidden']}x{o['color_layers']} MLPs) | {f / 1e6:.2f} | {fb / 1e6:.2f} |")
-    applies, fused.applies = fused.applies, lambda *arrays: False
-    f, fb = field_rates(hashed, M)
-    fused.applies = applies
+    with without_fused():
+        f, fb = field_rates(hashed, M)
     print(f"| the same, its gradients by Dr.Jit's AD of tensor products (`fields.fused` off) | {f / 1e6:.2f} | "
           f"{fb / 1e6:.2f} |")
     print(f"| hash grid alone, default scatter (Local) | | {hash_rate(False) / 1e6:.2f} |")

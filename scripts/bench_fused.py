@@ -11,31 +11,28 @@ the gradient samples per second (field evaluations with gradients per second of 
 ratio; and the share of CPU time stolen by the hypervisor meanwhile.
 """
 import argparse
+import contextlib
 import statistics
 import time
 
 import drjit as dr
 
 import mi_nerf  # noqa: F401
-from harness import cpu_ticks, steal_percent
+from harness import cpu_ticks, steal_percent, without_fused
 from mi_nerf import data, train
-from mi_nerf.fields import fused
 from mi_nerf.train import rundir
 
 WARMUP = 12
 
 
-def timed_step(trainer, k: int, rays: int, on: bool, applies):
+def timed_step(trainer, k: int, rays: int, on: bool):
     """(seconds, gradient samples) of one step with the fused operation ``on`` or off."""
-    fused.applies = applies if on else (lambda *arrays: False)
-    try:
+    with contextlib.nullcontext() if on else without_fused():
         dr.sync_thread()
         t0 = time.perf_counter()
         result = trainer.step(k, 0.9, rays=rays)
         dr.sync_thread()
         return time.perf_counter() - t0, result.evaluated
-    finally:
-        fused.applies = applies
 
 
 def main():
@@ -47,7 +44,6 @@ def main():
     args = p.parse_args()
     config = train.load_config(args.run)
     split = data.load_split(args.data, "train", background=config.background, res=config.res)
-    applies = fused.applies
     rows, ticks0 = [], cpu_ticks()
     for rays in (int(r) for r in args.rays.split(",")):
         trainers = {on: train.Trainer.resume(config, split, rundir.checkpoint_path(args.run)) for on in (True, False)}
@@ -55,7 +51,7 @@ def main():
         samples = {True: 0, False: 0}
         for i in range(WARMUP + args.steps):
             for on, (trainer, k) in trainers.items():
-                seconds, evaluated = timed_step(trainer, k + i, rays, on, applies)
+                seconds, evaluated = timed_step(trainer, k + i, rays, on)
                 if i >= WARMUP:
                     times[on].append(seconds)
                     samples[on] += evaluated

@@ -1,12 +1,14 @@
 """What the benchmark scripts share: the hypervisor's stolen CPU time, turn-taking, the
-best time of a few evaluations (``best_seconds``), and a run trained and scored by this tree's
-command line (``train_and_score``).
+best time of a few evaluations (``best_seconds``), a run trained and scored by this tree's
+command line (``train_and_score``), and the hash field's gradients by Dr.Jit's AD instead of
+``fields.fused`` (``without_fused``).
 
 This VM's speed drifts from minute to minute (a hypervisor steals CPU time), so the scripts
 that compare configurations let them take turns in blocks of steps, which spreads any drift
 over all of them alike (``take_turns``), and report the share of CPU time stolen meanwhile
 (``cpu_ticks``, ``steal_percent``). Imported by the scripts beside it (``import harness``).
 """
+import contextlib
 import json
 import os
 import subprocess
@@ -35,6 +37,18 @@ def train_and_score(data, run, options) -> dict:
     return {"psnr": m["psnr"], "ssim": m["ssim"], "psnr_own_exposure": m.get("psnr_own_exposure", float("nan")),
             "views": m["views"], "steps": int(last[0]), "seconds_per_view": m["seconds_per_view_after_first"],
             "samples_per_ray": m["samples_per_ray"]}
+
+
+@contextlib.contextmanager
+def without_fused():
+    """Inside: the hash field differentiated by Dr.Jit's AD of tensor products, the path before
+    ``fields.fused`` (its ``applies`` answers no), for side-by-side timings."""
+    from mi_nerf.fields import fused
+    applies, fused.applies = fused.applies, lambda u: False
+    try:
+        yield
+    finally:
+        fused.applies = applies
 
 
 def best_seconds(fn, repeat: int = 3) -> float:

@@ -111,7 +111,7 @@ def test_the_field_gives_the_gradients_of_the_tensor_products(rng, monkeypatch, 
         dr.backward(loss)
         return float(loss[0]), {k: np.asarray(dr.grad(v)) for k, v in p.items()}
     loss, grads = gradients()
-    monkeypatch.setattr(fused, "applies", lambda *arrays: False)
+    monkeypatch.setattr(fused, "applies", lambda u: False)
     loss_ad, grads_ad = gradients()
     assert loss == pytest.approx(loss_ad, rel=1e-6)
     for k, want in grads_ad.items():

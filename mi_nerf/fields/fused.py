@@ -17,9 +17,10 @@ Why: Dr.Jit's AD of the same expression (tensor products, ``mlp.dense``) sends t
 activations through memory in column tiles, a product and a launch per tile for each of the six
 products; here the per-sample parts (the forward, dh and df with the table's scatter-adds) are one
 kernel each and only the two weight gradients remain products (``scripts/bench_fields.py``
-compares the two on the field alone, ``scripts/bench_fused.py`` in training steps). The positions get no gradient (pose refinement differentiates the encoding by
-its own Jacobian, ``encoding.hash_grid_features``), and the operation runs on the LLVM backend
-(``applies``): on CUDA the transposed products need OptiX's training layouts (not measured).
+compares the two on the field alone, ``scripts/bench_fused.py`` in training steps). The
+positions get no gradient (pose refinement differentiates the encoding by its own Jacobian,
+``encoding.hash_grid_features``), and the operation runs on the LLVM backend (``applies``): on
+CUDA the transposed products need OptiX's training layouts (not measured).
 """
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ import mitsuba as mi
 from . import encoding
 
 
-def applies(u, *arrays) -> bool:
+def applies(u) -> bool:
     """Whether ``density_network`` computes this evaluation: the LLVM backend, positions without
     gradients, and a non-empty batch."""
     return (dr.backend_v(mi.Float) == dr.JitBackend.LLVM and not dr.grad_enabled(u)
@@ -57,7 +58,6 @@ class _DensityNetwork(dr.CustomOp):
         self.grid, self.u, self.size = grid.value, u, dr.width(table)
         self.weights = (w0, b0, w1, b1)
         features = encoding.hash_grid_features(self.grid, table, u)
-        self.n_features = len(features)
         self.features = _by_sample(features)
         z = list(_matvec(w1, dr.maximum(_matvec(w0, nn.CoopVec(*features), b0), 0.0), b1))
         dr.eval(self.features, z)   # (one kernel: the encoding and the network)
@@ -67,7 +67,7 @@ class _DensityNetwork(dr.CustomOp):
         w0, b0, w1, b1 = self.weights
         g = list(self.grad_out())
         m = dr.width(g[0])
-        f = list(dr.gather(mi.ArrayXf, self.features.array, dr.arange(mi.UInt32, m), shape=(self.n_features, m)))
+        f = list(dr.gather(mi.ArrayXf, self.features.array, dr.arange(mi.UInt32, m), shape=(self.features.shape[1], m)))
         h = list(_matvec(w0, nn.CoopVec(*f), b0))
         gh = list(nn.matvec(nn.view(w1), nn.CoopVec(*g), transpose=True))
         dh = [dr.select(a > 0.0, b, 0.0) for a, b in zip(h, gh)]
