@@ -38,13 +38,33 @@ def small_checkpoint(tmp_path_factory):
     return path, f
 
 
+class InBox:
+    """``field`` confined to its box: no density outside [-bound, bound]^3."""
+
+    def __init__(self, field):
+        self.field = field
+
+    def __getattr__(self, name):
+        return getattr(self.field, name)
+
+    def __call__(self, x, d):
+        sigma, rgb = self.field(x, d)
+        inside = dr.all(dr.abs(mi.Vector3f(x)) <= self.field.bound)
+        return dr.select(inside, sigma, 0.0), rgb
+
+
 def direct_render(f, samples=24, near=2.0, far=6.0):
-    """The same image computed without Mitsuba: our rays through pixel centres."""
+    """The same image computed without Mitsuba: our rays through pixel centres, the field
+    wherever they cross its box, at the bins of [near, far] continued both ways (from 0,
+    as near is a whole number of steps; the camera is 3.8 from the centre, the box's far
+    corner at most 6.4)."""
     ys, xs = np.mgrid[0:H, 0:W]
     o, d = cameras.rays(cameras.flatten_poses([C2W]), cameras.flatten_intrinsics(cameras.pinhole(W, H, ANGLE)),
                         mi.UInt32(np.zeros(W * H, np.uint32)),
                         mi.Point2f(mi.Float(xs.ravel() + 0.5), mi.Float(ys.ravel() + 0.5)))
-    return volume.render_rays(f, o, d, near, far, samples, mi.Color3f(1.0))
+    dt = (far - near) / samples
+    assert abs(near / dt - round(near / dt)) < 1e-9
+    return volume.render_rays(InBox(f), o, d, 0.0, 8.0, round(8.0 / dt), mi.Color3f(1.0))
 
 
 def test_xml_scene_renders_the_field(small_checkpoint):

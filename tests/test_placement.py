@@ -154,11 +154,30 @@ def test_identity_to_world_and_no_surfaces_render_as_before():
     ball = Ball(radius=0.8, sigma=1.5)
     rgb, opacity = render(ball, surfaces=False)
     rgb_id, opacity_id = render(ball, surfaces=False, to_world=mi.ScalarTransform4f())
-    # The bins start at the box instead of at near: at the ball's hard rim a ray may keep
-    # one sample more or less (sigma dt = 0.03 of optical depth).
-    np.testing.assert_allclose(opacity_id, opacity, atol=0.03)
-    np.testing.assert_allclose(rgb_id, rgb, atol=0.03)
-    assert np.abs(opacity_id - opacity).mean() < 2e-3
+    # The same bins either way: the trained ones, continued over the box's chord.
+    np.testing.assert_allclose(opacity_id, opacity, atol=1e-5)
+    np.testing.assert_allclose(rgb_id, rgb, atol=1e-5)
+
+
+@pytest.mark.parametrize("distance", [6.0, 12.0])
+def test_a_camera_beyond_the_training_range_sees_the_whole_field(distance):
+    """near 2, far 6 are the training cameras' range (radius 4), not a clip: from 1.5x and
+    3x that distance the camera transport covers what the path transport covers, and the
+    ball's closed-form coverage (1 - exp(-sigma chord) at each pixel centre)."""
+    ball = Ball(radius=1.2, sigma=30.0)
+    eye = (0.0, -distance, 0.0)
+    _, camera = render(ball, surfaces=False, eye=eye)
+    _, path = render(ball, surfaces=False, eye=eye, transport="path", max_depth=1)
+    xs = (np.arange(W) + 0.5) / W * 2 - 1
+    ys = ((np.arange(H) + 0.5) / H * 2 - 1)[:, None]
+    d = np.stack(np.broadcast_arrays(xs * np.tan(FOV / 2), np.ones((H, W)), -ys * np.tan(FOV / 2)), -1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    miss2 = distance ** 2 * (1.0 - d[..., 1] ** 2)  # squared distance of the ray from the centre
+    chord = 2.0 * np.sqrt(np.maximum(ball.radius ** 2 - miss2, 0.0))
+    exact = 1.0 - np.exp(-ball.sigma * chord)
+    assert exact.sum() > 30  # the ball is seen (tens of pixels)
+    assert abs(camera.sum() - path.sum()) < 0.01 * path.sum()
+    assert abs(camera.sum() - exact.sum()) < 0.01 * exact.sum()
 
 
 def test_a_checkpoints_frame_places_the_field_in_its_datas_coordinates(tmp_path):

@@ -23,8 +23,11 @@ with ``surfaces``, as Mitsuba's own integrators); the AOVs ``depth`` (expected t
        of the march (dt = (far - near) / samples), of which only those in occupied cells
        exist (default: the checkpoint's, else 192)
    * - near, far (float)
-     - the sampling range along the ray, far > near >= 0, field units (default: the
-       checkpoint's, else 2 and 6)
+     - the training cameras' range along their rays, far > near >= 0, field units (default:
+       the checkpoint's, else 2 and 6): with ``samples`` they set the step dt = (far - near) /
+       samples and the bins' phase, not a clip. Every ray samples the field wherever it
+       crosses the field's box [-bound, bound]^3, from any camera (a contracted field seen
+       from its own frame: from near to infinity)
    * - background (rgb or string)
      - the colour behind the field, or ``environment``: the scene's environment emitter,
        seen through the field (default: the checkpoint's, else white)
@@ -44,9 +47,8 @@ with ``surfaces``, as Mitsuba's own integrators); the AOVs ``depth`` (expected t
      - places the coordinates of the field's training data in the scene
        (``render.placement``; default identity): a field trained on a scene's dataset
        renders back into that scene's XML without one. The field's own box maps to the
-       data's by the checkpoint's ``frame``. With a transform or a frame, each ray samples
-       the field wherever it crosses the box, at the trained step (far - near) / samples
-       in the field's units; near and far no longer bound the range.
+       data's by the checkpoint's ``frame``. Rays sample the box at the trained step in the
+       field's units, wherever they cross it (``near, far``).
    * - transport (string)
      - ``camera`` (default): the field is seen along camera rays only, in front of what the
        nested ``surfaces`` integrator renders behind it; ``path``: the field in the scene's
@@ -117,10 +119,8 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         field, grid, trained, self.frame = _field(props)
         self.transport, self.max_depth, self.appearance, self.phase = _transport(props)
         # The scene's transform places the data's coordinates (those the field was trained
-        # from: its checkpoint's frame). Paths start anywhere: their segments sample the
-        # field's box where they cross it.
-        placement = (Placement(props.get("to_world", None), self.frame)
-                     if "to_world" in props or not self.frame.is_identity or self.transport == "path" else None)
+        # from: its checkpoint's frame); every ray samples the field's box where it crosses it.
+        placement = Placement(props.get("to_world", None), self.frame)
         self.renderer = tracing.FieldRenderer(
             field, grid if bool(props.get("occupancy", True)) else None, *_range(props, trained),
             placement=placement, jitter=bool(props.get("jitter", False)), chunk=_chunk(props),

@@ -85,12 +85,13 @@ def develop(film, pos, weight, radiance, depth, opacity, aovs, opaque: bool = Fa
 @dataclass
 class FieldRenderer:
     """How a field is rendered along rays: the field and its occupancy grid (or None), the
-    march's ``samples`` steps over [near, far], the field's ``placement`` in the scene (or
+    march's ``samples`` steps over [near, far] (the trained step, ``step``; every ray samples
+    the box wherever it crosses it: ``field_rays``), the field's ``placement`` in the scene (or
     None: the scene's coordinates are the field's), ``jitter`` (jittered samples, seeded by
     the render's seed), ``chunk`` (bins per pass; None: ``chunk_size``'s default) and the
     ``background`` (an rgb, or "environment": the scene's environment emitter); ``whole``: a
-    contracted field's camera rays march as in training, to infinity (its horizon and sky),
-    not only through its box, which a placement otherwise crops it to.
+    contracted field's camera rays march as in training, from near to infinity (its horizon
+    and sky), not only through its (inner) box.
 
     ``generated``, ``evaluated`` and ``colored`` count, of the last ``trace``, the samples
     placed, the field evaluations and the colour network's evaluations (per sample, or per
@@ -185,8 +186,7 @@ class FieldRenderer:
             self.generated += out.generated
             self.colored += out.colored
             rgb, depth, opacity = out.rgb, out.depth, out.opacity
-            if self.placement is not None:  # back to scene units, from the camera centre
-                depth = (take["start"] * opacity + depth) / take["scale"]
+            depth = (take["start"] * opacity + depth) / take["scale"]  # scene units, from the centre
             each = dr.arange(mi.UInt32, m * copies) + dr.opaque(mi.UInt32, start * copies)
             if copies > 1:
                 run = dr.arange(mi.UInt32, m * copies) // copies
@@ -238,12 +238,12 @@ class FieldRenderer:
         _, rgb = self.field(x, dr.gather(mi.Vector3f, rays["d"], src))
         albedo = dr.zeros(mi.Color3f, dr.width(hit))
         dr.scatter(albedo, srgb_to_linear(dr.clip(mi.Color3f(rgb), 0.0, 1.0)), src, valid)
-        out = (hit, (rays.get("start", 0.0) + t_field) / rays.get("scale", 1.0), albedo)
+        out = (hit, (rays["start"] + t_field) / rays["scale"], albedo)
         if not normals:
             return out
         normal = dr.zeros(mi.Vector3f, dr.width(hit))
         dr.scatter(normal, self._normal(x, dr.gather(mi.Vector3f, d, src)), src, valid)
-        return (*out, normal, self.step / rays.get("scale", 1.0))
+        return (*out, normal, self.step / rays["scale"])
 
     def _normal(self, x, d):
         """The unit world normal -grad sigma at field points ``x`` facing the world rays of unit
@@ -259,28 +259,38 @@ class FieldRenderer:
             return dr.select(dr.dot(n, d) > 0, -n, n)
 
     def field_rays(self, o, d, t_hit=None) -> dict:
-        """Camera rays (from the camera centre) in the field's frame: o, d (field units),
-        near, far, steps, and per ray t_max (where the field ends: the box's exit, the first
-        shape at scene distance ``t_hit``), start (field distance of o from the camera
-        centre) and scale (field units per scene unit)."""
+        """Rays (from the camera centre, or a path vertex) in the field's frame: o, d (field
+        units), near, far, steps, and per ray t_max (where the field ends: the box's exit, the
+        first shape at scene distance ``t_hit``), start (field distance of o from the ray's
+        origin) and scale (field units per scene unit).
+
+        Every ray samples the field wherever it crosses the box [-bound, bound]^3, whatever
+        its distance: near and far are the training cameras' range, not a clip. The bins keep
+        the trained step dt and phase, the centre of bin k at near + (j + k + 1/2) dt for the
+        least whole j that puts it past the box's entry (or the origin, for a ray that starts
+        inside the box), so that along a training camera's ray the samples are the ones it was
+        trained at, and every sample lies on the ray's chord of the box. A contracted field seen
+        ``whole`` marches from near to infinity instead."""
         rays = dict(o=o, d=d, near=self.near, far=self.far, steps=self.samples)
-        scale = 1.0
-        if self.placement is not None:
-            o, d, scale = self.placement.rays(o, d)
-            zero = dr.zeros(mi.Float, dr.width(o))
-            rays.update(o=o, d=d, start=zero, scale=mi.Float(scale) + zero)
-            if not self.whole:  # (whole: a contracted field, the trained range to infinity)
-                # Sample the box's chord at the trained step: start each ray where it enters.
-                bound = self.grid.bound if self.grid is not None else self.field.bound
-                dt = self.step
-                t_in, t_out = march.box_interval(o, d, bound)
-                hits = t_in <= t_out
-                start = dr.select(hits, dr.maximum(t_in, 0.0), 0.0)
-                steps = box_steps(bound, dt)
-                rays.update(o=mi.Point3f(o + d * start), near=0.0, far=steps * dt, steps=steps, start=start,
-                            t_max=dr.select(hits, t_out - start, -1.0))
+        o, d, scale = (self.placement or _IDENTITY).rays(o, d)
+        zero = dr.zeros(mi.Float, dr.width(o))
+        rays.update(o=o, d=d, start=zero, scale=mi.Float(scale) + zero)
+        if not self.whole:
+            bound = self.grid.bound if self.grid is not None else self.field.bound
+            dt = self.step
+            t_in, t_out = march.box_interval(o, d, bound)
+            hits = (t_in <= t_out) & (t_out > 0.0)
+            # The first bin whose centre lies past the entry (or the origin): all samples are
+            # on the chord; start (the bin's edge) may lie up to dt / 2 before it.
+            k = dr.ceil((dr.maximum(t_in, 0.0) - self.near) / dt - 0.5)
+            start = dr.select(hits, self.near + k * dt, 0.0)
+            rays.update(o=mi.Point3f(o + d * start), near=0.0, far=(box_steps(bound, dt) + 1) * dt,
+                        steps=box_steps(bound, dt) + 1, start=start, t_max=dr.select(hits, t_out - start, -1.0))
         if t_hit is not None:
-            t_hit = t_hit * scale - rays.get("start", 0.0)
+            t_hit = t_hit * scale - rays["start"]
             rays["t_max"] = dr.minimum(rays["t_max"], t_hit) if "t_max" in rays else t_hit
         dr.eval({k: v for k, v in rays.items() if not isinstance(v, (int, float))})
         return rays
+
+
+_IDENTITY = Placement()
