@@ -10,7 +10,7 @@ from mi_nerf.apps import demo
 @pytest.mark.slow
 def test_demo_report_and_reuse(tmp_path, monkeypatch):
     monkeypatch.setattr(demo, "TRAIN_VIEWS", 12)
-    monkeypatch.setattr(demo, "TURNTABLE_FRAMES", 3)
+    monkeypatch.setattr(demo, "NOVEL_FRAMES", 3)
     monkeypatch.setattr(demo, "EVAL_VIEWS", 2)
     real = demo.train.TrainConfig
 
@@ -20,10 +20,10 @@ def test_demo_report_and_reuse(tmp_path, monkeypatch):
     s = demo.run_demo(scene="lego", res=24, minutes=0.05, out=tmp_path / "report", cache=tmp_path / "cache",
                       progress=False)
     for name in ("index.html", "summary.json", "metrics.json", "compare_0.png", "compare_1.png", "loss.png",
-                 "depth.png", "opacity.png", "turntable.gif"):
+                 "depth.png", "opacity.png", "novel_views.gif", "novel_views.mp4", "camera_path.json"):
         assert (tmp_path / "report" / name).stat().st_size > 100, name
     assert s["psnr"] == json.loads((tmp_path / "report" / "metrics.json").read_text())["psnr"]
-    assert "turntable.gif" in (tmp_path / "report" / "index.html").read_text()
+    assert "novel_views.gif" in (tmp_path / "report" / "index.html").read_text()
     # A second run reuses the dataset, the finished training and the evaluation.
     before = (tmp_path / "cache" / "runs" / "lego-24-hash" / "checkpoint.npz").stat().st_mtime
     again = demo.run_demo(scene="lego", res=24, minutes=0.05, out=tmp_path / "report", cache=tmp_path / "cache",
@@ -41,11 +41,12 @@ def test_demo_report_and_reuse(tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_demo_on_a_capture(tmp_path, monkeypatch):
     """--data naming a capture: no dataset rendered, the run in the report folder, the
-    turntable orbiting the capture's centre (its frames show the object: not empty)."""
+    novel views orbiting the capture's centre, which its cameras surround (its frames show the
+    object: not empty)."""
     import captures
     import imageio.v3 as iio
     import numpy as np
-    monkeypatch.setattr(demo, "TURNTABLE_FRAMES", 2)
+    monkeypatch.setattr(demo, "NOVEL_FRAMES", 2)
     real = demo.train.TrainConfig
 
     def small(**kwargs):
@@ -56,13 +57,15 @@ def test_demo_on_a_capture(tmp_path, monkeypatch):
     s = demo.run_demo(minutes=0.05, out=tmp_path / "report", cache=tmp_path / "capture", progress=False)
     assert (tmp_path / "report" / "run" / "checkpoint.npz").exists()
     assert s["scene"] == "capture" and s["res"] == captures.W
-    assert iio.imread(tmp_path / "report" / "turntable.gif").shape[:2] == (2, captures.H)
-    # The turntable orbits the capture's centre (the box Instant-NGP's offset puts about the
-    # object), level about its up (+Y), looking at it.
-    split = demo.data.load_split(tmp_path / "capture", "test")
-    poses = demo.turntable_poses(split)
-    to_centre = captures.CENTRE - poses[:, :3, 3]
-    np.testing.assert_allclose(np.linalg.norm(to_centre, axis=1), 4.0 / split.frame.scale, rtol=1e-6)
+    assert iio.imread(tmp_path / "report" / "novel_views.gif").shape[:2] == (2, captures.H)
+    # The path orbits the capture's centre (the box Instant-NGP's offset puts about the object)
+    # at the cameras' median distance, level about its up (+Y), looking at it.
+    path = demo.camerapath.read(tmp_path / "report" / "camera_path.json")
+    split = demo.data.load_split(tmp_path / "capture", "train")
+    poses, centre = path.poses, split.frame.points_to_world(np.zeros((1, 3)))[0]
+    to_centre = centre - poses[:, :3, 3]
+    distance = np.median(np.linalg.norm(split.poses[:, :3, 3] - centre, axis=1))
+    np.testing.assert_allclose(np.linalg.norm(to_centre, axis=1), distance, rtol=1e-5)
     np.testing.assert_allclose(np.einsum("ni,ni->n", -poses[:, :3, 2], to_centre / np.linalg.norm(
         to_centre, axis=1, keepdims=True)), 1.0, atol=1e-6)
     np.testing.assert_allclose(poses[:, 1, 3], poses[0, 1, 3], atol=1e-9)   # level: one height in Y

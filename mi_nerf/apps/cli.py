@@ -1,4 +1,5 @@
-"""The ``mi-nerf`` command line: dataset, train, eval, render, export, bench, demo and poses.
+"""The ``mi-nerf`` command line: dataset, train, eval, render (an image, or a video along a camera path),
+export, bench, demo and poses.
 
 Every command takes ``--variant`` (default: ``MI_NERF_VARIANT``, else ``llvm_ad_rgb``;
 ``cuda_ad_rgb`` runs the same code on an NVIDIA GPU). Errors in the input (a bad file,
@@ -14,11 +15,12 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from . import export, poses
+from . import export, poses, video
 from .bench import run_bench
 from .demo import run_demo
 from .evaluate import evaluate
-from ..data import colmap, groundtruth, images, scenes, sfm
+from .. import data
+from ..data import camerapath, colmap, groundtruth, images, scenes, sfm
 from ..errors import InputError, MissingFileError, UserError, scene_message, user_cause
 from ..plugins.variant import use_variant
 from ..train import TrainingDiverged, rundir, train
@@ -160,14 +162,23 @@ def _eval_parser(sub, fmt) -> None:
 
 
 def _render_parser(sub, fmt) -> None:
-    """``mi-nerf render``: any scene file."""
-    r = sub.add_parser("render", formatter_class=fmt, help="render a scene XML (for example one using the nerf integrator)",
-                       description="Render a Mitsuba scene file; OUT's extension picks EXR (linear) or PNG (sRGB).")
-    r.add_argument("scene")
+    """``mi-nerf render``: a scene file, or a run or scene along a camera path."""
+    r = sub.add_parser("render", formatter_class=fmt,
+                       help="render a scene XML, or a run or scene along a camera path into a video",
+                       description="Render a Mitsuba scene file into OUT.png (sRGB) or OUT.exr (linear); or, with "
+                                   "--camera-path, SOURCE (a run folder, a checkpoint or a scene XML with the nerf "
+                                   "integrator) along the path into OUT.mp4, OUT.gif or a new folder OUT of frames.")
+    r.add_argument("scene", metavar="SOURCE")
     r.add_argument("out")
     r.add_argument("-D", dest="defines", type=_define, action="append", default=[],
                    metavar="KEY=VALUE", help="override a <default> of the scene file")
     r.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel (default: the scene's)")
+    r.add_argument("--camera-path", default=None, metavar="PATH",
+                   help="nerfstudio's camera-path JSON (poses in the data's coordinates), or a dataset or capture "
+                        "folder: the default path of its training cameras (an orbit, or a path through them)")
+    r.add_argument("--res", type=_positive_int, default=None,
+                   help="with --camera-path: the frames' width (the height follows; default: the path's)")
+    r.add_argument("--exr", action="store_true", help="with --camera-path and a folder OUT: linear EXR frames")
 
 
 def _export_parser(sub, fmt) -> None:
@@ -309,12 +320,14 @@ def cmd_eval(args):
 
 
 def cmd_render(args):
+    if args.camera_path is not None:
+        return _render_path(args)
     path = Path(args.scene)
     if not path.is_file():
         raise MissingFileError(f"scene file {path} does not exist")
     out = Path(args.out)
     if out.suffix.lower() not in (".png", ".exr"):
-        raise InputError(f"output {out} must end in .png (sRGB) or .exr (linear)")
+        raise InputError(f"output {out} must end in .png (sRGB) or .exr (linear); a video needs --camera-path")
     try:
         scene = mi.load_file(str(path), **dict(args.defines))
     except Exception as e:
@@ -326,6 +339,20 @@ def cmd_render(args):
         rgb = images.linear_to_srgb(img[..., :3])
         images.write_png(out, np.concatenate([rgb, img[..., 3:4]], -1) if img.shape[-1] >= 4 else rgb)
     print(f"{out}: {img.shape[1]}x{img.shape[0]}")
+
+
+def _render_path(args):
+    video.output_kind(args.out)  # a bad output fails before anything is read
+    if args.defines:
+        raise InputError("-D applies to a single scene render, not with --camera-path")
+    source = Path(args.camera_path)
+    if source.is_dir() and data.format_of(source) is not None:
+        path = camerapath.default_path(data.load_split(source, "train"))
+    else:
+        path = camerapath.read(source)
+    info = video.render_path(args.scene, path, args.out, res=args.res, spp=args.spp, exr=args.exr)
+    print(f"{args.out}: {info['frames']} frames at {info['width']}x{info['height']}, {info['fps']:g} fps, "
+          f"{info['seconds_per_frame']:.2f} s per frame")
 
 
 def cmd_export(args):

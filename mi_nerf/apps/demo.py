@@ -10,7 +10,9 @@ a few test views through the nerf integrator, and writes a self-contained report
     compare_<i>.png             ground truth | render | error for a few test views
     loss.png                    loss and training PSNR against iterations
     depth.png, opacity.png      depth and opacity maps of one novel view
-    turntable.gif               a turntable of novel views rendered through the integrator
+    novel_views.gif, .mp4       novel views along the training cameras' default path, rendered
+                                through the integrator (an orbit, or a path through a capture's cameras)
+    camera_path.json            that path, in nerfstudio's camera-path format
 """
 from __future__ import annotations
 
@@ -23,15 +25,15 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from ..data import cameras, capture, frame, groundtruth, images, scenes
+from ..data import camerapath, capture, groundtruth, images, scenes
 from .. import data, train
-from . import evaluate, poses
+from . import evaluate, poses, video
 from ..train import rundir
 from ..errors import ExistsError
 
 TRAIN_VIEWS = 100
 EVAL_VIEWS = 8
-TURNTABLE_FRAMES = 36
+NOVEL_FRAMES, NOVEL_FPS = 36, 12.0  # the report's novel views: 3 s
 
 
 def run_demo(scene: str = "lego", res: int | None = None, minutes: float = 4.0, out="report", cache="data",
@@ -82,7 +84,7 @@ def _report(run: Path, data_dir: Path, name: str, m: dict, out: Path, progress: 
     shutil.copyfile(rundir.metrics_path(run), out / "metrics.json")
     split = data.load_split(data_dir, "test", limit=1, res=rundir.read_config(run).get("res"))
     maps(run, split, out)
-    render_seconds = turntable(run, split, out / "turntable.gif", progress)
+    render_seconds = novel_views(run, data_dir, out, progress)
     last = rundir.read_log(run)[-1]
     summary = {"scene": name, "res": split.width, "psnr": m["psnr"], "ssim": m["ssim"],
                "train_seconds": float(last["seconds"]), "iterations": int(last["step"]),
@@ -142,24 +144,23 @@ def maps(run: Path, split: data.Split, out: Path) -> None:
     images.write_png(out / "opacity.png", np.repeat(opacity[..., None], 3, -1))
 
 
-def turntable(run: Path, split: data.Split, path: Path, progress: bool) -> float:
-    """Write an animated GIF of an orbit of novel views; returns seconds per frame."""
-    import imageio.v3 as iio
-    poses = turntable_poses(split)
-    scene = _scene(run, poses[0], split)
+def novel_views(run: Path, data_dir: Path, out: Path, progress: bool) -> float:
+    """Novel views along the training cameras' default path (``camerapath.default_path``: an
+    orbit for an object seen all round, else a closed path through the cameras) into
+    ``novel_views.gif`` and ``.mp4``, the path itself as ``camera_path.json`` (nerfstudio's
+    format: ``mi-nerf render RUN OUT.mp4 --camera-path`` renders it, edited or not); returns
+    seconds per frame."""
+    train_split = data.load_split(data_dir, "train", res=rundir.read_config(run).get("res"))
+    path = camerapath.default_path(train_split, NOVEL_FRAMES, NOVEL_FPS)
+    camerapath.write(out / "camera_path.json", path)
+    scene, sensor, spp = video.path_scene(run, path)
     frames, seconds = [], []
-    for _, img, s, _ in evaluate.render_views(scene, poses, progress, desc="turntable"):
-        frames.append(np.round(np.clip(img[..., :3], 0, 1) * 255).astype(np.uint8))
+    for _, img, s in video.render_frames(scene, sensor, path, spp, progress, desc="novel views"):
+        frames.append(video.to_uint8(img[..., :3]))
         seconds.append(s)
-    with images.atomic_path(path) as tmp:
-        iio.imwrite(tmp, np.stack(frames), extension=".gif", duration=80, loop=0)
+    video.write_gif(out / "novel_views.gif", frames, path.fps)
+    video.write_mp4(out / "novel_views.mp4", frames, path.fps)
     return float(np.median(seconds))
-
-
-def turntable_poses(split: data.Split) -> np.ndarray:
-    """(TURNTABLE_FRAMES, 4, 4) an orbit at 25 degrees about the field's centre and up, in
-    the data's coordinates (a capture's own, a scene's own)."""
-    return split.frame.poses_to_world(np.stack(cameras.orbit_poses(TURNTABLE_FRAMES, frame.RADIUS, 25.0)))
 
 
 def device_name() -> str:
@@ -175,7 +176,8 @@ def report_html(s: dict) -> str:
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto}}img{{max-width:100%}}td{{padding:2px 12px}}</style></head>
 <body><h1>mi-nerf demo: {html.escape(s['scene'])}</h1>
 <p>Test PSNR <b>{s['psnr']:.2f} dB</b>, SSIM <b>{s['ssim']:.3f}</b> after {s['train_seconds']:.0f} s of training on this machine's {html.escape(s['device'])}.</p>
-<img src="turntable.gif" alt="turntable of novel views">
+<img src="novel_views.gif" alt="novel views"><p><a href="novel_views.mp4">novel_views.mp4</a>, along
+<a href="camera_path.json">camera_path.json</a></p>
 <h2>Ground truth | render | error (x4)</h2>{compares}
 <h2>Depth and opacity</h2><img src="depth.png" alt="depth"> <img src="opacity.png" alt="opacity">
 <h2>Training</h2><img src="loss.png" alt="loss and PSNR against iterations">
