@@ -1,5 +1,5 @@
 """The ``mi-nerf`` command line: dataset, train, eval, render (an image, or a video along a camera path),
-export, bench, demo and poses.
+export, bench, demo, poses and view.
 
 Every command takes ``--variant`` (default: ``MI_NERF_VARIANT``, else ``llvm_ad_rgb``;
 ``cuda_ad_rgb`` runs the same code on an NVIDIA GPU). Errors in the input (a bad file,
@@ -96,7 +96,22 @@ def build_parser() -> argparse.ArgumentParser:
     _bench_parser(sub, fmt)
     _demo_parser(sub, fmt)
     _poses_parser(sub, fmt)
+    _view_parser(sub, fmt)
     return p
+
+
+def _view_parser(sub, fmt) -> None:
+    """``mi-nerf view``: the live viewer."""
+    v = sub.add_parser("view", formatter_class=fmt, help="look at a run (or a scene with the nerf integrator) live "
+                                                         "in the browser",
+                       description="Serve a live view of SOURCE (a run folder, a checkpoint or a scene XML with the "
+                                   "nerf integrator) on http://localhost:PORT (viser): fly anywhere, RGB, depth or "
+                                   "opacity, save views, record a camera path for mi-nerf render.")
+    v.add_argument("scene", metavar="SOURCE")
+    v.add_argument("--data", default=None, help="the dataset or capture it was trained on: its cameras as frustums")
+    v.add_argument("--port", type=_positive_int, default=7007, help="the port on localhost")
+    v.add_argument("--max-width", type=_positive_int, default=512, help="the width of a frame at rest")
+    v.add_argument("--fps", type=_positive_float, default=10.0, help="the frame rate to keep while the camera moves")
 
 
 def _poses_parser(sub, fmt) -> None:
@@ -373,8 +388,18 @@ def cmd_poses(args):
           f"reprojection error {s['reprojection_error']:.2f} px ({s['matcher']} matching; {times})")
 
 
+def cmd_view(args):
+    from .viewer import Viewer
+    viewer = Viewer(args.scene, data=args.data, port=args.port, max_width=args.max_width, fps=args.fps)
+    print(f"mi-nerf view: {viewer.url} (Ctrl-C to stop)", flush=True)
+    try:
+        viewer.stopped.wait()
+    finally:
+        viewer.stop()
+
+
 COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "render": cmd_render,
-            "export": cmd_export, "bench": cmd_bench, "demo": cmd_demo, "poses": cmd_poses}
+            "export": cmd_export, "bench": cmd_bench, "demo": cmd_demo, "poses": cmd_poses, "view": cmd_view}
 
 
 def main(argv=None) -> int:

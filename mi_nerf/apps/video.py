@@ -47,9 +47,10 @@ def output_kind(out) -> str:
     raise InputError(f"output {out} must be a video (.mp4, .gif) or a folder (a path without an extension)")
 
 
-def path_scene(source, camera_path, spp: int | None = None) -> tuple:
+def path_scene(source, camera_path, spp: int | None = None, aovs: str = "") -> tuple:
     """(scene, sensor, samples per pixel) that render ``camera_path``'s frames of ``source``:
-    a run folder, a checkpoint (.npz) or a scene file (.xml) with the nerf integrator."""
+    a run folder, a checkpoint (.npz) or a scene file (.xml) with the nerf integrator (its
+    own integrator's AOVs; a run's: ``aovs``)."""
     source = Path(source)
     c2w, w, h, angle = camera_path.poses[0], camera_path.width, camera_path.height, camera_path.camera_angle_x(0)
     if source.suffix.lower() == ".xml":
@@ -66,7 +67,7 @@ def path_scene(source, camera_path, spp: int | None = None) -> tuple:
     if not ckpt.is_file():
         raise MissingFileError(f"{source} is neither a run folder with {rundir.checkpoint_path(Path('')).name}, "
                                "a checkpoint (.npz) nor a scene file (.xml)")
-    scene = nerf_scene(ckpt, c2w, w, h, angle)
+    scene = nerf_scene(ckpt, c2w, w, h, angle, aovs=aovs)
     return scene, scene.sensors()[0], spp or 1
 
 

@@ -137,6 +137,38 @@ def write(path, camera_path: CameraPath) -> None:
     atomic_write_text(path, json.dumps(camera_path.to_json(), indent=1))
 
 
+def from_keyframes(poses, fov: float, width: int, height: int, seconds: float, fps: float) -> CameraPath:
+    """A path of round(``seconds`` * ``fps``) frames through keyframe cameras (K, 4, 4), evenly
+    in time: positions linear between keyframes, rotations along the shortest arc (slerp)."""
+    poses = np.asarray(poses, np.float64)
+    frames = max(2, round(seconds * fps))
+    u = np.linspace(0.0, len(poses) - 1, frames)
+    out = []
+    for x in u:
+        k = min(int(x), len(poses) - 2)
+        a, b, f = poses[k], poses[k + 1], x - k
+        m = np.eye(4)
+        m[:3, :3] = _slerp(a[:3, :3], b[:3, :3], f)
+        m[:3, 3] = (1 - f) * a[:3, 3] + f * b[:3, 3]
+        out.append(m)
+    return CameraPath(np.stack(out), np.full(frames, fov), width, height, frames / seconds)
+
+
+def _slerp(ra, rb, f: float) -> np.ndarray:
+    """The rotation a fraction ``f`` of the way from ``ra`` to ``rb`` (3, 3), about their axis."""
+    rel = ra.T @ rb
+    angle = math.acos(float(np.clip((np.trace(rel) - 1.0) / 2.0, -1.0, 1.0)))
+    if angle < 1e-9:
+        return ra.copy()
+    axis = np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
+    if np.linalg.norm(axis) < 1e-9:   # a half turn: the axis from the symmetric part
+        axis = np.linalg.eigh(rel + rel.T)[1][:, -1]
+    axis /= np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    t = f * angle
+    return ra @ (np.eye(3) + math.sin(t) * k + (1 - math.cos(t)) * k @ k)
+
+
 def default_path(split, frames: int = 36, fps: float = 12.0) -> CameraPath:
     """The novel views of ``split``'s cameras (a ``split.Split``, its training views): an orbit
     (``orbit``) where they surround the field's centre (no gap in their azimuths about its up
