@@ -12,16 +12,13 @@ import sys
 from dataclasses import fields
 from pathlib import Path
 
-import mitsuba as mi
-import numpy as np
 
-from . import export, poses, video
+from . import cli_render, export, poses
 from .bench import run_bench
 from .demo import run_demo
 from .evaluate import evaluate
-from .. import data
-from ..data import camerapath, colmap, groundtruth, images, scenes, sfm
-from ..errors import InputError, MissingFileError, UserError, scene_message, user_cause
+from ..data import colmap, groundtruth, scenes, sfm
+from ..errors import InputError, UserError, user_cause
 from ..plugins.variant import use_variant
 from ..train import TrainingDiverged, rundir, train
 from ..train.config import TrainConfig, help_text, parse_value
@@ -91,27 +88,13 @@ def build_parser() -> argparse.ArgumentParser:
     _dataset_parser(sub, fmt)
     _train_parser(sub)
     _eval_parser(sub, fmt)
-    _render_parser(sub, fmt)
+    cli_render.render_parser(sub, fmt, _define, _positive_int)
     _export_parser(sub, fmt)
     _bench_parser(sub, fmt)
     _demo_parser(sub, fmt)
     _poses_parser(sub, fmt)
-    _view_parser(sub, fmt)
+    cli_render.view_parser(sub, fmt, _positive_int, _positive_float)
     return p
-
-
-def _view_parser(sub, fmt) -> None:
-    """``mi-nerf view``: the live viewer."""
-    v = sub.add_parser("view", formatter_class=fmt, help="look at a run (or a scene with the nerf integrator) live "
-                                                         "in the browser",
-                       description="Serve a live view of SOURCE (a run folder, a checkpoint or a scene XML with the "
-                                   "nerf integrator) on http://localhost:PORT (viser): fly anywhere, RGB, depth or "
-                                   "opacity, save views, record a camera path for mi-nerf render.")
-    v.add_argument("scene", metavar="SOURCE")
-    v.add_argument("--data", default=None, help="the dataset or capture it was trained on: its cameras as frustums")
-    v.add_argument("--port", type=_positive_int, default=7007, help="the port on localhost")
-    v.add_argument("--max-width", type=_positive_int, default=512, help="the width of a frame at rest")
-    v.add_argument("--fps", type=_positive_float, default=10.0, help="the frame rate to keep while the camera moves")
 
 
 def _poses_parser(sub, fmt) -> None:
@@ -174,26 +157,6 @@ def _eval_parser(sub, fmt) -> None:
                    help="for a run trained with --refine-poses: steps of test-time refinement of each held-out "
                         "view's pose against the trained field before it is scored (default: 200; 0: the given "
                         "poses, aligned to the refined training poses)")
-
-
-def _render_parser(sub, fmt) -> None:
-    """``mi-nerf render``: a scene file, or a run or scene along a camera path."""
-    r = sub.add_parser("render", formatter_class=fmt,
-                       help="render a scene XML, or a run or scene along a camera path into a video",
-                       description="Render a Mitsuba scene file into OUT.png (sRGB) or OUT.exr (linear); or, with "
-                                   "--camera-path, SOURCE (a run folder, a checkpoint or a scene XML with the nerf "
-                                   "integrator) along the path into OUT.mp4, OUT.gif or a new folder OUT of frames.")
-    r.add_argument("scene", metavar="SOURCE")
-    r.add_argument("out")
-    r.add_argument("-D", dest="defines", type=_define, action="append", default=[],
-                   metavar="KEY=VALUE", help="override a <default> of the scene file")
-    r.add_argument("--spp", type=_positive_int, default=None, help="samples per pixel (default: the scene's)")
-    r.add_argument("--camera-path", default=None, metavar="PATH",
-                   help="nerfstudio's camera-path JSON (poses in the data's coordinates), or a dataset or capture "
-                        "folder: the default path of its training cameras (an orbit, or a path through them)")
-    r.add_argument("--res", type=_positive_int, default=None,
-                   help="with --camera-path: the frames' width (the height follows; default: the path's)")
-    r.add_argument("--exr", action="store_true", help="with --camera-path and a folder OUT: linear EXR frames")
 
 
 def _export_parser(sub, fmt) -> None:
@@ -334,42 +297,6 @@ def cmd_eval(args):
           + f" -> {Path(args.run) / 'metrics.json'}")
 
 
-def cmd_render(args):
-    if args.camera_path is not None:
-        return _render_path(args)
-    path = Path(args.scene)
-    if not path.is_file():
-        raise MissingFileError(f"scene file {path} does not exist")
-    out = Path(args.out)
-    if out.suffix.lower() not in (".png", ".exr"):
-        raise InputError(f"output {out} must end in .png (sRGB) or .exr (linear); a video needs --camera-path")
-    try:
-        scene = mi.load_file(str(path), **dict(args.defines))
-    except Exception as e:
-        raise InputError(f"Mitsuba cannot load {path}: {scene_message(e)}") from None
-    img = np.array(mi.render(scene, spp=args.spp or 0), dtype=np.float32)
-    if out.suffix.lower() == ".exr":
-        images.write_exr(out, img[..., :4] if img.shape[-1] >= 4 else img[..., :3])
-    else:
-        rgb = images.linear_to_srgb(img[..., :3])
-        images.write_png(out, np.concatenate([rgb, img[..., 3:4]], -1) if img.shape[-1] >= 4 else rgb)
-    print(f"{out}: {img.shape[1]}x{img.shape[0]}")
-
-
-def _render_path(args):
-    video.output_kind(args.out)  # a bad output fails before anything is read
-    if args.defines:
-        raise InputError("-D applies to a single scene render, not with --camera-path")
-    source = Path(args.camera_path)
-    if source.is_dir() and data.format_of(source) is not None:
-        path = camerapath.default_path(data.load_split(source, "train"))
-    else:
-        path = camerapath.read(source)
-    info = video.render_path(args.scene, path, args.out, res=args.res, spp=args.spp, exr=args.exr)
-    print(f"{args.out}: {info['frames']} frames at {info['width']}x{info['height']}, {info['fps']:g} fps, "
-          f"{info['seconds_per_frame']:.2f} s per frame")
-
-
 def cmd_export(args):
     run = Path(args.run)
     ckpt = run if run.suffix == ".npz" else rundir.checkpoint_path(run)
@@ -388,18 +315,9 @@ def cmd_poses(args):
           f"reprojection error {s['reprojection_error']:.2f} px ({s['matcher']} matching; {times})")
 
 
-def cmd_view(args):
-    from .viewer import Viewer
-    viewer = Viewer(args.scene, data=args.data, port=args.port, max_width=args.max_width, fps=args.fps)
-    print(f"mi-nerf view: {viewer.url} (Ctrl-C to stop)", flush=True)
-    try:
-        viewer.stopped.wait()
-    finally:
-        viewer.stop()
-
-
-COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "render": cmd_render,
-            "export": cmd_export, "bench": cmd_bench, "demo": cmd_demo, "poses": cmd_poses, "view": cmd_view}
+COMMANDS = {"dataset": cmd_dataset, "train": cmd_train, "eval": cmd_eval, "render": cli_render.cmd_render,
+            "export": cmd_export, "bench": cmd_bench, "demo": cmd_demo, "poses": cmd_poses,
+            "view": cli_render.cmd_view}
 
 
 def main(argv=None) -> int:

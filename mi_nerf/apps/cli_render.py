@@ -1,0 +1,94 @@
+"""The ``mi-nerf render`` and ``mi-nerf view`` commands: a scene file to an image, a run or a
+scene along a camera path to a video (``video``), and the live viewer (``viewer``).
+``cli`` builds the parser and runs them; its option types are passed in."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+
+from .. import data
+from ..data import camerapath, images
+from ..errors import InputError, MissingFileError, scene_message
+from . import video
+from .viewer import Viewer
+
+
+def render_parser(sub, fmt, define, positive_int) -> None:
+    """``mi-nerf render``: a scene file, or a run or scene along a camera path."""
+    r = sub.add_parser("render", formatter_class=fmt,
+                       help="render a scene XML, or a run or scene along a camera path into a video",
+                       description="Render a Mitsuba scene file into OUT.png (sRGB) or OUT.exr (linear); or, with "
+                                   "--camera-path, SOURCE (a run folder, a checkpoint or a scene XML with the nerf "
+                                   "integrator) along the path into OUT.mp4, OUT.gif or a new folder OUT of frames.")
+    r.add_argument("scene", metavar="SOURCE")
+    r.add_argument("out")
+    r.add_argument("-D", dest="defines", type=define, action="append", default=[],
+                   metavar="KEY=VALUE", help="override a <default> of the scene file")
+    r.add_argument("--spp", type=positive_int, default=None, help="samples per pixel (default: the scene's)")
+    r.add_argument("--camera-path", default=None, metavar="PATH",
+                   help="nerfstudio's camera-path JSON (poses in the data's coordinates), or a dataset or capture "
+                        "folder: the default path of its training cameras (an orbit, or a path through them)")
+    r.add_argument("--res", type=positive_int, default=None,
+                   help="with --camera-path: the frames' width (the height follows; default: the path's)")
+    r.add_argument("--exr", action="store_true", help="with --camera-path and a folder OUT: linear EXR frames")
+
+
+def view_parser(sub, fmt, positive_int, positive_float) -> None:
+    """``mi-nerf view``: the live viewer."""
+    v = sub.add_parser("view", formatter_class=fmt, help="look at a run (or a scene with the nerf integrator) live "
+                                                         "in the browser",
+                       description="Serve a live view of SOURCE (a run folder, a checkpoint or a scene XML with the "
+                                   "nerf integrator) on http://localhost:PORT (viser): fly anywhere, RGB, depth or "
+                                   "opacity, save views, record a camera path for mi-nerf render.")
+    v.add_argument("scene", metavar="SOURCE")
+    v.add_argument("--data", default=None, help="the dataset or capture it was trained on: its cameras as frustums")
+    v.add_argument("--port", type=positive_int, default=7007, help="the port on localhost")
+    v.add_argument("--max-width", type=positive_int, default=512, help="the width of a frame at rest")
+    v.add_argument("--fps", type=positive_float, default=10.0, help="the frame rate to keep while the camera moves")
+
+
+def cmd_render(args):
+    if args.camera_path is not None:
+        return _render_path(args)
+    path = Path(args.scene)
+    if not path.is_file():
+        raise MissingFileError(f"scene file {path} does not exist")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".png", ".exr"):
+        raise InputError(f"output {out} must end in .png (sRGB) or .exr (linear); a video needs --camera-path")
+    try:
+        scene = mi.load_file(str(path), **dict(args.defines))
+    except Exception as e:
+        raise InputError(f"Mitsuba cannot load {path}: {scene_message(e)}") from None
+    img = np.array(mi.render(scene, spp=args.spp or 0), dtype=np.float32)
+    if out.suffix.lower() == ".exr":
+        images.write_exr(out, img[..., :4] if img.shape[-1] >= 4 else img[..., :3])
+    else:
+        rgb = images.linear_to_srgb(img[..., :3])
+        images.write_png(out, np.concatenate([rgb, img[..., 3:4]], -1) if img.shape[-1] >= 4 else rgb)
+    print(f"{out}: {img.shape[1]}x{img.shape[0]}")
+
+
+def _render_path(args):
+    video.output_kind(args.out)  # a bad output fails before anything is read
+    if args.defines:
+        raise InputError("-D applies to a single scene render, not with --camera-path")
+    source = Path(args.camera_path)
+    if source.is_dir() and data.format_of(source) is not None:
+        path = camerapath.default_path(data.load_split(source, "train"))
+    else:
+        path = camerapath.read(source)
+    info = video.render_path(args.scene, path, args.out, res=args.res, spp=args.spp, exr=args.exr)
+    print(f"{args.out}: {info['frames']} frames at {info['width']}x{info['height']}, {info['fps']:g} fps, "
+          f"{info['seconds_per_frame']:.2f} s per frame")
+
+
+def cmd_view(args):
+    viewer = Viewer(args.scene, data=args.data, port=args.port, max_width=args.max_width, fps=args.fps)
+    print(f"mi-nerf view: {viewer.url} (Ctrl-C to stop)", flush=True)
+    try:
+        viewer.stopped.wait()
+    finally:
+        viewer.stop()
