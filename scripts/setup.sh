@@ -83,3 +83,13 @@ if ! _mi_nerf_llvm_works; then
     fi
   fi
 fi
+
+# The viewer's browser test drives Debian's Chromium (through chromedriver): install both
+# where this runs as root with apt, as libllvm19 above; elsewhere that one test says what is missing.
+if ! command -v chromium >/dev/null || ! command -v chromedriver >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    echo "mi-nerf set-up: installing Debian's chromium and chromium-driver (the viewer's browser test)" >&2
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver; } >/dev/null 2>&1 \
+      || echo "mi-nerf set-up: apt-get could not install chromium chromium-driver; the browser test will fail" >&2
+  fi
+fi
