@@ -140,8 +140,11 @@ def test_the_viewer_shows_a_client_its_view_and_saves_paths(run, tiny_dataset, t
     v = viewer.Viewer(run, data=tiny_dataset, port=free_port(), max_width=48, out=tmp_path)
     try:
         client = StandInClient()
-        v._connect(client)   # starts at the first training camera
-        np.testing.assert_allclose(v.camera_of(client.camera).pose, v.split.poses[0], atol=1e-9)
+        v._connect(client)   # starts behind the first training camera, looking as it looks
+        start = v.camera_of(client.camera).pose
+        np.testing.assert_allclose(start[:3, :3], v.split.poses[0][:3, :3], atol=1e-9)
+        behind = start[:3, 3] - v.split.poses[0][:3, 3]
+        assert np.linalg.norm(np.cross(behind, v.split.poses[0][:3, 2])) < 1e-6 < behind @ v.split.poses[0][:3, 2]
         for _ in range(200):
             if client.frames and client.frames[-1].shape[1] == 48:
                 break
@@ -153,7 +156,7 @@ def test_the_viewer_shows_a_client_its_view_and_saves_paths(run, tiny_dataset, t
         v.add_keyframe(client)
         path = viewer.camerapath.read(v.save_path(fps=10.0, width=30))
         assert len(path) == 40 and path.width == 30
-        np.testing.assert_allclose(path.poses[[0, -1]], v.split.poses[:2], atol=1e-6)
+        np.testing.assert_allclose(path.poses[[0, -1]], [start, v.split.poses[1]], atol=1e-6)
         assert v.save_view().name == "view_0.png" and (tmp_path / "view_0.exr").exists()
     finally:
         v.stop()

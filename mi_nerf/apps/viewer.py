@@ -85,7 +85,7 @@ class Viewer:
         check_port(port)
         self.source, self.out = Path(source), Path(out or (Path(source) if Path(source).is_dir() else "."))
         self.split = datasets.load_split(data, "train") if data is not None else None
-        start = self.split.poses[0] if self.split is not None else cameras.look_at((4.0, -4.0, 3.0))
+        start = self._start_pose()
         self.field = FieldView(source, start)
         self.start, self.max_width, self.fps = start, max_width, fps
         self.keyframes, self.views, self.pending_show = [], {}, None
@@ -101,6 +101,17 @@ class Viewer:
         self.stopped = threading.Event()
         self.thread = threading.Thread(target=self._loop, daemon=True, name="mi-nerf view renderer")
         self.thread.start()
+
+    def _start_pose(self) -> np.ndarray:
+        """The first view: the first training camera, stepped back along its axis by half its
+        distance from the cameras' centre (the frustums in view); without data, one of the
+        standard frame's cameras."""
+        if self.split is None:
+            return cameras.look_at((4.0, -4.0, 3.0))
+        c2w = self.split.poses[0].copy()
+        centre = np.median(self.split.poses[:, :3, 3], axis=0)
+        c2w[:3, 3] += c2w[:3, 2] * 0.5 * np.linalg.norm(c2w[:3, 3] - centre)
+        return c2w
 
     @property
     def url(self) -> str:
@@ -126,7 +137,7 @@ class Viewer:
             return
         s = self.split
         fov_y = 2.0 * np.arctan(np.tan(s.camera_angle_x / 2.0) * s.height / s.width)
-        scale = 0.08 * float(np.median(np.linalg.norm(s.poses[:, :3, 3] - np.median(s.poses[:, :3, 3], 0), axis=1)))
+        scale = 0.05 * float(np.median(np.linalg.norm(s.poses[:, :3, 3] - np.median(s.poses[:, :3, 3], 0), axis=1)))
         for i, c2w in enumerate(s.poses):
             wxyz, position = gl_to_opencv(c2w)
             handle = self.server.scene.add_camera_frustum(f"/cameras/{i}", fov=float(fov_y), aspect=s.width / s.height,
