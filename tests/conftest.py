@@ -46,3 +46,18 @@ def copy(tiny_dataset, tmp_path):
     dst = tmp_path / "copy"
     shutil.copytree(tiny_dataset, dst)
     return dst
+
+
+@pytest.fixture(scope="module")
+def field_run(tmp_path_factory):
+    """A run folder of a small classic field with some density (not only background)."""
+    import mitsuba as mi
+    from mi_nerf import fields
+    from mi_nerf.train import checkpoint
+    f = fields.ClassicField(**SMALL, seed=4)
+    b = f.params["sigma_feature.bias"].numpy().copy()
+    b[0, 0] = 0.3
+    f.set_params({"sigma_feature.bias": mi.TensorXf(b)})
+    folder = tmp_path_factory.mktemp("run")
+    checkpoint.save(folder / "checkpoint.npz", f)
+    return folder

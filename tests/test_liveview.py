@@ -5,16 +5,12 @@ import math
 import socket
 import types
 
-import mitsuba as mi
 import numpy as np
 import pytest
 
-from conftest import SMALL
-from mi_nerf import fields
 from mi_nerf.apps import evaluate, liveview, viewer
 from mi_nerf.apps.liveview import Camera, LiveView
 from mi_nerf.data import cameras
-from mi_nerf.train import checkpoint
 
 
 def test_opencv_cameras_are_opengl_poses_with_two_axes_turned(rng):
@@ -92,15 +88,9 @@ def test_a_full_frame_whose_camera_moved_is_dropped():
     assert view.step() == "moving"
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    f = fields.ClassicField(**SMALL, seed=4)
-    b = f.params["sigma_feature.bias"].numpy().copy()
-    b[0, 0] = 0.3
-    f.set_params({"sigma_feature.bias": mi.TensorXf(b)})
-    folder = tmp_path_factory.mktemp("run")
-    checkpoint.save(folder / "checkpoint.npz", f)
-    return folder
+@pytest.fixture
+def run(field_run):
+    return field_run
 
 
 def test_a_rendered_frame_is_evaluations_image_of_the_same_camera(run):

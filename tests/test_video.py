@@ -4,29 +4,18 @@ import json
 
 import av
 import imageio.v3 as iio
-import mitsuba as mi
 import numpy as np
 import pytest
 
-from conftest import SMALL
-from mi_nerf import fields
 from mi_nerf.apps import cli, evaluate, video
 from mi_nerf.data import camerapath, cameras, images
-from mi_nerf.train import checkpoint
 
 W, H, ANGLE = 16, 10, 0.7
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    """A run folder of a small classic field with some density (not only background)."""
-    f = fields.ClassicField(**SMALL, seed=3)
-    b = f.params["sigma_feature.bias"].numpy().copy()
-    b[0, 0] = 0.3
-    f.set_params({"sigma_feature.bias": mi.TensorXf(b)})
-    folder = tmp_path_factory.mktemp("run")
-    checkpoint.save(folder / "checkpoint.npz", f)
-    return folder
+@pytest.fixture
+def run(field_run):
+    return field_run
 
 
 def path_of(poses, fps=5.0):
