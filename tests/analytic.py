@@ -86,3 +86,20 @@ def packed(counts, t, delta):
     return march.PackedSamples(t=mi.Float(t), delta=mi.Float(delta), ray=mi.UInt32(np.repeat(np.arange(len(counts)), counts)),
                                valid=dr.full(mi.Bool, True, n), offset=mi.UInt32(offset),
                                count=mi.UInt32(counts), total=n)
+
+
+class SoftBall(fields.Field):
+    """A ball whose density rises smoothly through its surface, as a trained field's does:
+    sigma(r) = ``sigma`` / (1 + exp((r - radius) / ``width``)), one sRGB colour."""
+    kind = "softball"
+
+    def __init__(self, centre=(0.0, 0.0, 0.0), radius=0.6, sigma=200.0, width=0.015, rgb=(0.9, 0.3, 0.1)):
+        super().__init__()
+        self.centre, self.radius, self.sigma, self.width, self.rgb = centre, radius, sigma, width, rgb
+
+    def density(self, x):
+        r = dr.norm(mi.Vector3f(x) - mi.Vector3f(self.centre))
+        return self.sigma * dr.rcp(1.0 + dr.exp(dr.minimum((r - self.radius) / self.width, 80.0)))
+
+    def __call__(self, x, d):
+        return self.density(x), mi.Color3f(self.rgb) + dr.zeros(mi.Color3f, dr.width(x))

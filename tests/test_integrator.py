@@ -130,7 +130,7 @@ def test_checkpoint_says_how_to_render_it(tmp_path):
     ('<string name="checkpoint" value="/nonexistent/x.npz"/>', "checkpoint /nonexistent/x.npz does not exist"),
     ('<string name="field" value="mystery"/>', "field must be one of"),
     ('<string name="encoding" value="fourier"/>', "encoding must be"),
-    ('<string name="aovs" value="normals"/>', "unknown aovs normals"),
+    ('<string name="aovs" value="shininess"/>', "unknown aovs shininess"),
     ('<string name="background" value="sky"/>', "background must be"),
 ])
 def test_bad_parameters_are_named(props, message):

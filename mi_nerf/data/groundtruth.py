@@ -6,6 +6,7 @@
     {train,val,test}/r_<i>.png         RGBA, sRGB colour with straight (non-premultiplied) alpha
     {train,val,test}/r_<i>.exr         optional: linear RGBA, premultiplied (the EXR convention)
     dataset.json                       the parameters it was made with
+    light.xml (+ the files it names)   the scene's emitters: the light the views were taken under
 
 Train and val cameras lie at random on the upper hemisphere, test cameras on an orbit at
 30 degrees elevation, all at ``radius`` from the centre looking at it, in the field's frame
@@ -30,7 +31,7 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from . import cameras, images, scenes
+from . import cameras, images, light, scenes
 from ..errors import ExistsError, InputError, scene_message
 from .frame import BOX, FAR, NEAR, Frame, fit_box, nearest_axis, parse_up
 from ..progress import bar as progress_bar
@@ -181,6 +182,7 @@ def render_dataset(scene: str, out, spec: DatasetSpec | None = None, progress: b
     for split in SPLITS:
         write_transforms(out / f"transforms_{split}.json", spec.camera_angle_x,
                          [f"./{split}/r_{i}" for i in range(len(all_poses[split]))], all_poses[split], where)
+    light.record(path, out)
     seconds = time.perf_counter() - start
     return {"seconds": seconds, "views": len(jobs), "rendered": rendered}
 

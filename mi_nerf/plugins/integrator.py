@@ -129,6 +129,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             # scene (to_world) or in its light transport, it is its inner box.
             whole=field.contract and "to_world" not in props and self.transport == "camera")
         self.aovs = _aovs(props)
+        self.renderer.materials = _materials(props, self.transport, self.appearance, self.aovs)
         self.surfaces = props.get("surfaces", None)
         if self.surfaces is not None and not isinstance(self.surfaces, mi.SamplingIntegrator):
             raise InputError("nerf integrator: 'surfaces' must be a sampling integrator (e.g. path), "
@@ -151,7 +152,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     # ------------------------------------------------------------------ Mitsuba interface
     def aov_names(self):
-        return list(self.aovs)
+        return tracing.aov_channels(self.aovs)
 
     def traverse(self, callback):
         for name, value in self.field.params.items():
@@ -173,7 +174,8 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
         with dr.suspend_grad():
             ray, weight, pos, behind, spp = self._rays(scene, sensor, seed, spp)
             radiance, depth, opacity = self.renderer.trace(scene, ray, seed, behind=behind, copies=self._copies(spp))
-            return tracing.develop(sensor.film(), pos, weight, radiance, depth, opacity, self.aovs, behind is not None)
+            return tracing.develop(sensor.film(), pos, weight, radiance, depth, opacity, self.aovs, behind is not None,
+                                   self._surface(ray.o, ray.d, depth, opacity))
 
     def render_backward(self, scene, params, grad_in, sensor=0, seed=0, spp=0):
         sensor = scene.sensors()[sensor] if isinstance(sensor, int) else sensor
@@ -215,12 +217,21 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
                 radiance, depth, opacity = transport.render_paths(self.renderer, scene, sampler, start, seed,
                                                                   self.max_depth, appearance=self.appearance,
                                                                   phase=self.phase)
-                image = tracing.develop(sensor.film(), pos, weight, radiance, depth, opacity, self.aovs, True)
+                image = tracing.develop(sensor.film(), pos, weight, radiance, depth, opacity, self.aovs, True,
+                                        self._surface(start.o, start.d, depth, opacity))
                 if grad_in is None:
                     return image
                 dr.set_grad(image, grad_in)
                 dr.enqueue(dr.ADMode.Backward, image)
                 dr.traverse(dr.ADMode.Backward)
+
+    def _surface(self, o, d, depth, opacity):
+        """The albedo and normal AOVs of camera rays (``FieldRenderer.surface_aovs``), where
+        they are asked for (else None)."""
+        if not set(self.aovs) & set(tracing.VECTOR_AOVS):
+            return None
+        with dr.suspend_grad():
+            return self.renderer.surface_aovs(o, d, dr.detach(depth), dr.detach(opacity))
 
     def _rays(self, scene, sensor, seed, spp):
         """(camera rays, weights, film positions, what lies behind the field or None, spp)."""
@@ -260,6 +271,24 @@ def _field(props):
     return make_field(kind or "classic", **config), None, {}, Frame.identity()
 
 
+_BAKED_SAID = []  # checkpoints already told about (once per process)
+
+
+def _materials(props, transport_kind: str, appearance: str, aovs: list):
+    """The checkpoint's learned materials (``train.materials``), or None: refused where the
+    ``albedo`` AOV needs them; a lit field without them is baked, said once per checkpoint."""
+    path = props.get("checkpoint", "")
+    material = ckpt.load_materials(path) if path else None
+    if material is None and "albedo" in aovs:
+        raise InputError(f"nerf integrator: aovs 'albedo' needs learned materials, and checkpoint "
+                         f"{path or '(none)'} has none (train with --materials)")
+    if material is None and appearance == "lit" and path not in _BAKED_SAID:
+        _BAKED_SAID.append(path)
+        mi.Log(mi.LogLevel.Warn, f"nerf integrator: checkpoint {path or '(none)'} has no learned materials: "
+                                 "appearance 'lit' reads its photographed colour as the albedo (baked light)")
+    return material
+
+
 def _range(props, trained: dict) -> tuple:
     """(samples, near, far): the XML's, else as the checkpoint was trained (its "render" record)."""
     samples = int(props.get("samples", trained.get("samples", 192)))
@@ -280,6 +309,11 @@ def _transport(props) -> tuple:
     depth = int(props.get("max_depth", 8))
     if depth < 1:
         raise InputError(f"nerf integrator: max_depth must be at least 1 (got {depth})")
+    if kind == "camera":
+        given = [k for k in ("appearance", "phase") if k in props]
+        if given:
+            raise InputError(f"nerf integrator: {', '.join(given)} apply to transport 'path' only, "
+                             "and this one is 'camera'")
     appearance = props.get("appearance", "emissive")
     if appearance not in APPEARANCES:
         raise InputError(f"nerf integrator: appearance must be one of {', '.join(APPEARANCES)}, not {appearance!r}")

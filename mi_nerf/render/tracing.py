@@ -17,11 +17,14 @@ import drjit as dr
 import mitsuba as mi
 
 from . import flight, march, occupancy, volume
+from .normals import LIFT_STEPS, probe as probe_normals
 from .placement import Placement, box_steps
 from .srgb import linear_to_srgb, srgb_to_linear
 from ..errors import InputError
 
-AOVS = ("depth", "opacity")
+AOVS = ("depth", "opacity", "albedo", "normals")
+# The AOVs of three channels (the others have one).
+VECTOR_AOVS = ("albedo", "normals")
 
 
 def camera_rays(sensor, sampler, jitter: bool):
@@ -63,12 +66,23 @@ def surfaces_behind(scene, surfaces, sampler, ray, clip):
     return t_hit, background
 
 
-def develop(film, pos, weight, radiance, depth, opacity, aovs, opaque: bool = False):
+def aov_channels(aovs) -> list:
+    """The film channels of the AOVs ``aovs`` (names in ``AOVS``): one per scalar AOV, and
+    name.R/.G/.B for the albedo, name.X/.Y/.Z for the normals."""
+    suffixes = {"albedo": ".R .G .B", "normals": ".X .Y .Z"}
+    return [a + s for a in aovs for s in (suffixes[a].split() if a in suffixes else [""])]
+
+
+def develop(film, pos, weight, radiance, depth, opacity, aovs, opaque: bool = False, surface=None):
     """The film's image of the rays' radiance (weighted), alpha (the opacity, or 1 where
-    ``opaque``: a scene behind the field) and the ``aovs`` (names in ``AOVS``), splatted at
-    ``pos``."""
+    ``opaque``: a scene behind the field) and the ``aovs`` (names in ``AOVS``; ``surface``:
+    the (albedo, normal) of ``FieldRenderer.surface_aovs``, where they are asked for),
+    splatted at ``pos``."""
     block = film.create_block()
-    values_of = {"depth": depth, "opacity": opacity}
+    zero3 = [0.0, 0.0, 0.0]
+    values_of = {"depth": [depth], "opacity": [opacity],
+                 "albedo": list(surface[0]) if surface is not None else zero3,
+                 "normals": list(surface[1]) if surface is not None else zero3}
     rgb = radiance * weight
     # The channels of an RGB film's block, in Mitsuba's order: R, G, B, [A,] W, the AOVs
     # (Mitsuba's ADIntegrator writes them so, in a private helper). The variants are RGB
@@ -76,7 +90,7 @@ def develop(film, pos, weight, radiance, depth, opacity, aovs, opaque: bool = Fa
     if mi.has_flag(film.flags(), mi.FilmFlags.Special):
         raise InputError(f"the nerf integrator renders into RGB films such as hdrfilm, not {film}")
     alpha = [1.0 if opaque else opacity] if mi.has_flag(film.flags(), mi.FilmFlags.Alpha) else []
-    values = [rgb.x, rgb.y, rgb.z, *alpha, 1.0, *[values_of[a] for a in aovs]]
+    values = [rgb.x, rgb.y, rgb.z, *alpha, 1.0, *[v for a in aovs for v in values_of[a]]]
     block.put(pos, [v + dr.zeros(mi.Float, dr.width(pos)) for v in values])
     film.put_block(block)
     return film.develop()
@@ -91,7 +105,8 @@ class FieldRenderer:
     the render's seed), ``chunk`` (bins per pass; None: ``chunk_size``'s default) and the
     ``background`` (an rgb, or "environment": the scene's environment emitter); ``whole``: a
     contracted field's camera rays march as in training, from near to infinity (its horizon
-    and sky), not only through its (inner) box.
+    and sky), not only through its (inner) box; ``materials``: the field's learned
+    ``fields.material.MaterialField`` (the lit field's albedo), or None.
 
     ``generated``, ``evaluated`` and ``colored`` count, of the last ``trace``, the samples
     placed, the field evaluations and the colour network's evaluations (per sample, or per
@@ -106,6 +121,7 @@ class FieldRenderer:
     chunk: int | None = None
     background: object = (1.0, 1.0, 1.0)
     whole: bool = False
+    materials: object = None
     generated: int = 0
     evaluated: int = 0
     colored: int = 0
@@ -217,16 +233,15 @@ class FieldRenderer:
         """Free-flight sampling through the field (the ``lit`` appearance): along rays from
         ``o`` in unit directions ``d`` over [0, ``t_end``] (scene units; negative: no field),
         with ``u`` uniform per ray, (``mi.Bool``: the ray scatters in the field; ``mi.Float``:
-        where, in scene units from ``o``; ``mi.Color3f``: the albedo there, the field's colour
-        seen along ``d`` in linear space). A ray scatters at its marched sample i with
+        where, in scene units from ``o``; ``mi.Color3f``, ``mi.Float``: the albedo and the clear
+        coat's weight there, ``surface``). A ray scatters at its marched sample i with
         probability T_i alpha_i (``flight.optical_depth`` with the target -log(1 - u)), at the
         sample's point, and passes with probability T (within ``volume.STOP_TRANSMITTANCE``: an
         opaque ray always scatters). Densities and the choice carry no gradients; the albedo
         does (where AD is on). Without an occupancy grid the march visits every bin of the box.
-        With ``normals``, two more: the world's unit normal there, -grad sigma (central
-        differences over one step h = (far - near) / samples), turned to face the ray (-d where
-        the density is flat), and h in scene units (the offset that takes a point of a dense
-        field's surface out of it)."""
+        With ``normals``, two more: the world's unit shading normal there (``normals.probe``),
+        facing the ray, and ``normals.LIFT_STEPS`` march steps of (far - near) / samples in
+        scene units (the offset that takes a point of a dense field's surface out of it)."""
         rays = self.field_rays(o, d, t_end)
         jitter = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF) if self.jitter else None
         target = dr.minimum(-dr.log(1.0 - u), -math.log(volume.STOP_TRANSMITTANCE))
@@ -235,15 +250,49 @@ class FieldRenderer:
         # The field at the scattering points only (padded as the march pads, for stable sizes).
         src, valid, _ = march.padded_indices(hit)
         x = dr.gather(mi.Point3f, mi.Point3f(rays["o"] + rays["d"] * t_field), src)
-        _, rgb = self.field(x, dr.gather(mi.Vector3f, rays["d"], src))
-        albedo = dr.zeros(mi.Color3f, dr.width(hit))
-        dr.scatter(albedo, srgb_to_linear(dr.clip(mi.Color3f(rgb), 0.0, 1.0)), src, valid)
-        out = (hit, (rays["start"] + t_field) / rays["scale"], albedo)
+        albedo, coat = dr.zeros(mi.Color3f, dr.width(hit)), dr.zeros(mi.Float, dr.width(hit))
+        a_k, coat_k = self.surface(x, dr.gather(mi.Vector3f, rays["d"], src))
+        dr.scatter(albedo, a_k, src, valid)
+        dr.scatter(coat, coat_k, src, valid)
+        out = (hit, (rays["start"] + t_field) / rays["scale"], albedo, coat)
         if not normals:
             return out
         normal = dr.zeros(mi.Vector3f, dr.width(hit))
-        dr.scatter(normal, self._normal(x, dr.gather(mi.Vector3f, d, src)), src, valid)
-        return (*out, normal, self.step / rays["scale"])
+        dr.scatter(normal, probe_normals(self, dr.gather(mi.Point3f, o, src), dr.gather(mi.Vector3f, d, src),
+                                         dr.gather(mi.Float, out[1], src)), src, valid)
+        return (*out, normal, LIFT_STEPS * self.step / rays["scale"])
+
+    def surface(self, x, d):
+        """(albedo ``mi.Color3f``, linear; clear coat weight ``mi.Float``) of the lit field at
+        field points ``x`` seen along field directions ``d``: the learned materials' where
+        there are some, else the photographed colour read as an albedo and no coat (baked:
+        the capture's shading is in it)."""
+        if self.materials is not None:
+            return self.materials.evaluate(x)
+        _, rgb = self.field(x, d)
+        return srgb_to_linear(dr.clip(mi.Color3f(rgb), 0.0, 1.0)), dr.zeros(mi.Float, dr.width(x))
+
+    def surface_aovs(self, o, d, depth, opacity):
+        """(albedo ``mi.Color3f``, normal ``mi.Vector3f``) of camera rays (world, from their
+        centres) at their expected surface point (``depth`` / ``opacity``), times their opacity
+        (as a film's premultiplied colour); the learned albedo (``materials``) or the baked one."""
+        t = depth / dr.maximum(opacity, 1e-6)
+        x_f, d_f, _ = (self.placement or _IDENTITY).rays(mi.Point3f(o + d * t), d)
+        with dr.suspend_grad():
+            albedo = self.surface(mi.Point3f(x_f), d_f)[0]
+            normal = probe_normals(self, o, d, t)
+        shows = opacity > 0.0
+        return dr.select(shows, albedo * opacity, 0.0), dr.select(shows, normal * opacity, 0.0)
+
+    def gradient_normals(self, x, d):
+        """At world points ``x`` seen along world unit directions ``d``: the unit world normal
+        -grad sigma (``_normal``), facing -d (``normals.probe``'s fallback)."""
+        x_f, _, _ = (self.placement or _IDENTITY).rays(x, d)
+        return self._normal(mi.Point3f(x_f), d)
+
+    def field_points(self, x):
+        """World points ``x`` in the field's frame."""
+        return mi.Point3f((self.placement or _IDENTITY).rays(x, mi.Vector3f(0.0, 0.0, 1.0))[0])
 
     def _normal(self, x, d):
         """The unit world normal -grad sigma at field points ``x`` facing the world rays of unit

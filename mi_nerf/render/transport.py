@@ -41,6 +41,8 @@ from typing import NamedTuple
 import drjit as dr
 import mitsuba as mi
 
+from . import lobes
+
 # Paths shorter than this are never ended by Russian roulette (Mitsuba's ``rr_depth``).
 RR_DEPTH = 5
 # The isotropic phase function's value and pdf, 1 / (4 pi) per steradian (the ``lit`` field).
@@ -94,11 +96,12 @@ def render_paths(renderer, scene, sampler, ray, seed: int, max_depth: int, strat
         vertex = mi.Interaction3f(si)
         vertex.p = dr.select(medium, seg.point, si.p)
         vertex.n = dr.select(medium, mi.Normal3f(0.0), si.n)
-        beta = dr.select(medium, beta * seg.albedo, beta)
+        if seg.normal is None:  # isotropic: the albedo alone weighs the phase function
+            beta = dr.select(medium, beta * seg.albedo, beta)
         bsdf = si.bsdf(ray)
-        radiance += _next_event(renderer, scene, sampler, vertex, si, bsdf, ctx, beta, surface,
-                                (medium, seg.normal), strategies)
-        ray, weight, prev = _scattered(sampler, vertex, si, bsdf, ctx, surface, (medium, seg.normal))
+        in_field = InField(medium, seg.normal, seg.albedo, seg.coat, -ray.d)
+        radiance += _next_event(renderer, scene, sampler, vertex, si, bsdf, ctx, beta, surface, in_field, strategies)
+        ray, weight, prev = _scattered(sampler, vertex, si, bsdf, ctx, surface, in_field)
         beta *= weight
         if depth + 1 >= RR_DEPTH:
             q = dr.minimum(dr.max(beta), 0.95)
@@ -114,8 +117,8 @@ class Segment(NamedTuple):
     """A path segment through the field (``_segment``): the field's radiance it adds (times the
     throughput) and the transmittance that multiplies the throughput (``emissive``), or whether
     the path scatters in the field, the scattering vertex's point, albedo and, for the diffuse
-    phase function, normal (None: isotropic) (``lit``); and the segment's depth and opacity
-    (the camera segment's are the AOVs)."""
+    phase function, normal (None: isotropic) (``lit``); the segment's depth and opacity
+    (the camera segment's are the AOVs); the vertex's clear coat weight (``lobes``)."""
     emitted: object
     transmittance: object
     medium: object
@@ -124,6 +127,7 @@ class Segment(NamedTuple):
     normal: object
     depth: object
     opacity: object
+    coat: object
 
 
 def _segment(renderer, scene, sampler, ray, t_end, active, seed: int, appearance: str, phase: str) -> Segment:
@@ -136,16 +140,16 @@ def _segment(renderer, scene, sampler, ray, t_end, active, seed: int, appearance
     emissive segment's)."""
     n = dr.width(ray.o)
     if appearance == "lit":
-        medium, t_s, albedo, *facing = renderer.scatter(ray.o, ray.d, t_end, sampler.next_1d(active), seed,
-                                                        normals=phase == "diffuse")
+        medium, t_s, albedo, coat, *facing = renderer.scatter(ray.o, ray.d, t_end, sampler.next_1d(active), seed,
+                                                              normals=phase == "diffuse")
         medium &= active
         normal = facing[0] if facing else None
         point = ray(t_s) if normal is None else ray(t_s) + normal * facing[1]
         return Segment(0.0, 1.0, medium, point, albedo, normal, dr.select(medium, t_s, 0.0),
-                       dr.select(medium, 1.0, 0.0))
+                       dr.select(medium, 1.0, 0.0), coat)
     emitted, depth, opacity = renderer.trace(scene, ray, seed, behind=(t_end, dr.zeros(mi.Color3f, n)))
     return Segment(emitted, 1.0 - opacity, dr.full(mi.Bool, False, n), mi.Point3f(0.0), mi.Color3f(0.0), None, depth,
-                   opacity)
+                   opacity, 0.0)
 
 
 def _emitter_hit(scene, si, prev, beta, active, first: bool, strategies: str):
@@ -165,21 +169,39 @@ def _emitter_hit(scene, si, prev, beta, active, first: bool, strategies: str):
     return dr.select(active, beta * mis * ds.emitter.eval(si, active), 0.0)
 
 
+class InField(NamedTuple):
+    """The lanes that scatter in the field and their vertex: its normal (None: isotropic),
+    albedo and coat weight, and wi, the unit direction back along the incoming ray."""
+    medium: object
+    normal: object
+    albedo: object
+    coat: object
+    wi: object
+
+
+def _field_lobe(in_field, wo):
+    """(f cos, density) of the field's vertex toward ``wo``: ``lobes.evaluate`` for the
+    diffuse phase, the isotropic phase function otherwise."""
+    if in_field.normal is None:
+        return ISOTROPIC, ISOTROPIC
+    return lobes.evaluate(in_field.normal, in_field.wi, wo, in_field.albedo, in_field.coat)
+
+
 def _next_event(renderer, scene, sampler, vertex, si, bsdf, ctx, beta, surface, in_field, strategies: str):
     """The radiance of an emitter sampled from ``vertex`` (visibility by the scene's shapes and
     the field's transmittance along the shadow ray), times the BSDF of the ``surface`` lanes'
     interaction ``si`` or the phase function of the lanes that scattered in the field
     (``in_field``: their mask, the phase function's normal or None), MIS-weighted against BSDF
     or phase sampling."""
-    medium, normal = in_field
+    medium = in_field.medium
     active = (surface & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)) | medium
     if strategies == "bsdf":
         return dr.zeros(mi.Color3f, dr.width(si.p))
     ds, em_weight = scene.sample_emitter_direction(vertex, sampler.next_2d(active), True, active)
     active &= ds.pdf != 0.0
     value, pdf = bsdf.eval_pdf(ctx, si, si.to_local(ds.d), active & ~medium)
-    phase_value = phase_pdf(normal, ds.d)
-    value, pdf = dr.select(medium, phase_value, value), dr.select(medium, phase_value, pdf)
+    lobe_value, lobe_pdf = _field_lobe(in_field, ds.d)
+    value, pdf = dr.select(medium, lobe_value, value), dr.select(medium, lobe_pdf, pdf)
     mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, pdf)) if strategies == "mis" else 1.0
     shadow = renderer.transmittance(vertex.p, ds.d, dr.select(active, ds.dist, -1.0))
     return dr.select(active, beta * mis * value * em_weight * shadow, 0.0)
@@ -189,14 +211,19 @@ def _scattered(sampler, vertex, si, bsdf, ctx, surface, in_field):
     """The next ray of each path (BSDF sampling at surfaces, phase sampling in the field:
     weight 1), its throughput weight, and the vertex's (interaction, pdf of the direction,
     delta) for the next emitter hit's MIS weight."""
-    medium, normal = in_field
+    medium = in_field.medium
     sample, weight = bsdf.sample(ctx, si, sampler.next_1d(surface), sampler.next_2d(surface), surface)
-    wo, wo_pdf = sample_phase(normal, sampler.next_2d(medium))
+    u1, u2 = sampler.next_1d(medium), sampler.next_2d(medium)
+    if in_field.normal is None:
+        wo, wo_pdf = sample_phase(None, u2)
+        lobe_weight = 1.0
+    else:
+        wo, lobe_weight, wo_pdf = lobes.sample(in_field.normal, in_field.wi, in_field.albedo, in_field.coat, u1, u2)
     d = dr.select(medium, wo, si.to_world(sample.wo))
     ray = si.spawn_ray(d)
     ray.o = dr.select(medium, vertex.p, ray.o)
     delta = ~medium & mi.has_flag(sample.sampled_type, mi.BSDFFlags.Delta)
-    return ray, dr.select(medium, 1.0, weight), (vertex, dr.select(medium, wo_pdf, sample.pdf), delta)
+    return ray, dr.select(medium, lobe_weight, weight), (vertex, dr.select(medium, wo_pdf, sample.pdf), delta)
 
 
 def phase_pdf(normal, wo):

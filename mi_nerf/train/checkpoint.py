@@ -14,6 +14,8 @@ The file is a zip of ``.npy`` arrays that loads with ``allow_pickle=False``:
     occupancy/estimate   the occupancy grid's density estimates and which cells a training
     occupancy/seen       camera sees (optional; the grid's settings are meta["occupancy"])
     occupancy/updates    how many updates the grid has had (optional)
+    material/<name>      the material field's parameters (optional: ``save_materials``; its
+                         settings and how it was fitted are meta["materials"])
 
 Writes are atomic (temporary file, then rename), so a crash never leaves a torn file.
 """
@@ -29,6 +31,7 @@ import numpy as np
 
 from .config import LEGACY_OPTIONS
 from ..fields import make_field
+from ..fields.material import MaterialField
 from ..data.frame import Frame
 from ..data.images import atomic_path
 from ..render.occupancy import OccupancyGrid
@@ -147,6 +150,34 @@ def set_adam_moments(optimizer, name: str, t: int, m, v) -> None:
     """Set parameter ``name``'s step count ``t`` and moments ``m``, ``v`` (flat float32)."""
     value, promoted, lr, (_, _, _, v_max) = optimizer.state[name]
     optimizer.state[name] = value, promoted, lr, (dr.opaque(mi.UInt32, t), mi.Float(m), mi.Float(v), v_max)
+
+
+def save_materials(path, material, info: dict | None = None) -> None:
+    """Add a ``fields.material.MaterialField`` (and ``info``: how it was fitted) to the
+    checkpoint ``path``, replacing any it held; atomic."""
+    meta, arrays = read(path)
+    arrays = {k: v for k, v in arrays.items() if not k.startswith("material/")}
+    meta["materials"] = {"config": material.config(), "info": info or {}}
+    arrays["meta"] = np.array(json.dumps(meta))
+    for name, value in material.params.items():
+        arrays[f"material/{name}"] = value.numpy()
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+
+
+def load_materials(path):
+    """The checkpoint's ``MaterialField``, or None where it has none (a field trained
+    without --materials)."""
+    meta, arrays = read(path)
+    if not meta.get("materials"):
+        return None
+    try:
+        material = MaterialField(**meta["materials"]["config"])
+        material.set_params({n: mi.TensorXf(arrays[f"material/{n}"].astype(np.float32)) for n in material.params})
+    except (KeyError, TypeError, ValueError, InputError) as e:
+        raise InputError(f"checkpoint {path} has invalid materials: {e}") from None
+    return material
 
 
 def frame_of(meta: dict, path) -> Frame:

@@ -233,6 +233,9 @@ class TrainConfig:
     refine_poses: bool = setting(False, "learn a correction of every training view's pose with the field (for "
                                  "real poses, which are never exact); the refined poses are written into RUN",
                                  "flag")
+    materials: bool = setting(False, "then learn the field's diffuse albedo under the light the dataset "
+                              "recorded (its light.xml), for relighting with appearance=\"lit\"; takes the last "
+                              "30%% of --minutes", "flag")
     pose_lr: float = setting(5e-3, "learning rate of the pose corrections, decayed to --pose-lr-end times it "
                              "over the budget", "positive_float")
     pose_lr_end: float = setting(0.01, "the pose corrections' learning rate at the end of the budget relative "

@@ -16,7 +16,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from . import rundir
+from . import materials, rundir
 from .config import TrainConfig
 from .metrics import mse_to_psnr
 from .step import StepResult, Trainer, TrainingDiverged
@@ -66,10 +66,11 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     if resume and start_step >= last_step:
         raise InputError(f"{run} has trained {start_step} steps already: --iters {config.iters} leaves nothing "
                          "to do (give more steps, or --minutes)")
-    deadline = time.perf_counter() + 60.0 * config.minutes if config.minutes else math.inf
+    budget_s = _field_budget(config, data_dir)
+    deadline = time.perf_counter() + budget_s if config.minutes else math.inf
 
     elapsed = float(rows[-1]["seconds"]) if rows else 0.0
-    horizon_s = _horizon(config, elapsed)
+    horizon_s = _horizon(config, elapsed, budget_s)
     step, loss_value = start_step, math.nan
     grid = trainer.grid
     bar = progress_bar(total=None if math.isinf(last_step) else last_step, initial=start_step,
@@ -100,7 +101,17 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     bar.close()
     _save(run, trainer, step, rows, split)
     plot_loss(run, rows)
-    return {"steps": step, "seconds": elapsed, "loss": loss_value,
+    fitted = None
+    if config.materials:  # the materials' share of the budget (a minute under a budget of steps)
+        seconds = 60.0 * config.minutes * materials.SHARE if config.minutes else 60.0
+        fitted = materials.fit(ckpt_path, data_dir, split, seconds, config.seed, progress)
+    return _summary(step, elapsed, loss_value, ckpt_path, trainer, rows, fitted)
+
+
+def _summary(step: int, elapsed: float, loss_value: float, ckpt_path, trainer, rows: list, fitted) -> dict:
+    """What ``train`` returns."""
+    grid = trainer.grid
+    return {"materials": fitted, "steps": step, "seconds": elapsed, "loss": loss_value,
             "psnr": mse_to_psnr(loss_value) if math.isfinite(loss_value) else math.nan,
             "checkpoint": str(ckpt_path), "params": trainer.field.n_params(),
             "param_bytes": 4 * trainer.field.n_params(),
@@ -108,13 +119,21 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
             "occupied": grid.occupied_fraction() if grid is not None else 1.0}
 
 
-def _horizon(config: TrainConfig, elapsed: float) -> float:
+def _field_budget(config: TrainConfig, data_dir) -> float:
+    """Seconds of --minutes the field trains for: all of them, or with --materials all but the
+    materials' share (``materials.SHARE``; a dataset that records no light is refused first)."""
+    if config.materials:
+        materials.light_of(data_dir)
+    return 60.0 * (config.minutes or 0.0) * (1.0 - materials.SHARE if config.materials else 1.0)
+
+
+def _horizon(config: TrainConfig, elapsed: float, budget_s: float) -> float:
     """Seconds of training the schedules run over, for a run that has trained ``elapsed``:
     the whole budget, so that a run resumed with the minutes it has left (or with the same
     --iters) continues where it stopped; inf for a budget of steps."""
     if config.schedule_minutes:  # a budget spread over several invocations (mi-nerf bench)
         return 60.0 * config.schedule_minutes
-    return elapsed + 60.0 * config.minutes if config.minutes else math.inf
+    return elapsed + budget_s if config.minutes else math.inf
 
 
 def _start(run: Path, config: TrainConfig, split: data.Split, resume: bool) -> tuple:

@@ -1,0 +1,163 @@
+"""The light a field's surface receives: where camera rays meet the field, and the irradiance
+there from a scene's emitters, through the field and its radiance.
+
+``surfaces`` finds, for camera rays, the field's expected surface point (the ray's expected
+depth sum_i w_i t_i / O), its opacity O and its shading normal (``normals.probe``).
+
+``reflected`` estimates at surface points x with unit normals n the radiance a white
+Lambertian surface there reflects, S = E / pi with
+
+    E(x, n) = integral over the hemisphere of n of L_i(x, w) max(0, n . w) dw,
+    L_i(x, w) = L_field(x, w) + T(x, w) L_light(x, w),
+
+where T is the field's transmittance from x along w (its own shadow), L_field the radiance of
+the emissive field seen from x along w (composited over black: the light the rest of the
+object reflects onto x, read from the trained field as TensoIR reads its radiance field as an
+indirect-light cache) and L_light what the light scene (emitters, and the shapes that carry
+them) shows along w. So the shading is exact for direct light, with visibility through the
+field, and its indirect light is one bounce deep, taken from the photographs. A surface of
+albedo a then shows a S.
+
+The estimator takes, per point, K directions by next-event estimation (the light scene's
+emitter sampling: an environment map importance-sampled, point and directional lights
+exactly) and K by cosine-weighted sampling of the hemisphere, combined by the power
+heuristic (``transport.mis_weight``); the field's radiance, which next-event estimation
+cannot sample, comes from the cosine directions alone (weight 1). Each is unbiased, and so
+is S (``tests/test_irradiance.py``: a ball under a constant sky, a ball in another's shadow).
+Rays leave from x lifted ``offset`` along n, out of the surface's own density.
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from . import normals
+from .normals import LIFT_STEPS
+from .lobes import COAT_IOR, COAT_ROUGHNESS
+from .transport import mis_weight
+
+# Points per pass of ``reflected`` (each with 2 K rays).
+CHUNK = 1 << 14
+
+
+
+def surfaces(renderer, o, d):
+    """(world points ``mi.Point3f``, unit normals ``mi.Vector3f``, opacity ``mi.Float``) where
+    camera rays (from their centres ``o``, unit ``d``; world) meet the field: the expected
+    surface point, and its normal facing the camera; rays of zero opacity get o."""
+    n = dr.width(o)
+    behind = (dr.full(mi.Float, dr.inf, n), dr.zeros(mi.Color3f, n))
+    _, depth, opacity = renderer.trace(None, mi.Ray3f(o, d), behind=behind)
+    t = depth / dr.maximum(opacity, 1e-6)
+    x = mi.Point3f(o + d * t)
+    normal = normals.probe(renderer, o, d, t)
+    dr.eval(x, normal, opacity)
+    return x, normal, opacity
+
+
+def reflected(renderer, light, x, normal, samples: int = 16, seed: int = 0, offset: float | None = None,
+              cache: bool = True):
+    """S (``mi.Color3f`` (M,), linear) at world points ``x`` with unit normals ``normal``
+    under the emitters of the scene ``light`` (see the module's docstring), ``samples`` = K
+    directions per strategy; ``offset``: how far the rays leave the surface, scene units
+    (None: two of the field's march steps); ``cache``: the emissive field's radiance as the
+    indirect light (False: the light scene's alone, direct light with the field's shadows)."""
+    m = dr.width(x)
+    out = dr.zeros(mi.Color3f, m)
+    lift = LIFT_STEPS * renderer.step if offset is None else offset
+    for start in range(0, m, CHUNK):
+        k = min(CHUNK, m - start)
+        idx = dr.arange(mi.UInt32, k * samples) // samples + start
+        xs, ns = dr.gather(mi.Point3f, x, idx), dr.gather(mi.Vector3f, normal, idx)
+        rng = mi.PCG32(k * samples, dr.arange(mi.UInt64, k * samples) + start * samples,
+                       mi.UInt64(seed) * 2654435761 + 1442695040888963407)
+        it = dr.zeros(mi.Interaction3f, k * samples)
+        it.p = xs + ns * lift
+        value = _from_emitters(renderer, light, it, ns, rng) + _from_hemisphere(renderer, light, it, ns, rng, seed,
+                                                                                 cache)
+        sums = dr.zeros(mi.Color3f, k)
+        dr.scatter_add(sums, value, dr.arange(mi.UInt32, k * samples) // samples)
+        dr.scatter(out, sums / samples, dr.arange(mi.UInt32, k) + start)
+        dr.eval(out)
+    return out
+
+
+def coat(renderer, light, x, normal, view, roughness: float = COAT_ROUGHNESS, samples: int = 4, seed: int = 0,
+         offset: float | None = None):
+    """R (``mi.Color3f`` (M,), linear): the radiance a clear coat (a dielectric of index
+    ``COAT_IOR`` over the surface, GGX of ``roughness``) at world points ``x`` with unit
+    normals ``normal`` reflects toward the camera along unit ``view`` (from the camera to x):
+
+        R = integral of L_i(x, w) f_coat(w, -view) cos dw,
+
+    by sampling the visible normals of the microfacets (``samples`` per point): each sample
+    reflects about a microfacet normal m into w and weighs L_i(w) by F(wi . m) G(wi, w) /
+    G1(wi), L_i as in ``reflected`` (the field's radiance and the light behind it). A
+    coat reflects what surrounds the surface, so under a sky it is bluish on every colour:
+    without it the sky's reflection is read as part of the albedo."""
+    m = dr.width(x)
+    out = dr.zeros(mi.Color3f, m)
+    lift = LIFT_STEPS * renderer.step if offset is None else offset
+    distribution = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, roughness, True)
+    for start in range(0, m, CHUNK):
+        k = min(CHUNK, m - start)
+        idx = dr.arange(mi.UInt32, k * samples) // samples + start
+        xs, ns = dr.gather(mi.Point3f, x, idx), dr.gather(mi.Vector3f, normal, idx)
+        frame = mi.Frame3f(ns)
+        wi = frame.to_local(-dr.gather(mi.Vector3f, view, idx))
+        rng = mi.PCG32(k * samples, dr.arange(mi.UInt64, k * samples) + start * samples,
+                       mi.UInt64(seed) * 2654435761 + 7)
+        h, _ = distribution.sample(wi, mi.Point2f(rng.next_float32(), rng.next_float32()))
+        wo = mi.reflect(wi, h)
+        weight = mi.fresnel(dr.dot(wi, h), COAT_IOR)[0] * distribution.G(wi, wo, h) / distribution.smith_g1(wi, h)
+        it = dr.zeros(mi.Interaction3f, k * samples)
+        it.p = xs + ns * lift
+        value = dr.select((wo.z > 0) & (wi.z > 0), weight * _incoming(renderer, light, it, frame.to_world(wo), seed), 0.0)
+        sums = dr.zeros(mi.Color3f, k)
+        dr.scatter_add(sums, value, dr.arange(mi.UInt32, k * samples) // samples)
+        dr.scatter(out, sums / samples, dr.arange(mi.UInt32, k) + start)
+        dr.eval(out)
+    return out
+
+
+def _incoming(renderer, light, it, d, seed: int):
+    """L_i along unit directions ``d`` from ``it``: the emissive field's radiance plus the
+    light scene's behind it, through the field's transmittance (no MIS: a single strategy)."""
+    ray = mi.Ray3f(it.p, d)
+    si = light.ray_intersect(ray)
+    field, _, opacity = renderer.trace(light, ray, seed, behind=(dr.select(si.is_valid(), si.t, dr.inf),
+                                                                 dr.zeros(mi.Color3f, dr.width(d))))
+    ds = mi.DirectionSample3f(light, si=si, ref=it)
+    return field + (1.0 - opacity) * ds.emitter.eval(si)
+
+
+def _from_emitters(renderer, light, it, ns, rng):
+    """Next-event estimation's part of S: an emitter direction, the field's transmittance
+    along it, cos / pi, weighted against cosine sampling."""
+    u = mi.Point2f(rng.next_float32(), rng.next_float32())
+    ds, weight = light.sample_emitter_direction(it, u, True)
+    cos = dr.dot(ns, ds.d)
+    active = (ds.pdf > 0) & (cos > 0) & (dr.max(weight) > 0)
+    shadow = renderer.transmittance(it.p, ds.d, dr.select(active, ds.dist, -1.0))
+    pdf_cos = dr.maximum(cos, 0.0) * dr.inv_pi
+    mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, pdf_cos))
+    return dr.select(active, weight * shadow * pdf_cos * mis, 0.0)
+
+
+def _from_hemisphere(renderer, light, it, ns, rng, seed: int, cache: bool = True):
+    """Cosine sampling's part of S: the emissive field's radiance along a direction, plus
+    the light behind it through the field's transmittance, weighted against next-event
+    estimation (cos / pi over its density is 1)."""
+    local = mi.warp.square_to_cosine_hemisphere(mi.Point2f(rng.next_float32(), rng.next_float32()))
+    d = mi.Frame3f(ns).to_world(local)
+    pdf_cos = local.z * dr.inv_pi
+    ray = mi.Ray3f(it.p, d)
+    si = light.ray_intersect(ray)
+    n = dr.width(d)
+    field, _, opacity = renderer.trace(light, ray, seed, behind=(dr.select(si.is_valid(), si.t, dr.inf),
+                                                                 dr.zeros(mi.Color3f, n)))
+    ds = mi.DirectionSample3f(light, si=si, ref=it)
+    emitter = ds.emitter.eval(si)  # (no emitter there: zero)
+    em_pdf = light.pdf_emitter_direction(it, ds, True)
+    behind = emitter * mis_weight(pdf_cos, em_pdf) * (1.0 - opacity)
+    return dr.select(local.z > 0, (field if cache else 0.0) + behind, 0.0)

@@ -1,0 +1,153 @@
+"""A trained field relit under lights it never saw, against Mitsuba's render of the real scene
+under the same lights (TensoIR's protocol on this project's scenes, issue 44's small check).
+
+    .venv/bin/python scripts/bench_relit.py RUN DATA [--scene lego --res 128 --spp 64 --out OUT]
+
+RUN was trained on DATA (rendered from ``--scene`` by ``mi-nerf dataset``). From four new
+cameras (an orbit at 20 degrees elevation, radius 4, azimuths 20, 110, 200, 290), under three
+lights (a warm point light, a low coloured sun, the dataset's sky turned by 150 degrees), the
+field is rendered by the ``nerf`` integrator (``transport="path"``, ``appearance="lit"``,
+``max_depth`` 3) with its learned materials, and the same with them removed (today's baked
+``lit``: the photographed colour read as the albedo), and by the camera transport (the
+``emissive`` field, which ignores the light). The reference is Mitsuba's path tracer on the
+scene's own shapes under the same light. Scores: PSNR and SSIM (sRGB, clipped) on the object
+(the reference's alpha > 0.5); the ``albedo`` AOV's PSNR after a per-channel median scale
+(TensoIR's) against Mitsuba's ``albedo`` AOV; the mean normal error (degrees) against its
+``sh_normal``. Writes OUT/relit.md (the table) and OUT/relit.png (reference | materials |
+baked per light, the first camera).
+"""
+import argparse
+import json
+import math
+import tempfile
+from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+
+import mi_nerf  # noqa: F401  (selects the variant)
+from mi_nerf.data import cameras, images, scenes
+from mi_nerf.train import rundir
+
+SKY = str(scenes.SCENE_DIR / "sky.exr")
+LIGHTS = {
+    "warm point light": {"type": "point", "position": [2.5, -2.0, 3.0],
+                         "intensity": {"type": "rgb", "value": [60.0, 42.0, 24.0]}},
+    "low coloured sun": {"type": "directional", "direction": [-0.8, -0.45, -0.4],
+                         "irradiance": {"type": "rgb", "value": [3.2, 1.7, 0.9]}},
+    "sky turned 150 degrees": {"type": "envmap", "filename": SKY,
+                               "to_world": mi.ScalarTransform4f().rotate([0, 0, 1], 150)
+                               @ mi.ScalarTransform4f().rotate([1, 0, 0], 90)},
+}
+
+
+def baked_copy(ckpt: Path, folder: Path) -> Path:
+    """The checkpoint without its materials (the baked ``lit``)."""
+    with np.load(ckpt, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if not k.startswith("material/")}
+    meta = json.loads(str(arrays["meta"]))
+    meta.pop("materials", None)
+    arrays["meta"] = np.array(json.dumps(meta))
+    out = folder / "baked.npz"
+    np.savez(out, **arrays)
+    return out
+
+
+def render(scene: dict, spp: int) -> np.ndarray:
+    return np.array(mi.render(mi.load_dict({"type": "scene", **scene}), spp=spp), np.float64)
+
+
+def channels(scene: dict, spp: int) -> dict:
+    """The film's layers by name (R, G, B, A, then each AOV's), as float64 arrays."""
+    loaded = mi.load_dict({"type": "scene", **scene})
+    mi.render(loaded, spp=spp)
+    return {name: np.array(b, np.float64) for name, b in loaded.sensors()[0].film().bitmap().split()}
+
+
+def scores(img, ref, mask):
+    """PSNR, SSIM (sRGB in [0, 1]) of a linear image on the masked pixels."""
+    from skimage.metrics import structural_similarity
+    a = np.clip(images.linear_to_srgb(np.maximum(img[..., :3], 0)), 0, 1)
+    b = np.clip(images.linear_to_srgb(np.maximum(ref[..., :3], 0)), 0, 1)
+    mse = np.mean((a[mask] - b[mask]) ** 2)
+    _, ssim_map = structural_similarity(a, b, channel_axis=-1, data_range=1.0, full=True)
+    return -10 * math.log10(max(mse, 1e-12)), float(ssim_map[mask].mean()), a
+
+
+def albedo_psnr(est, ref, mask):
+    """PSNR of an albedo after scaling each channel by the median ratio on the mask."""
+    scale = np.median(ref[mask] / np.maximum(est[mask], 1e-6), axis=0)
+    return -10 * math.log10(max(np.mean((np.clip(est[mask] * scale, 0, 1) - ref[mask]) ** 2), 1e-12))
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run")
+    p.add_argument("data")
+    p.add_argument("--scene", default="lego")
+    p.add_argument("--res", type=int, default=128)
+    p.add_argument("--spp", type=int, default=64)
+    p.add_argument("--ref-spp", type=int, default=256)
+    p.add_argument("--cameras", type=int, default=4, help="how many of the four cameras")
+    p.add_argument("--out", default=None, help="folder of relit.md and relit.png (default: RUN)")
+    args = p.parse_args()
+    ckpt = rundir.checkpoint_path(args.run)
+    out = Path(args.out or args.run)
+    angle = json.loads((Path(args.data) / "transforms_test.json").read_text())["camera_angle_x"]
+    shapes = mi.load_file(str(scenes.resolve(args.scene))).shapes()
+    objects = {f"shape{k}": s for k, s in enumerate(shapes)}
+    poses = [cameras.look_at(4 * np.array([math.cos(math.radians(a)) * math.cos(math.radians(20)),
+                                           math.sin(math.radians(a)) * math.cos(math.radians(20)),
+                                           math.sin(math.radians(20))])) for a in (20, 110, 200, 290)][:args.cameras]
+    rows, strip = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        baked = baked_copy(ckpt, Path(tmp))
+        for k, c2w in enumerate(poses):
+            sensor = cameras.perspective_sensor_dict(c2w, args.res, args.res, angle)
+            aov = channels({**objects, "sensor": sensor, "integrator": {"type": "aov", "aovs": "a:albedo,n:sh_normal"}},
+                           16)
+            field_aov = channels({"sensor": sensor, "integrator": {"type": "nerf", "checkpoint": str(ckpt),
+                                                                   "aovs": "albedo,normals"}}, 1)
+            emissive = render({"sensor": sensor, "integrator": {"type": "nerf", "checkpoint": str(ckpt)}}, 1)
+            for name, emitter in LIGHTS.items():
+                ref = render({**objects, "light": emitter, "sensor": sensor,
+                              "integrator": {"type": "path", "max_depth": 8, "hide_emitters": True}}, args.ref_spp)
+                mask = ref[..., 3] > 0.5
+                row = {"camera": k, "light": name}
+                for label, path in (("materials", ckpt), ("baked lit", baked)):
+                    img = render({"light": emitter, "sensor": sensor, "integrator": {
+                        "type": "nerf", "checkpoint": str(path), "transport": "path", "appearance": "lit",
+                        "max_depth": 3, "jitter": True}}, args.spp)
+                    row[label], _, shown = scores(img, ref, mask)
+                    if k == 0:
+                        strip.append(shown)
+                row["emissive"] = scores(emissive, ref, mask)[0]
+                row["albedo"] = albedo_psnr(field_aov["albedo"], aov["a"], mask)
+                n_est, n_ref = field_aov["normals"], aov["n"]
+                cos = np.sum(n_est * n_ref, -1) / np.maximum(np.linalg.norm(n_est, axis=-1) * np.linalg.norm(n_ref, axis=-1), 1e-9)
+                row["normal_deg"] = float(np.degrees(np.arccos(np.clip(cos[mask], -1, 1))).mean())
+                rows.append(row)
+                print(row, flush=True)
+                if k == 0:
+                    strip.insert(len(strip) - 2, np.clip(images.linear_to_srgb(ref[..., :3]), 0, 1))
+    write(out, rows, strip, args)
+
+
+def write(out: Path, rows, strip, args):
+    lines = ["| light | materials (dB) | baked lit (dB) | emissive (dB) |", "|---|---|---|---|"]
+    for name in LIGHTS:
+        r = [x for x in rows if x["light"] == name]
+        lines.append(f"| {name} | " + " | ".join(f"{np.mean([x[c] for x in r]):.2f}" for c in
+                                                   ("materials", "baked lit", "emissive")) + " |")
+    lines.append("")
+    lines.append(f"albedo after the per-channel median scale: {np.mean([x['albedo'] for x in rows]):.2f} dB; "
+                 f"mean normal error {np.mean([x['normal_deg'] for x in rows]):.1f} degrees "
+                 f"({args.res}x{args.res}, {args.spp} spp, {args.cameras} cameras)")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "relit.md").write_text("\n".join(lines) + "\n")
+    images.write_png(out / "relit.png", np.concatenate(strip, axis=1))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

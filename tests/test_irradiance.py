@@ -1,0 +1,111 @@
+"""The light a field's surface receives (``render.irradiance``) against closed forms and an
+independent float64 integral of an environment map."""
+import math
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from analytic import Ball, SoftBall
+from mi_nerf import fields
+from mi_nerf.render import irradiance, tracing
+
+
+def _renderer(field, samples=192):
+    return tracing.FieldRenderer(field, None, samples, 2.0, 6.0)
+
+
+def _camera_rays(n=48, seed=0, radius=4.0):
+    rng = np.random.default_rng(seed)
+    eye = rng.normal(size=(n, 3))
+    eye = radius * eye / np.linalg.norm(eye, axis=1, keepdims=True)
+    return mi.Point3f(eye.T.astype(np.float32)), mi.Vector3f((-eye / radius).T.astype(np.float32))
+
+
+def _constant(value=1.0):
+    return mi.load_dict({"type": "scene", "sky": {"type": "constant", "radiance": {"type": "rgb", "value": value}}})
+
+
+def _sun(direction):
+    return mi.load_dict({"type": "scene", "sun": {"type": "directional", "direction": list(direction),
+                                                  "irradiance": {"type": "rgb", "value": 1.0}}})
+
+
+def test_surfaces_lie_on_the_ball_with_its_normals():
+    r = _renderer(SoftBall())
+    x, n, opacity = irradiance.surfaces(r, *_camera_rays())
+    x, n = np.array(x), np.array(n)
+    radial = x / np.linalg.norm(x, axis=0)
+    assert np.array(opacity).min() > 0.999
+    assert np.allclose(np.linalg.norm(x, axis=0), 0.62, atol=0.01)  # where the soft shell turns opaque
+    assert np.degrees(np.arccos(np.clip((radial * n).sum(0), -1, 1))).max() < 1.0
+
+
+def test_a_constant_sky_gives_its_radiance_to_an_unoccluded_surface():
+    # A convex ball under L = 1: E = pi L whatever the normal, so S = 1 (its own soft shell
+    # shadows it by ~2%; the hard ball shows the estimator itself).
+    for field, low in ((Ball(radius=0.6, sigma=50.0), 0.99), (SoftBall(), 0.97)):
+        r = _renderer(field)
+        x, n, _ = irradiance.surfaces(r, *_camera_rays(256))
+        s = np.array(irradiance.reflected(r, _constant(), x, n, samples=32, offset=3 * r.step))
+        assert low < s.mean() < 1.01, (field.kind, s.mean())
+
+
+def test_a_directional_light_gives_cosine_over_pi():
+    r = _renderer(SoftBall())
+    x, n, _ = irradiance.surfaces(r, *_camera_rays())
+    light = np.array([0.3, -0.2, -0.9]) / np.linalg.norm([0.3, -0.2, -0.9])
+    s = np.array(irradiance.reflected(r, _sun(light), x, n, samples=2, offset=3 * r.step))
+    x = np.array(x)
+    cos = np.maximum((x / np.linalg.norm(x, axis=0)).T @ -light, 0.0)
+    lit = cos > 0.3  # (near the terminator the shell's shadow, and the normals' error, dominate)
+    assert np.allclose(s[0][lit], cos[lit] / math.pi, rtol=0.02)
+    assert np.all(s[0][cos == 0] < 5e-3)  # (the ball's own soft shell, seen from its dark side)
+
+
+class _TwoBalls(fields.Field):
+    """A ball at the origin and a black one above it, a closed form for a shadow."""
+    kind = "two"
+
+    def __init__(self):
+        super().__init__()
+        self.lower, self.upper = SoftBall(radius=0.4), SoftBall(centre=(0.0, 0.0, 1.0), radius=0.3)
+
+    def density(self, x):
+        return self.lower.density(x) + self.upper.density(x)
+
+    def __call__(self, x, d):
+        # black where the upper ball is: it reflects nothing onto the lower one
+        return self.density(x), mi.Color3f(0.5) * dr.select(mi.Vector3f(x).z < 0.6, 1.0, 0.0)
+
+
+def test_a_surface_in_anothers_shadow_receives_no_light():
+    r = _renderer(_TwoBalls())
+    top = mi.Point3f(0.0, 0.0, 0.45)  # the lower ball's top, under the upper ball, facing up
+    up = mi.Vector3f(0.0, 0.0, 1.0)
+    side = mi.Point3f(0.45, 0.0, 0.0)  # its side, lit by the same sun at 45 degrees
+    sun = _sun([0.0, 0.0, -1.0])
+    assert np.array(irradiance.reflected(r, sun, top, up, samples=4)).max() < 1e-3
+    slanted = _sun([-1.0 / math.sqrt(2), 0.0, -1.0 / math.sqrt(2)])
+    s = np.array(irradiance.reflected(r, slanted, side, mi.Vector3f(1.0, 0.0, 0.0), samples=4))
+    assert np.allclose(s, math.cos(math.radians(45)) / math.pi, rtol=0.01)
+
+
+def test_an_environment_map_matches_its_float64_integral():
+    # A small sky with a bright lobe, integrated over its pixels in float64 (Mitsuba's
+    # envmap: equirectangular, +Y up in its own frame, turned here to +Z up).
+    h, w = 64, 128
+    v, u = np.meshgrid((np.arange(h) + 0.5) / h, (np.arange(w) + 0.5) / w, indexing="ij")
+    theta, phi = v * math.pi, u * 2 * math.pi
+    d = np.stack([np.sin(phi) * np.sin(theta), np.cos(theta), -np.cos(phi) * np.sin(theta)], -1)
+    rgb = 0.3 + 5.0 * np.exp(-8 * (1 - d @ (np.array([0.3, 0.8, 0.5]) / np.linalg.norm([0.3, 0.8, 0.5]))))
+    rgb = np.repeat(rgb[..., None], 3, -1).astype(np.float32)
+    turn = mi.ScalarTransform4f().rotate([1, 0, 0], 90)
+    light = mi.load_dict({"type": "scene", "sky": {"type": "envmap", "bitmap": mi.Bitmap(rgb), "to_world": turn}})
+    r = _renderer(Ball(radius=0.2, centre=(0.0, 0.0, -1.0)))  # a field away from the point
+    normal = np.array([0.2, 0.4, 0.9]) / np.linalg.norm([0.2, 0.4, 0.9])
+    s = np.array(irradiance.reflected(r, light, mi.Point3f(0.0, 0.0, 0.5), mi.Vector3f(*map(float, normal)), samples=4096))
+    world = d @ np.array(turn.matrix)[:3, :3].T
+    solid = (2 * math.pi / w) * (math.pi / h) * np.sin(theta)
+    reference = (rgb[..., 0] * np.maximum(world @ normal, 0) * solid).sum() / math.pi
+    assert abs(s[0, 0] / reference - 1) < 0.02
