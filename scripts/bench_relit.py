@@ -7,7 +7,7 @@ RUN was trained on DATA (rendered from ``--scene`` by ``mi-nerf dataset``). From
 cameras (an orbit at 20 degrees elevation, radius 4, azimuths 20, 110, 200, 290), under three
 lights (a warm point light, a low coloured sun, the dataset's sky turned by 150 degrees), the
 field is rendered by the ``nerf`` integrator (``transport="path"``, ``appearance="lit"``,
-``max_depth`` 3) with its learned materials, and the same with them removed (today's baked
+``--max-depth``, 5) with its learned materials, and the same with them removed (today's baked
 ``lit``: the photographed colour read as the albedo), and by the camera transport (the
 ``emissive`` field, which ignores the light). The reference is Mitsuba's path tracer on the
 scene's own shapes under the same light. Scores: PSNR and SSIM (sRGB, clipped) on the object
@@ -89,6 +89,7 @@ def main():
     p.add_argument("--spp", type=int, default=64)
     p.add_argument("--ref-spp", type=int, default=256)
     p.add_argument("--cameras", type=int, default=4, help="how many of the four cameras")
+    p.add_argument("--max-depth", type=int, default=5, help="the field's paths' longest, in vertices")
     p.add_argument("--out", default=None, help="folder of relit.md and relit.png (default: RUN)")
     args = p.parse_args()
     ckpt = rundir.checkpoint_path(args.run)
@@ -117,7 +118,7 @@ def main():
                 for label, path in (("materials", ckpt), ("baked lit", baked)):
                     img = render({"light": emitter, "sensor": sensor, "integrator": {
                         "type": "nerf", "checkpoint": str(path), "transport": "path", "appearance": "lit",
-                        "max_depth": 3, "jitter": True}}, args.spp)
+                        "max_depth": args.max_depth, "jitter": True}}, args.spp)
                     row[label], _, shown = scores(img, ref, mask)
                     if k == 0:
                         strip.append(shown)

@@ -1,5 +1,6 @@
 import os
 import shutil
+import socket
 
 os.environ.setdefault("MI_NERF_VARIANT", "llvm_ad_rgb")
 
@@ -61,3 +62,10 @@ def field_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("run")
     checkpoint.save(folder / "checkpoint.npz", f)
     return folder
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now (for the viewer's tests)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

@@ -2,7 +2,6 @@
 page, the field's frame shows on the canvas, and the keys that orbit the camera bring the new view."""
 import io
 import shutil
-import socket
 import time
 
 import imageio.v3 as iio
@@ -10,13 +9,7 @@ import numpy as np
 import pytest
 
 from mi_nerf.apps import viewer
-from test_liveview import run  # noqa: F401 (the fixture: a small field's run)
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from conftest import free_port
 
 
 def browser():
@@ -46,11 +39,11 @@ def screenshot(driver) -> np.ndarray:
 
 
 @pytest.mark.slow
-def test_the_page_shows_the_field_and_follows_the_camera(run, tiny_dataset):  # noqa: F811
+def test_the_page_shows_the_field_and_follows_the_camera(field_run, tiny_dataset):
     from selenium.webdriver import ActionChains
     from selenium.webdriver.common.by import By
     from selenium.webdriver.common.keys import Keys
-    v = viewer.Viewer(run, data=tiny_dataset, port=free_port(), max_width=160)
+    v = viewer.Viewer(field_run, data=tiny_dataset, port=free_port(), max_width=160)
     shown = []
     original = v._show
     v._show = lambda client, image, full: (original(client, image, full), shown.append((image, full)))

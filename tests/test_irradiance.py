@@ -109,3 +109,25 @@ def test_an_environment_map_matches_its_float64_integral():
     solid = (2 * math.pi / w) * (math.pi / h) * np.sin(theta)
     reference = (rgb[..., 0] * np.maximum(world @ normal, 0) * solid).sum() / math.pi
     assert abs(s[0, 0] / reference - 1) < 0.02
+
+
+def test_the_estimators_mean_over_seeds_is_their_high_sample_value():
+    # Under a sky with a bright lobe and a sun, beside a ball that shadows part of the sky:
+    # the mean of 16 seeds' estimates (4 directions each) against one of 2 048 directions,
+    # within 4 standard errors (the reflected light and the coat's).
+    sky = np.full((16, 32, 3), 0.4, np.float32)
+    sky[3:5, 8:11] = 40.0
+    light = mi.load_dict({"type": "scene", "sky": {"type": "envmap", "bitmap": mi.Bitmap(sky),
+                                                   "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], 90)},
+                          "sun": {"type": "directional", "direction": [0.3, 0.2, -0.9],
+                                  "irradiance": {"type": "rgb", "value": 1.5}}})
+    r = _renderer(_TwoBalls())
+    x = mi.Point3f([0.6, 0.45, 0.0], [0.0, 0.0, 0.45], [0.0, 0.0, 0.0])
+    n = mi.Vector3f([1.0, 0.7071, 0.0], [0.0, 0.0, 0.7071], [0.0, 0.0, 0.7071])
+    view = dr.normalize(mi.Vector3f([-1.0, -0.5, 0.0], [0.3, 0.0, -0.5], [-0.2, -0.5, -1.0]))
+    for estimate in (lambda k, s: irradiance.reflected(r, light, x, n, samples=k, seed=s),
+                     lambda k, s: irradiance.coat(r, light, x, n, view, samples=k, seed=s)):
+        runs = np.stack([np.array(estimate(4, seed)) for seed in range(16)])
+        reference = np.array(estimate(2048, 99))
+        error = runs.std(0) / math.sqrt(len(runs))
+        assert np.all(np.abs(runs.mean(0) - reference) <= 4 * error + 2e-3), (runs.mean(0), reference, error)

@@ -11,6 +11,7 @@ import pytest
 from mi_nerf.apps import evaluate, liveview, viewer
 from mi_nerf.apps.liveview import Camera, LiveView
 from mi_nerf.data import cameras
+from conftest import free_port
 
 
 def test_opencv_cameras_are_opengl_poses_with_two_axes_turned(rng):
@@ -88,17 +89,12 @@ def test_a_full_frame_whose_camera_moved_is_dropped():
     assert view.step() == "moving"
 
 
-@pytest.fixture
-def run(field_run):
-    return field_run
-
-
-def test_a_rendered_frame_is_evaluations_image_of_the_same_camera(run):
+def test_a_rendered_frame_is_evaluations_image_of_the_same_camera(field_run):
     pose, w, h, angle = cameras.look_at((3.0, -2.0, 1.2)), 16, 10, 0.7
     fov_y = 2 * math.atan(math.tan(angle / 2) * h / w)
-    field = viewer.FieldView(run, pose)
+    field = viewer.FieldView(field_run, pose)
     frame = field.render(Camera.of(pose, fov_y, w / h), w, h)
-    scene = evaluate.nerf_scene(run / "checkpoint.npz", pose, w, h, angle)
+    scene = evaluate.nerf_scene(field_run / "checkpoint.npz", pose, w, h, angle)
     _, srgb, _, _ = next(evaluate.render_views(scene, [pose], progress=False))
     np.testing.assert_allclose(frame, np.clip(srgb[..., :3], 0, 1), atol=1e-4)
     field.show = "opacity"
@@ -120,14 +116,8 @@ class StandInClient:
         yield
 
 
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_the_viewer_shows_a_client_its_view_and_saves_paths(run, tiny_dataset, tmp_path):
-    v = viewer.Viewer(run, data=tiny_dataset, port=free_port(), max_width=48, out=tmp_path)
+def test_the_viewer_shows_a_client_its_view_and_saves_paths(field_run, tiny_dataset, tmp_path):
+    v = viewer.Viewer(field_run, data=tiny_dataset, port=free_port(), max_width=48, out=tmp_path)
     try:
         client = StandInClient()
         v._connect(client)   # starts behind the first training camera, looking as it looks

@@ -47,6 +47,7 @@ def test_the_density_integrates_to_one_and_the_weights_to_the_albedo():
         value_s, pdf_e = lobes.evaluate(normal, wi, wo_s, albedo, coat)
         assert np.allclose(np.array(pdf_s), np.array(pdf_e))
         ok = np.array(pdf_s) > 0
-        assert np.allclose(np.array(weight)[:, ok], (np.array(value_s) / np.array(pdf_s))[:, ok], rtol=1e-4)
+        assert np.allclose(np.array(weight)[:, ok], np.array(value_s)[:, ok] / np.array(pdf_s)[ok], rtol=1e-4)
+        assert np.all(np.array(weight)[:, ~ok] == 0)
         # E[weight] is the lobe's reflectance, by sampling as by uniform integration
         assert np.allclose(np.mean(np.array(weight), axis=1), reflected, rtol=0.03), k

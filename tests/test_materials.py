@@ -10,6 +10,7 @@ import pytest
 from analytic import Slab, SoftBall
 from mi_nerf import data
 from mi_nerf.data import cameras, images
+from mi_nerf.errors import InputError
 from mi_nerf.fields.material import MaterialField
 from mi_nerf.render import tracing
 from mi_nerf.train import checkpoint, materials
@@ -86,7 +87,7 @@ def test_the_integrator_refuses_what_it_cannot_render(field_run):
     ckpt = field_run / "checkpoint.npz"
     with pytest.raises(Exception, match="aovs 'albedo' needs learned materials, and checkpoint .* has none"):
         _nerf_scene(ckpt, aovs="albedo")
-    with pytest.raises(Exception, match="appearance apply to transport 'path' only"):
+    with pytest.raises(Exception, match="appearance='lit' apply to transport 'path' only"):
         _nerf_scene(ckpt, appearance="lit")
 
 
@@ -152,3 +153,47 @@ def test_a_dense_slab_lit_with_learned_materials_is_lambertian_in_their_albedo()
     image = np.array(mi.render(scene, spp=32), np.float64)[..., :3].reshape(-1, 3)
     np.testing.assert_allclose(image, np.broadcast_to(np.array(ALBEDO) * irradiance * math.cos(theta) / math.pi,
                                                       (64, 3)), rtol=3e-3)
+
+
+def test_the_fits_gradients_match_central_differences():
+    # d objective / d parameter by Dr.Jit's AD against central differences, for the entry of
+    # each kind of parameter the objective depends on most (float32 steps, small across ReLU kinks).
+    rng = np.random.default_rng(2)
+    n = 256
+    take = {"x": mi.Point3f(*(mi.Float(rng.uniform(-0.5, 0.5, n).astype(np.float32)) for _ in range(3))),
+            "opacity": mi.Float(rng.uniform(0.6, 1.0, n).astype(np.float32)),
+            "shading": mi.Color3f(*(mi.Float(rng.uniform(0.2, 1.5, n).astype(np.float32)) for _ in range(3))),
+            "coat": mi.Color3f(*(mi.Float(rng.uniform(0.0, 0.2, n).astype(np.float32)) for _ in range(3))),
+            "color": mi.Color3f(*(mi.Float(rng.uniform(0.1, 0.9, n).astype(np.float32)) for _ in range(3)))}
+    jitter = mi.Vector3f(*(mi.Float(rng.normal(0, 0.03, n).astype(np.float32)) for _ in range(3)))
+    background = mi.Color3f(1.0)
+    material = MaterialField(bound=1.5, seed=4)
+    for name, h in (("albedo1.bias", 1e-2), ("albedo1.weight", 1e-2), ("albedo0.bias", 1e-3), ("grid", 0.05)):
+        for v in material.params.values():  # every parameter tracked, as the optimiser tracks them
+            dr.enable_grad(v)
+        objective, _ = materials.objective_of(material, take, background, jitter)
+        dr.backward(objective)
+        grad = dr.grad(material.params[name])
+        dr.eval(grad)
+        grad = grad.numpy().ravel()
+        index = int(np.argmax(np.abs(grad)))  # the entry this objective depends on most
+        for v in material.params.values():
+            dr.disable_grad(v)
+        base = material.params[name].numpy().copy()
+        sides = []
+        for step in (h, -h):
+            moved = base.copy()
+            moved.ravel()[index] += step
+            material.params[name] = mi.TensorXf(moved)
+            sides.append(float(materials.objective_of(material, take, background, jitter)[0][0]))
+        material.params[name] = mi.TensorXf(base)
+        numeric = (sides[0] - sides[1]) / (2 * h)
+        assert grad[index] == pytest.approx(numeric, rel=0.02), (name, index, grad[index], numeric)
+
+
+def test_materials_on_data_that_records_no_light_are_refused_by_name(copy, tmp_path):
+    from mi_nerf.train import TrainConfig, train
+    (copy / "light.xml").unlink()
+    with pytest.raises(InputError, match=f"--materials: {copy} records no light"):
+        train(copy, tmp_path / "run", TrainConfig(field="hash", materials=True, iters=1), progress=False)
+    assert not (tmp_path / "run").exists()  # refused before anything is written

@@ -379,7 +379,7 @@ def test_a_lit_field_needs_emitters():
     ({"transport": "path", "max_depth": 0}, "max_depth must be at least 1"),
     ({"transport": "path", "appearance": "glow"}, "appearance must be one of emissive, lit"),
     ({"transport": "path", "appearance": "lit", "phase": "hg"}, "phase must be one of diffuse, isotropic"),
-    ({"appearance": "lit", "phase": "diffuse"}, "appearance, phase apply to transport 'path' only"),
+    ({"appearance": "lit", "phase": "isotropic"}, "appearance='lit', phase='isotropic' apply to transport 'path' only"),
 ])
 def test_bad_transport_parameters_are_named(props, message):
     with pytest.raises(Exception, match=message):

@@ -22,6 +22,7 @@ from ..errors import InputError, UserError, user_cause
 from ..plugins.variant import use_variant
 from ..train import TrainingDiverged, rundir, train
 from ..train.config import TrainConfig, help_text, parse_value
+from ..train.metrics import mse_to_psnr
 
 
 def _positive_int(text):
@@ -286,6 +287,10 @@ def cmd_train(args):
           f"(training PSNR {s['psnr']:.2f} dB), {s['samples_per_ray']:.1f} samples/ray evaluated, "
           f"{100 * s['occupied']:.1f}% of the grid occupied, {s['param_bytes'] / 2**20:.1f} MiB of "
           f"parameters; checkpoint {s['checkpoint']}")
+    if s.get("materials"):
+        m = s["materials"]
+        print(f"{args.run}: materials fitted under {m['light']}: {m['points']} surface points, their light in "
+              f"{m['shading_seconds']:.1f} s, {m['steps']} steps (PSNR {mse_to_psnr(m['loss']):.2f} dB on them)")
 
 
 def cmd_eval(args):

@@ -89,6 +89,7 @@ class Viewer:
         self.field = FieldView(source, start)
         self.start, self.max_width, self.fps = start, max_width, fps
         self.keyframes, self.views, self.pending_show = [], {}, None
+        self.show_lock = threading.Lock()  # the GUI's thread sets pending_show, the render thread takes it
         self.wake = threading.Event()   # set by any viewer's camera or setting
         self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
         self.port = port
@@ -172,14 +173,17 @@ class Viewer:
             view.max_width = int(self.cap.value)
             view.refresh()
         if show is not None:
-            self.pending_show = show
+            with self.show_lock:
+                self.pending_show = show
         self.wake.set()
 
     def _loop(self) -> None:
         """The render thread: every viewer's due frame, else sleep until one is due."""
         while not self.stopped.is_set():
-            if self.pending_show is not None:
-                self.field.show, self.pending_show = self.pending_show, None
+            with self.show_lock:
+                show, self.pending_show = self.pending_show, None
+            if show is not None:
+                self.field.show = show
             views = [view for _, view in list(self.views.values())]
             if not any([view.step() != "idle" for view in views]):
                 self.wake.wait(min([v.due_in() for v in views] + [0.25]))

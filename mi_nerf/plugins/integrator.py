@@ -39,7 +39,10 @@ with ``surfaces``, as Mitsuba's own integrators); the AOVs ``depth`` (expected t
    * - chunk (integer)
      - bins per pass (rays x samples), to bound memory (``FieldRenderer.chunk_size``)
    * - aovs (string)
-     - comma-separated extra channels: ``depth``, ``opacity``
+     - comma-separated extra channels: ``depth``, ``opacity``, ``albedo`` (the learned diffuse
+       albedo at each ray's expected surface point, times its opacity: channels albedo.R/G/B;
+       needs a checkpoint trained with ``--materials``), ``normals`` (the shading normal there,
+       world space, facing the camera, times the opacity: normals.X/Y/Z); in both transports
    * - occupancy (boolean)
      - march through the checkpoint's occupancy grid, where it has one (true): no sample
        in empty cells, early termination
@@ -59,20 +62,23 @@ with ``surfaces``, as Mitsuba's own integrators); the AOVs ``depth`` (expected t
      - with ``transport="path"``: the longest path in vertices, as Mitsuba's integrators
        count (8; 1: emitters and the field seen directly)
    * - appearance (string)
-     - with ``transport="path"``: ``emissive`` (default: the field emits what was
-       photographed, view-dependent, and absorbs; the scene's light does not change it) or
-       ``lit`` (the field as a scattering medium: extinction from its density, albedo from
-       its colour seen along the incoming ray, the ``phase`` function; it emits nothing and is
-       lit by the scene's emitters, so it darkens in another object's shadow and takes a
-       coloured light's tint; a scene without emitters is refused). Both approximate: the
-       photographed colour is the field's radiance under the capture's light, not a
-       reflectance (``lit`` reads it as one, so the capture's shading is lit once more).
+     - with ``transport="path"`` (the camera transport refuses ``lit``): ``emissive``
+       (default: the field emits what was photographed, view-dependent, and absorbs; the
+       scene's light does not change it) or ``lit`` (the field as a scattering medium:
+       extinction from its density, the ``phase`` function; it emits nothing and is lit by
+       the scene's emitters, so it darkens in another object's shadow and takes a coloured
+       light's tint; a scene without emitters is refused). Its albedo is the checkpoint's
+       learned materials (``mi-nerf train --materials``: a diffuse albedo and a clear coat,
+       ``render.lobes``) where it has them; otherwise (said once, in one line) its colour
+       seen along the incoming ray, read as an albedo: the capture's shading is then lit a
+       second time (baked light)
    * - phase (string)
-     - with ``appearance="lit"``: ``diffuse`` (default: Lambertian about the density's
-       normal -grad sigma where the path scatters, so a dense field reflects as a diffuse
-       surface of its albedo, as its exported mesh does) or ``isotropic`` (Mitsuba's
-       homogeneous media; a dense isotropic medium reflects several times less than a
-       diffuse surface of the same albedo)
+     - with ``appearance="lit"`` (the camera transport refuses ``isotropic``): ``diffuse`` (default: the field's
+       surface reflects as a surface where the path scatters, Lambertian in its albedo plus
+       the learned coat, about the shading normal of ``render.normals.probe``; so a dense
+       field reflects as its exported mesh does) or ``isotropic`` (Mitsuba's homogeneous
+       media, in the albedo alone; a dense isotropic medium reflects several times less than
+       a diffuse surface of the same albedo)
    * - surfaces (integrator)
      - a nested sampling integrator (e.g. ``path``) that renders the scene's shapes and
        emitters. Each ray then integrates the field only up to the first shape it hits,
@@ -309,11 +315,12 @@ def _transport(props) -> tuple:
     depth = int(props.get("max_depth", 8))
     if depth < 1:
         raise InputError(f"nerf integrator: max_depth must be at least 1 (got {depth})")
-    if kind == "camera":
-        given = [k for k in ("appearance", "phase") if k in props]
-        if given:
-            raise InputError(f"nerf integrator: {', '.join(given)} apply to transport 'path' only, "
-                             "and this one is 'camera'")
+    if kind == "camera":  # (what the camera transport does anyway, emissive and no phase, may be said)
+        ignored = [f"{k}={props.get(k)!r}" for k, same in (("appearance", "emissive"), ("phase", "diffuse"))
+                   if k in props and props.get(k) != same]
+        if ignored:
+            raise InputError(f"nerf integrator: {', '.join(ignored)} apply to transport 'path' only, "
+                             "and this one is 'camera' (it renders the field emissive)")
     appearance = props.get("appearance", "emissive")
     if appearance not in APPEARANCES:
         raise InputError(f"nerf integrator: appearance must be one of {', '.join(APPEARANCES)}, not {appearance!r}")

@@ -5,16 +5,17 @@ and arbitrary inside its objects, and its gradient -grad sigma, at the scale of 
 hash-grid cells, is mostly that noise: on the project's lego ~30 degrees from the true
 normals (median). Its *depth* is what the photographs fix. So, as depth-map normals are made,
 a ray o + t d that meets the field at distance t gets the normal of the plane through the
-expected surface points of four probe rays parallel to it, offset by +-``eps`` along two
+surface points of four probe rays parallel to it, offset by +-``eps`` along two
 directions perpendicular to d:
 
-    q_k ~ p_k + d D_k / O_k,   p_k = o + (t - L) d + eps e_k,   n ~ (q_1 - q_2) x (q_3 - q_4),
+    q_k = p_k + d t_k,   p_k = o + (t - L) d + eps e_k,   n ~ (q_1 - q_2) x (q_3 - q_4),
 
-each probe traced over [0, 2 L] (``FieldRenderer.trace``; D_k its composited depth, O_k its
-opacity) and its point moved to where the density crosses a march step's opacity of 1/2 near
-there (``_refined``: a surface sharper than a step has its composited depth at the step's
-centre, which would make a plane seen obliquely a staircase), turned to face -d. Where a probe misses the surface (O_k < ``MIN_OPACITY``: the ray
-meets an edge) the normal falls back to -grad sigma (``FieldRenderer.gradient_normals``). The
+each probe marched over [0, 2 L] to the sample where its transmittance falls to 1/2
+(``FieldRenderer.flight``: densities alone, through the occupancy grid) and its point moved to
+where the density crosses a march step's opacity of 1/2 near there (``_refined``: marched
+samples sit at steps' centres, which would make a plane seen obliquely a staircase), the
+normal turned to face -d. Where a probe misses the surface (its transmittance stays above 1/2: the
+ray meets an edge) the normal falls back to -grad sigma (``FieldRenderer.gradient_normals``). The
 same function serves training (``train.materials``, at the expected surface points of camera
 rays) and rendering (``transport``'s lit field, at its scattering points), so a field is lit
 with the normals its albedo was fitted under.
@@ -52,9 +53,11 @@ def probe(renderer, o, d, t):
     origin = mi.Point3f(*[dr.concat([s[i] for s in starts]) for i in range(3)])
     direction = mi.Vector3f(*[dr.concat([d[i]] * 4) for i in range(3)])
     reach = dr.concat([2.0 * length] * 4)
-    _, depth, opacity = renderer.trace(None, mi.Ray3f(origin, direction), behind=(reach, dr.zeros(mi.Color3f, 4 * n)))
-    t_probe = _refined(renderer, origin, direction, depth / dr.maximum(opacity, 1e-6),
-                       dr.concat([scale + dr.zeros(mi.Float, n)] * 4))
+    # Where each probe's optical depth reaches ln 2 (its transmittance 1/2), refined to where the
+    # density crosses a step's opacity of 1/2 within a step and a half of it.
+    hit, t_hit, _, _ = renderer.flight(origin, direction, reach, math.log(2.0))
+    t_probe = _refined(renderer, origin, direction, t_hit, dr.concat([scale + dr.zeros(mi.Float, n)] * 4))
+    opacity = dr.select(hit, 1.0, 0.0)
     q = mi.Point3f(origin + direction * t_probe)
     k = dr.arange(mi.UInt32, n)
     point = [dr.gather(mi.Point3f, q, k + j * n) for j in range(4)]
@@ -69,7 +72,6 @@ def probe(renderer, o, d, t):
     normal = mi.Vector3f(normal)
     dr.eval(normal)
     return normal
-
 
 
 def _refined(renderer, o, d, t, scale):

@@ -229,6 +229,18 @@ class FieldRenderer:
             self.field.bound, occupancy.CONTRACTED_MULTIPLE if self.field.contract else march.BLOCK,
             contract=self.field.contract)
 
+    def flight(self, o, d, t_end, target, seed=0):
+        """Where rays from ``o`` in unit directions ``d`` over [0, ``t_end``] (scene units;
+        negative: no field) reach the optical depth ``target`` (a float or ``mi.Float``) at a
+        marched sample (``flight.optical_depth``, jittered with ``seed`` where the renderer
+        jitters): (``mi.Bool`` reached, that sample's distance in scene units from ``o``, the
+        rays in the field's frame (``field_rays``), the same distance in their field units)."""
+        rays = self.field_rays(o, d, t_end)
+        jitter = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF) if self.jitter else None
+        _, hit, t_field = flight.optical_depth(self.field, self._grid_or_full(), rays["o"], rays["d"], rays["near"],
+                                               rays["far"], rays["steps"], target, jitter, rays.get("t_max"))
+        return hit, (rays["start"] + t_field) / rays["scale"], rays, t_field
+
     def scatter(self, o, d, t_end, u, seed=0, normals: bool = False):
         """Free-flight sampling through the field (the ``lit`` appearance): along rays from
         ``o`` in unit directions ``d`` over [0, ``t_end``] (scene units; negative: no field),
@@ -242,11 +254,8 @@ class FieldRenderer:
         With ``normals``, two more: the world's unit shading normal there (``normals.probe``),
         facing the ray, and ``normals.LIFT_STEPS`` march steps of (far - near) / samples in
         scene units (the offset that takes a point of a dense field's surface out of it)."""
-        rays = self.field_rays(o, d, t_end)
-        jitter = dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF) if self.jitter else None
         target = dr.minimum(-dr.log(1.0 - u), -math.log(volume.STOP_TRANSMITTANCE))
-        _, hit, t_field = flight.optical_depth(self.field, self._grid_or_full(), rays["o"], rays["d"], rays["near"],
-                                               rays["far"], rays["steps"], target, jitter, rays.get("t_max"))
+        hit, _, rays, t_field = self.flight(o, d, t_end, target, seed)
         # The field at the scattering points only (padded as the march pads, for stable sizes).
         src, valid, _ = march.padded_indices(hit)
         x = dr.gather(mi.Point3f, mi.Point3f(rays["o"] + rays["d"] * t_field), src)

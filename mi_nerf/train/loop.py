@@ -59,6 +59,7 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     run = Path(run_dir)
     ckpt_path = rundir.checkpoint_path(run)
     config = _run_config(run, config, resume)
+    budget_s = _field_budget(config, data_dir)
     if split is None:
         split = data.load_split(data_dir, "train", background=config.background, res=config.res)
     trainer, start_step, rows = _start(run, config, split, resume)
@@ -66,7 +67,6 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     if resume and start_step >= last_step:
         raise InputError(f"{run} has trained {start_step} steps already: --iters {config.iters} leaves nothing "
                          "to do (give more steps, or --minutes)")
-    budget_s = _field_budget(config, data_dir)
     deadline = time.perf_counter() + budget_s if config.minutes else math.inf
 
     elapsed = float(rows[-1]["seconds"]) if rows else 0.0

@@ -123,18 +123,8 @@ def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int
         idx = mi.UInt32(rng.integers(0, n, BATCH).astype(np.uint32))
         take = {k: dr.gather(type(v), v, idx) for k, v in targets.items() if k != "background"}
         material.set_params({k: opt[k] for k in material.params})
-        a, k = material.evaluate(take["x"])
-        surface = a * take["shading"] + (k * take["coat"] if COAT else 0.0)
-        pred = take["opacity"] * surface + (1.0 - take["opacity"]) * targets["background"]
-        error = linear_to_srgb(pred) - take["color"]
-        loss = dr.mean(dr.squared_norm(error)) / 3.0
-        objective = loss if ROBUST == 0 else dr.mean(dr.sqrt(dr.squared_norm(error) + ROBUST ** 2))
-        if SMOOTH > 0:  # neighbours a random offset of SMOOTH_RADIUS apart share their albedo
-            jitter = mi.Vector3f(*[mi.Float(rng.normal(0, SMOOTH_RADIUS, BATCH).astype(np.float32)) for _ in range(3)])
-            objective = objective + SMOOTH * dr.mean(dr.squared_norm(material.evaluate(take["x"] + jitter)[0] - a))
-        if COAT:  # the coat only where it explains what the albedo cannot (under an even sky a
-            # coat's reflection is a constant that the albedo explains as well)
-            objective = objective + COAT_PENALTY * dr.mean(k)
+        jitter = mi.Vector3f(*[mi.Float(rng.normal(0, SMOOTH_RADIUS, BATCH).astype(np.float32)) for _ in range(3)])
+        objective, loss = objective_of(material, take, targets["background"], jitter)
         dr.backward(objective)
         opt.step()
         loss_value, done = float(loss[0]), done + 1
@@ -143,6 +133,23 @@ def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int
     bar.close()
     material.set_params({k: opt[k] for k in material.params})
     return {"steps": done, "loss": loss_value}
+
+
+def objective_of(material: MaterialField, take: dict, background, jitter) -> tuple:
+    """(the fit's objective, the mean squared sRGB error) on the points ``take`` (a batch of
+    ``surface_targets``), ``jitter`` the smoothness term's offsets (see ``fit_albedo``)."""
+    a, k = material.evaluate(take["x"])
+    surface = a * take["shading"] + (k * take["coat"] if COAT else 0.0)
+    pred = take["opacity"] * surface + (1.0 - take["opacity"]) * background
+    error = linear_to_srgb(pred) - take["color"]
+    loss = dr.mean(dr.squared_norm(error)) / 3.0
+    objective = loss if ROBUST == 0 else dr.mean(dr.sqrt(dr.squared_norm(error) + ROBUST ** 2))
+    if SMOOTH > 0:  # neighbours a random offset apart share their albedo
+        objective = objective + SMOOTH * dr.mean(dr.squared_norm(material.evaluate(take["x"] + jitter)[0] - a))
+    if COAT:  # the coat only where it explains what the albedo cannot (under an even sky a
+        # coat's reflection is a constant that the albedo explains as well)
+        objective = objective + COAT_PENALTY * dr.mean(k)
+    return objective, loss
 
 
 def fit(checkpoint_path, data_dir, split, seconds: float, seed: int = 0, progress: bool = True) -> dict:
