@@ -20,8 +20,8 @@ What the photos show beyond these two lobes (a metal, a rough coat, subsurface l
 model cannot.
 
 The points are ``POINTS`` pixels drawn at random from every training view where the field
-is opaque (opacity > ``MIN_OPACITY``: not the edges, whose colour is part background), at
-their centres.
+is opaque and, where the data has alpha, the image too (both > ``MIN_OPACITY``: not the edges,
+whose colour is part background), at their centres.
 """
 from __future__ import annotations
 
@@ -92,7 +92,8 @@ def surface_targets(renderer, light, split, points: int = POINTS, samples: int =
                         mi.Point2f((pixel % w + 0.5).astype(np.float32), (pixel // w + 0.5).astype(np.float32)),
                         split.distorted)
     x, normal, opacity = irradiance.surfaces(renderer, o, d)
-    keep = np.flatnonzero(np.asarray(opacity) > MIN_OPACITY)[:points]
+    covered = split.alpha[view, pixel // w, pixel % w] > MIN_OPACITY  # (a capture's alpha is 1 everywhere)
+    keep = np.flatnonzero((np.asarray(opacity) > MIN_OPACITY) & covered)[:points]
     idx = mi.UInt32(keep.astype(np.uint32))
     x, normal = dr.gather(mi.Point3f, x, idx), dr.gather(mi.Vector3f, normal, idx)
     shading = irradiance.reflected(renderer, light, x, normal, samples, seed)
