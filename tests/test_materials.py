@@ -45,6 +45,7 @@ def _renderer():
     return tracing.FieldRenderer(SoftBall(radius=0.592, sigma=1000.0, width=0.004), None, 384, 2.0, 6.0)
 
 
+@pytest.mark.slow  # (a fit: an end-to-end training of the materials, ~6 s each)
 @pytest.mark.parametrize("name", sorted(LIGHTS))
 def test_a_ball_of_known_albedo_recovers_it(name):
     split = _photos(LIGHTS[name])
