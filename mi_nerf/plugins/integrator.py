@@ -122,7 +122,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise InputError(f"nerf integrator: unknown parameter(s) {', '.join(unknown)}; "
                              f"known: {', '.join(sorted(_KNOWN))}")
         super().__init__(mi.Properties())
-        field, grid, trained, self.frame = _field(props)
+        field, grid, trained, self.frame, materials = _field(props)
         self.transport, self.max_depth, self.appearance, self.phase = _transport(props)
         # The scene's transform places the data's coordinates (those the field was trained
         # from: its checkpoint's frame); every ray samples the field's box where it crosses it.
@@ -135,7 +135,8 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             # scene (to_world) or in its light transport, it is its inner box.
             whole=field.contract and "to_world" not in props and self.transport == "camera")
         self.aovs = _aovs(props)
-        self.renderer.materials = _materials(props, self.transport, self.appearance, self.aovs)
+        self.renderer.materials = _check_materials(materials, props.get("checkpoint", ""), self.appearance,
+                                                   self.aovs)
         self.surfaces = props.get("surfaces", None)
         if self.surfaces is not None and not isinstance(self.surfaces, mi.SamplingIntegrator):
             raise InputError("nerf integrator: 'surfaces' must be a sampling integrator (e.g. path), "
@@ -257,34 +258,35 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
 
 
 def _field(props):
-    """(field, occupancy grid or None, the checkpoint's render settings, its frame)."""
+    """(field, occupancy grid or None, the checkpoint's render settings, its frame, its learned
+    materials or None), the checkpoint read once."""
     kind = props.get("field", None)
     if kind is not None and kind not in FIELDS:
         raise InputError(f"nerf integrator: field must be one of {', '.join(FIELDS)}, not {kind!r}")
     path = props.get("checkpoint", "")
     if path:
-        field, meta, grid = ckpt.load(path, kind=kind)
+        meta, arrays = ckpt.read(path)
+        field, meta, grid = ckpt.from_arrays(meta, arrays, path, kind=kind)
         enc = props.get("encoding", None)
         if enc is not None and field.config().get("encoding") != enc:
             raise InputError(f"nerf integrator: checkpoint {path} was trained with encoding "
                              f"{field.config().get('encoding')!r}, not {enc!r}")
-        return field, grid, meta.get("render") or {}, ckpt.frame_of(meta, path)
+        return field, grid, meta.get("render") or {}, ckpt.frame_of(meta, path), ckpt.materials_of(meta, arrays, path)
     config = {"seed": int(props.get("seed", 0))}
     if "encoding" in props:
         config["encoding"] = props.get("encoding")
     if "encoding" in config and kind == "hash":
         raise InputError("nerf integrator: 'encoding' applies to the classic field only")
-    return make_field(kind or "classic", **config), None, {}, Frame.identity()
+    return make_field(kind or "classic", **config), None, {}, Frame.identity(), None
 
 
 _BAKED_SAID = []  # checkpoints already told about (once per process)
 
 
-def _materials(props, transport_kind: str, appearance: str, aovs: list):
-    """The checkpoint's learned materials (``train.materials``), or None: refused where the
-    ``albedo`` AOV needs them; a lit field without them is baked, said once per checkpoint."""
-    path = props.get("checkpoint", "")
-    material = ckpt.load_materials(path) if path else None
+def _check_materials(material, path: str, appearance: str, aovs: list):
+    """The checkpoint ``path``'s learned materials (``train.materials``), or None: refused
+    where the ``albedo`` AOV needs them; a lit field without them is baked, said once per
+    checkpoint."""
     if material is None and "albedo" in aovs:
         raise InputError(f"nerf integrator: aovs 'albedo' needs learned materials, and checkpoint "
                          f"{path or '(none)'} has none (train with --materials)")

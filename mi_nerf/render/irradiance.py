@@ -40,7 +40,6 @@ from .transport import mis_weight
 CHUNK = 1 << 14
 
 
-
 def surfaces(renderer, o, d):
     """(world points ``mi.Point3f``, unit normals ``mi.Vector3f``, opacity ``mi.Float``) where
     camera rays (from their centres ``o``, unit ``d``; world) meet the field: the expected
@@ -62,24 +61,10 @@ def reflected(renderer, light, x, normal, samples: int = 16, seed: int = 0, offs
     directions per strategy; ``offset``: how far the rays leave the surface, scene units
     (None: two of the field's march steps); ``cache``: the emissive field's radiance as the
     indirect light (False: the light scene's alone, direct light with the field's shadows)."""
-    m = dr.width(x)
-    out = dr.zeros(mi.Color3f, m)
-    lift = LIFT_STEPS * renderer.step if offset is None else offset
-    for start in range(0, m, CHUNK):
-        k = min(CHUNK, m - start)
-        idx = dr.arange(mi.UInt32, k * samples) // samples + start
-        xs, ns = dr.gather(mi.Point3f, x, idx), dr.gather(mi.Vector3f, normal, idx)
-        rng = mi.PCG32(k * samples, dr.arange(mi.UInt64, k * samples) + start * samples,
-                       mi.UInt64(seed) * 2654435761 + 1442695040888963407)
-        it = dr.zeros(mi.Interaction3f, k * samples)
-        it.p = xs + ns * lift
-        value = _from_emitters(renderer, light, it, ns, rng) + _from_hemisphere(renderer, light, it, ns, rng, seed,
-                                                                                 cache)
-        sums = dr.zeros(mi.Color3f, k)
-        dr.scatter_add(sums, value, dr.arange(mi.UInt32, k * samples) // samples)
-        dr.scatter(out, sums / samples, dr.arange(mi.UInt32, k) + start)
-        dr.eval(out)
-    return out
+    def estimate(it, ns, rng, take):
+        return _from_emitters(renderer, light, it, ns, rng) + _from_hemisphere(renderer, light, it, ns, rng, seed,
+                                                                                cache)
+    return _per_point(renderer, x, normal, samples, seed * 2654435761 + 1442695040888963407, offset, estimate)
 
 
 def coat(renderer, light, x, normal, view, roughness: float = COAT_ROUGHNESS, samples: int = 4, seed: int = 0,
@@ -95,40 +80,54 @@ def coat(renderer, light, x, normal, view, roughness: float = COAT_ROUGHNESS, sa
     G1(wi), L_i as in ``reflected`` (the field's radiance and the light behind it). A
     coat reflects what surrounds the surface, so under a sky it is bluish on every colour:
     without it the sky's reflection is read as part of the albedo."""
-    m = dr.width(x)
-    out = dr.zeros(mi.Color3f, m)
-    lift = LIFT_STEPS * renderer.step if offset is None else offset
     distribution = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, roughness, True)
-    for start in range(0, m, CHUNK):
-        k = min(CHUNK, m - start)
-        idx = dr.arange(mi.UInt32, k * samples) // samples + start
-        xs, ns = dr.gather(mi.Point3f, x, idx), dr.gather(mi.Vector3f, normal, idx)
+
+    def estimate(it, ns, rng, take):
         frame = mi.Frame3f(ns)
-        wi = frame.to_local(-dr.gather(mi.Vector3f, view, idx))
-        rng = mi.PCG32(k * samples, dr.arange(mi.UInt64, k * samples) + start * samples,
-                       mi.UInt64(seed) * 2654435761 + 7)
+        wi = frame.to_local(-take(mi.Vector3f, view))
         h, _ = distribution.sample(wi, mi.Point2f(rng.next_float32(), rng.next_float32()))
         wo = mi.reflect(wi, h)
         weight = mi.fresnel(dr.dot(wi, h), COAT_IOR)[0] * distribution.G(wi, wo, h) / distribution.smith_g1(wi, h)
+        field, opacity, emitter, _ = _incoming(renderer, light, it, frame.to_world(wo), seed)
+        return dr.select((wo.z > 0) & (wi.z > 0), weight * (field + (1.0 - opacity) * emitter), 0.0)
+    return _per_point(renderer, x, normal, samples, seed * 2654435761 + 7, offset, estimate)
+
+
+def _per_point(renderer, x, normal, samples: int, stream: int, offset, estimate):
+    """The mean of ``samples`` estimates per world point ``x`` (unit ``normal``), in passes of
+    ``CHUNK`` points: ``estimate(it, ns, rng, take)`` for each point's copies, ``it`` the
+    interaction at the point lifted ``offset`` along its normal (None: ``LIFT_STEPS`` march
+    steps), ``ns`` the normals, ``rng`` a ``mi.PCG32`` (sequence ``stream``), ``take(type, a)``
+    the copies' values of a per-point array ``a``."""
+    m = dr.width(x)
+    out = dr.zeros(mi.Color3f, m)
+    lift = LIFT_STEPS * renderer.step if offset is None else offset
+    for start in range(0, m, CHUNK):
+        k = min(CHUNK, m - start)
+        copy = dr.arange(mi.UInt32, k * samples) // samples
+        idx = copy + start
+        ns = dr.gather(mi.Vector3f, normal, idx)
+        rng = mi.PCG32(k * samples, dr.arange(mi.UInt64, k * samples) + start * samples, mi.UInt64(stream))
         it = dr.zeros(mi.Interaction3f, k * samples)
-        it.p = xs + ns * lift
-        value = dr.select((wo.z > 0) & (wi.z > 0), weight * _incoming(renderer, light, it, frame.to_world(wo), seed), 0.0)
+        it.p = dr.gather(mi.Point3f, x, idx) + ns * lift
+        value = estimate(it, ns, rng, lambda kind, a: dr.gather(kind, a, idx))
         sums = dr.zeros(mi.Color3f, k)
-        dr.scatter_add(sums, value, dr.arange(mi.UInt32, k * samples) // samples)
+        dr.scatter_add(sums, value, copy)
         dr.scatter(out, sums / samples, dr.arange(mi.UInt32, k) + start)
         dr.eval(out)
     return out
 
 
 def _incoming(renderer, light, it, d, seed: int):
-    """L_i along unit directions ``d`` from ``it``: the emissive field's radiance plus the
-    light scene's behind it, through the field's transmittance (no MIS: a single strategy)."""
+    """Along unit directions ``d`` from ``it``: (the emissive field's radiance, composited over
+    black; its opacity; the radiance of the light scene behind it; that emitter's direction
+    sample, for MIS weights)."""
     ray = mi.Ray3f(it.p, d)
     si = light.ray_intersect(ray)
     field, _, opacity = renderer.trace(light, ray, seed, behind=(dr.select(si.is_valid(), si.t, dr.inf),
                                                                  dr.zeros(mi.Color3f, dr.width(d))))
     ds = mi.DirectionSample3f(light, si=si, ref=it)
-    return field + (1.0 - opacity) * ds.emitter.eval(si)
+    return field, opacity, ds.emitter.eval(si), ds  # (no emitter there: zero)
 
 
 def _from_emitters(renderer, light, it, ns, rng):
@@ -149,15 +148,7 @@ def _from_hemisphere(renderer, light, it, ns, rng, seed: int, cache: bool = True
     the light behind it through the field's transmittance, weighted against next-event
     estimation (cos / pi over its density is 1)."""
     local = mi.warp.square_to_cosine_hemisphere(mi.Point2f(rng.next_float32(), rng.next_float32()))
-    d = mi.Frame3f(ns).to_world(local)
     pdf_cos = local.z * dr.inv_pi
-    ray = mi.Ray3f(it.p, d)
-    si = light.ray_intersect(ray)
-    n = dr.width(d)
-    field, _, opacity = renderer.trace(light, ray, seed, behind=(dr.select(si.is_valid(), si.t, dr.inf),
-                                                                 dr.zeros(mi.Color3f, n)))
-    ds = mi.DirectionSample3f(light, si=si, ref=it)
-    emitter = ds.emitter.eval(si)  # (no emitter there: zero)
-    em_pdf = light.pdf_emitter_direction(it, ds, True)
-    behind = emitter * mis_weight(pdf_cos, em_pdf) * (1.0 - opacity)
+    field, opacity, emitter, ds = _incoming(renderer, light, it, mi.Frame3f(ns).to_world(local), seed)
+    behind = emitter * mis_weight(pdf_cos, light.pdf_emitter_direction(it, ds, True)) * (1.0 - opacity)
     return dr.select(local.z > 0, (field if cache else 0.0) + behind, 0.0)

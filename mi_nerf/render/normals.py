@@ -33,7 +33,6 @@ LIFT_STEPS = 2.0
 # The probes' offset and half-length, in march steps of the field (``FieldRenderer.step``).
 EPS_STEPS = 2.0
 LENGTH_STEPS = 8.0
-MIN_OPACITY = 0.5
 # The search for where a probe's density crosses a step's opacity of 1/2 (``_refined``).
 BRACKET_STEPS = 1.5
 BISECTIONS = 10
@@ -57,16 +56,15 @@ def probe(renderer, o, d, t):
     # density crosses a step's opacity of 1/2 within a step and a half of it.
     hit, t_hit, _, _ = renderer.flight(origin, direction, reach, math.log(2.0))
     t_probe = _refined(renderer, origin, direction, t_hit, dr.concat([scale + dr.zeros(mi.Float, n)] * 4))
-    opacity = dr.select(hit, 1.0, 0.0)
     q = mi.Point3f(origin + direction * t_probe)
     k = dr.arange(mi.UInt32, n)
     point = [dr.gather(mi.Point3f, q, k + j * n) for j in range(4)]
-    seen = dr.gather(mi.Float, opacity, k)
+    seen = dr.gather(mi.Bool, hit, k)
     for j in range(1, 4):
-        seen = dr.minimum(seen, dr.gather(mi.Float, opacity, k + j * n))
+        seen &= dr.gather(mi.Bool, hit, k + j * n)
     normal = dr.normalize(dr.cross(point[0] - point[1], point[2] - point[3]))
     normal = dr.select(dr.dot(normal, d) > 0, -normal, normal)
-    fallback = (seen < MIN_OPACITY) | ~dr.all(dr.isfinite(normal))
+    fallback = ~seen | ~dr.all(dr.isfinite(normal))
     if dr.any(fallback):
         normal = dr.select(fallback, renderer.gradient_normals(o + d * t, d), normal)
     normal = mi.Vector3f(normal)

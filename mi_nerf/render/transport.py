@@ -47,7 +47,7 @@ from . import lobes
 RR_DEPTH = 5
 # The isotropic phase function's value and pdf, 1 / (4 pi) per steradian (the ``lit`` field).
 ISOTROPIC = 1.0 / (4.0 * math.pi)
-# The lit field's phase functions (``phase_pdf``).
+# The lit field's phase functions: a surface's lobes (``lobes``), or isotropic.
 PHASES = ("diffuse", "isotropic")
 
 
@@ -214,9 +214,8 @@ def _scattered(sampler, vertex, si, bsdf, ctx, surface, in_field):
     medium = in_field.medium
     sample, weight = bsdf.sample(ctx, si, sampler.next_1d(surface), sampler.next_2d(surface), surface)
     u1, u2 = sampler.next_1d(medium), sampler.next_2d(medium)
-    if in_field.normal is None:
-        wo, wo_pdf = sample_phase(None, u2)
-        lobe_weight = 1.0
+    if in_field.normal is None:  # isotropic: its own sampling density, weight 1
+        wo, wo_pdf, lobe_weight = mi.warp.square_to_uniform_sphere(u2), mi.Float(ISOTROPIC), 1.0
     else:
         wo, lobe_weight, wo_pdf = lobes.sample(in_field.normal, in_field.wi, in_field.albedo, in_field.coat, u1, u2)
     d = dr.select(medium, wo, si.to_world(sample.wo))
@@ -224,20 +223,3 @@ def _scattered(sampler, vertex, si, bsdf, ctx, surface, in_field):
     ray.o = dr.select(medium, vertex.p, ray.o)
     delta = ~medium & mi.has_flag(sample.sampled_type, mi.BSDFFlags.Delta)
     return ray, dr.select(medium, lobe_weight, weight), (vertex, dr.select(medium, wo_pdf, sample.pdf), delta)
-
-
-def phase_pdf(normal, wo):
-    """The lit field's phase function at unit direction ``wo`` (per steradian; it is its own
-    sampling density): isotropic, 1 / (4 pi), where ``normal`` is None; else diffuse about the
-    unit ``normal``, max(0, n . wo) / pi."""
-    if normal is None:
-        return ISOTROPIC
-    return dr.maximum(dr.dot(normal, wo), 0.0) * dr.inv_pi
-
-
-def sample_phase(normal, sample):
-    """(unit direction, its density) drawn from ``phase_pdf`` with a 2D uniform ``sample``."""
-    if normal is None:
-        return mi.warp.square_to_uniform_sphere(sample), mi.Float(ISOTROPIC)
-    local = mi.warp.square_to_cosine_hemisphere(sample)
-    return mi.Frame3f(normal).to_world(local), local.z * dr.inv_pi

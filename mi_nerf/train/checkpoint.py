@@ -96,7 +96,11 @@ def load(path, kind: str | None = None, optimizer=None):
     ``kind``: the field type the caller expects (an error names the file when it differs).
     ``optimizer``: a ``mi.ad.Adam`` to fill with the field's parameters and saved moments.
     """
-    meta, arrays = read(path)
+    return from_arrays(*read(path), path, kind, optimizer)
+
+
+def from_arrays(meta: dict, arrays: dict, path, kind: str | None = None, optimizer=None):
+    """``load`` of a checkpoint already ``read`` (``path`` names it in errors)."""
     if kind is not None and meta["kind"] != kind:
         raise InputError(f"checkpoint {path} holds a {meta['kind']!r} field, not {kind!r}")
     try:
@@ -169,7 +173,11 @@ def save_materials(path, material, info: dict | None = None) -> None:
 def load_materials(path):
     """The checkpoint's ``MaterialField``, or None where it has none (a field trained
     without --materials)."""
-    meta, arrays = read(path)
+    return materials_of(*read(path), path)
+
+
+def materials_of(meta: dict, arrays: dict, path):
+    """``load_materials`` of a checkpoint already ``read`` (``path`` names it in errors)."""
     if not meta.get("materials"):
         return None
     try:
