@@ -17,3 +17,14 @@ def bar(iterable=None, **options):
     if not sys.stderr.isatty():
         options.setdefault("mininterval", LOG_INTERVAL_S)
     return tqdm(iterable, **options)
+
+
+_NOTED = set()
+
+
+def note(message: str) -> None:
+    """Say ``message`` on stderr as one line ``mi-nerf: ...``, once per process (data read
+    several times says what it found once)."""
+    if message not in _NOTED:
+        _NOTED.add(message)
+        print(f"mi-nerf: {message}", file=sys.stderr, flush=True)

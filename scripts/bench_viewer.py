@@ -2,7 +2,7 @@
 
     .venv/bin/python scripts/bench_viewer.py RUN DATA [--frames 30]
 
-Renders through ``viewer.FieldView`` (what ``mi-nerf view`` renders) along the default camera
+Renders through ``fieldview.FieldView`` (what ``mi-nerf view`` renders) along the default camera
 path of DATA's training cameras at 16:9: first a moving camera (``liveview.LiveView``'s size for
 the measured rate: each frame a new pose, after a warm-up pass over the moving heights), then
 each pose at rest, 512 wide (the median of three); prints a markdown table.
@@ -14,7 +14,7 @@ import numpy as np
 
 import mi_nerf  # noqa: F401
 from mi_nerf import data
-from mi_nerf.apps import liveview, viewer
+from mi_nerf.apps import fieldview, liveview
 from mi_nerf.data import camerapath
 
 p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -25,7 +25,7 @@ args = p.parse_args()
 
 path = camerapath.default_path(data.load_split(args.data, "train", limit=100), frames=args.frames)
 cams = [liveview.Camera.of(c2w, np.radians(50.0), 16 / 9) for c2w in path.poses]
-field = viewer.FieldView(args.run, path.poses[0])
+field = fieldview.FieldView(args.run, path.poses[0])
 loop = liveview.LiveView(field.render, lambda *a: None, fps=10.0, max_width=512)
 for h in liveview.HEIGHTS[:3]:   # warm-up: compile the moving sizes and the full size
     field.render(cams[0], round(h * 16 / 9), h)

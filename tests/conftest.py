@@ -1,6 +1,8 @@
+import contextlib
 import os
 import shutil
 import socket
+import types
 
 os.environ.setdefault("MI_NERF_VARIANT", "llvm_ad_rgb")
 
@@ -69,3 +71,18 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+class StandInClient:
+    """What the viewer uses of viser's client: its camera, its scene's background, atomic."""
+
+    def __init__(self, client_id=1):
+        self.client_id = client_id
+        self.camera = types.SimpleNamespace(wxyz=np.array([1.0, 0, 0, 0]), position=np.zeros(3), fov=0.6,
+                                            aspect=1.5, on_update=lambda f: setattr(self, "moved", f))
+        self.frames = []
+        self.scene = types.SimpleNamespace(set_background_image=lambda image, **kw: self.frames.append(image))
+
+    @contextlib.contextmanager
+    def atomic(self):
+        yield

@@ -1,5 +1,6 @@
 """The viewer in a real browser: headless Chromium (Debian's, through chromedriver) opens the
-page, the field's frame shows on the canvas, and the keys that orbit the camera bring the new view."""
+page, the field's frame shows on the canvas, a click on a training camera's frustum looks through
+it, and the keys that orbit the camera bring the new view."""
 import io
 import shutil
 import time
@@ -18,7 +19,7 @@ def browser():
     missing = [p for p in ("chromium", "chromedriver") if shutil.which(p) is None]
     assert not missing, f"{' and '.join(missing)} missing: apt-get install chromium chromium-driver (scripts/setup.sh)"
     options = webdriver.ChromeOptions()
-    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=640,480",
+    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--window-size=1280,800",
                 "--use-angle=swiftshader", "--enable-unsafe-swiftshader"):
         options.add_argument(arg)
     options.binary_location = shutil.which("chromium")
@@ -58,8 +59,14 @@ def test_the_page_shows_the_field_and_follows_the_camera(field_run, tiny_dataset
         # background: its colours span what the rendered frame spans.
         canvas = first[:, : first.shape[1] // 2]
         assert canvas.std() > 5.0 and frame.std() * 255 > 5.0
-        before = len(shown)
+        # The page starts behind the first training camera, looking as it looks: its frustum's
+        # apex is at the canvas's centre. A click there looks through that camera.
         ActionChains(driver).move_to_element(driver.find_element(By.TAG_NAME, "canvas")).click().perform()
+        client = next(iter(v.server.get_clients().values()))
+        assert wait_for(lambda: np.allclose(client.camera.position, v.split.poses[0][:3, 3], atol=1e-3), 20), \
+            f"clicking the first camera's frustum did not look through it: {client.camera.position}"
+        time.sleep(1.0)
+        before = len(shown)
         for _ in range(4):   # viser's keys: the arrows orbit the camera
             ActionChains(driver).key_down(Keys.ARROW_LEFT).pause(0.3).key_up(Keys.ARROW_LEFT).perform()
         assert wait_for(lambda: len(shown) > before and shown[-1][1]), "the camera moved but no new frame came"

@@ -128,6 +128,23 @@ def test_images_the_model_does_not_register_are_left_out(tmp_path):
     assert len(train) == 7 and all("stray" not in str(f) for f in train.files)
 
 
+def test_how_many_images_the_model_registers_is_said_and_too_few_refused(tmp_path, capsys):
+    """A model of 9 of the folder's 12 images says so once; one of 2 of 30 (one view to train
+    on) is refused by name."""
+    write_model(tmp_path / "a", captures.poses(9))
+    for i in range(3):
+        iio.imwrite(tmp_path / "a" / "images" / f"stray{i}.jpg", np.zeros((H, W, 3), np.uint8))
+    data.load_split(tmp_path / "a", "train")
+    data.load_split(tmp_path / "a", "test")
+    err = capsys.readouterr().err
+    assert err.count("registers 9 of the 12 images in") == 1, err
+    write_model(tmp_path / "b", captures.poses(2))
+    for i in range(28):
+        iio.imwrite(tmp_path / "b" / "images" / f"stray{i:02d}.png", np.zeros((H, W, 3), np.uint8))
+    with pytest.raises(InputError, match=r"sparse.0: the model registers 2 of the 30 images in .* at least 3"):
+        data.load_split(tmp_path / "b", "train")
+
+
 def test_poses_written_back_read_as_a_capture(tmp_path):
     """``data.write_poses`` of a COLMAP split (as ``--refine-poses`` writes RUN/transforms.json):
     a transforms.json with absolute image paths that reads to the poses written."""

@@ -1,17 +1,18 @@
 """The live view: viser's OpenCV cameras as this project's poses, the render loop's sizes and
 dropped frames (a stand-in clock and renderer), and the viewer against a stand-in client."""
-import contextlib
 import math
 import socket
-import types
 
+import mitsuba as mi
 import numpy as np
 import pytest
 
-from mi_nerf.apps import evaluate, liveview, viewer
+from mi_nerf import fields
+from mi_nerf.apps import evaluate, export, fieldview, liveview, viewer
 from mi_nerf.apps.liveview import Camera, LiveView
 from mi_nerf.data import cameras
-from conftest import free_port
+from mi_nerf.train import checkpoint
+from conftest import SMALL, StandInClient, free_port
 
 
 def test_opencv_cameras_are_opengl_poses_with_two_axes_turned(rng):
@@ -92,28 +93,13 @@ def test_a_full_frame_whose_camera_moved_is_dropped():
 def test_a_rendered_frame_is_evaluations_image_of_the_same_camera(field_run):
     pose, w, h, angle = cameras.look_at((3.0, -2.0, 1.2)), 16, 10, 0.7
     fov_y = 2 * math.atan(math.tan(angle / 2) * h / w)
-    field = viewer.FieldView(field_run, pose)
+    field = fieldview.FieldView(field_run, pose)
     frame = field.render(Camera.of(pose, fov_y, w / h), w, h)
     scene = evaluate.nerf_scene(field_run / "checkpoint.npz", pose, w, h, angle)
     _, srgb, _, _ = next(evaluate.render_views(scene, [pose], progress=False))
     np.testing.assert_allclose(frame, np.clip(srgb[..., :3], 0, 1), atol=1e-4)
     field.show = "opacity"
     assert 0.05 < field.render(Camera.of(pose, fov_y, w / h), w, h).mean() < 0.999
-
-
-class StandInClient:
-    """What the viewer uses of viser's client: its camera, its scene's background, atomic."""
-
-    def __init__(self, client_id=1):
-        self.client_id = client_id
-        self.camera = types.SimpleNamespace(wxyz=np.array([1.0, 0, 0, 0]), position=np.zeros(3), fov=0.6,
-                                            aspect=1.5, on_update=lambda f: setattr(self, "moved", f))
-        self.frames = []
-        self.scene = types.SimpleNamespace(set_background_image=lambda image, **kw: self.frames.append(image))
-
-    @contextlib.contextmanager
-    def atomic(self):
-        yield
 
 
 def test_the_viewer_shows_a_client_its_view_and_saves_paths(field_run, tiny_dataset, tmp_path):
@@ -138,8 +124,52 @@ def test_the_viewer_shows_a_client_its_view_and_saves_paths(field_run, tiny_data
         assert len(path) == 40 and path.width == 30
         np.testing.assert_allclose(path.poses[[0, -1]], [start, v.split.poses[1]], atol=1e-6)
         assert v.save_view().name == "view_0.png" and (tmp_path / "view_0.exr").exists()
+        v.keyframes = v.keyframes[:1]
+        assert v.load_path() == 2 and v.keyframes[1].pose == pytest.approx(v.split.poses[1], abs=1e-6)
+        flown = []
+        v.look_through = lambda c, c2w: flown.append(c2w)
+        v.preview(client, sleep=lambda s: None).join()   # the preview flies the path's poses
+        assert len(flown) == 40 and np.allclose(flown[-1], v.split.poses[1], atol=1e-6)
     finally:
         v.stop()
+
+
+def test_a_crop_box_from_the_page_crops_the_render_and_the_mesh(tmp_path):
+    """The page's crop box (the scene's coordinates) reaches the integrator on the render thread,
+    and the mesh button exports within it (a field dense everywhere, its density about the
+    export's threshold, so that the mesh lies all over the box: its bias is the density's)."""
+    f = fields.ClassicField(**SMALL, seed=4)
+    b = f.params["sigma_feature.bias"].numpy().copy()
+    b[0, 0] = 0.0
+    f.set_params({"sigma_feature.bias": mi.TensorXf(b)})
+    x = np.random.default_rng(0).uniform(-0.5, 0.5, (4096, 3)).astype(np.float32)
+    b[0, 0] = export.default_threshold({}) - np.median(np.array(f.density(mi.Point3f(*x.T))))
+    f.set_params({"sigma_feature.bias": mi.TensorXf(b)})
+    checkpoint.save(tmp_path / "checkpoint.npz", f)
+    v = viewer.Viewer(tmp_path, port=free_port(), max_width=32, out=tmp_path)
+    try:
+        lo, hi = v.field.box()
+        np.testing.assert_allclose(hi, -lo) and np.testing.assert_allclose(hi, v.field.renderer.field.bound)
+        pose = cameras.look_at((3.0, -2.0, 1.2))
+        camera = Camera.of(pose, 0.6, 1.0)
+        v.field.show = "opacity"
+        whole = v.call(lambda: v.field.render(camera, 16, 16))
+        v.crop_on.value, v.crop_lo.value, v.crop_hi.value = True, (-0.5, -0.5, -0.5), (0.5, 0.5, 0.5)
+        v.set_crop(v.crop_box())
+        cropped = v.call(lambda: v.field.render(camera, 16, 16))
+        assert whole.min() > 0.99 and cropped.min() == 0.0 and 0.05 < cropped.mean() < 0.8
+        assert v.field.field_crop(*v.crop_box()) == pytest.approx([-0.5] * 3 + [0.5] * 3)
+        mesh = v.call(lambda: v.export_mesh(res=24))
+        verts = np.array(trimesh_vertices(mesh))
+        assert mesh.name == "mesh_0.ply" and len(verts) and np.abs(verts).max() <= 0.5 + 1e-6
+    finally:
+        v.stop()
+
+
+def trimesh_vertices(path):
+    """The vertex positions (V, 3) of a binary PLY written by ``export.write_ply``."""
+    mesh = mi.load_dict({"type": "ply", "filename": str(path)})
+    return np.array(mi.traverse(mesh)["vertex_positions"]).reshape(-1, 3)
 
 
 def test_a_taken_port_is_named():
@@ -149,3 +179,29 @@ def test_a_taken_port_is_named():
         port = s.getsockname()[1]
         with pytest.raises(ValueError, match=f"--port {port} is taken"):
             viewer.check_port(port)
+
+
+def test_a_scenes_transport_is_the_pages_to_choose(field_run, tmp_path):
+    """A scene with the nerf integrator: the page's transport renders what the scene file
+    renders with that transport (1e-4)."""
+    def scene(transport):
+        xml = tmp_path / f"{transport}.xml"
+        xml.write_text(f"""<scene version="3.0.0">
+  <integrator type="nerf"><string name="checkpoint" value="{field_run / 'checkpoint.npz'}"/>
+    <string name="transport" value="{transport}"/><integer name="max_depth" value="2"/></integrator>
+  <emitter type="constant"><rgb name="radiance" value="0.8"/></emitter>
+  <sensor type="perspective"><sampler type="independent"><integer name="sample_count" value="2"/></sampler></sensor>
+</scene>""")
+        return xml
+
+    pose = cameras.look_at((3.0, -2.0, 1.2))
+    camera = Camera.of(pose, 0.6, 1.0)
+    view = fieldview.FieldView(scene("camera"), pose)
+    assert view.scene_file and view.transport == "camera"
+    frames = {}
+    for kind in viewer.TRANSPORTS:
+        view.transport = kind
+        frames[kind] = view.render(camera, 16, 16)
+        np.testing.assert_allclose(frames[kind], fieldview.FieldView(scene(kind), pose).render(camera, 16, 16),
+                                   atol=1e-4)
+    assert np.abs(frames["path"] - frames["camera"]).mean() > 1e-3

@@ -180,6 +180,32 @@ def test_a_camera_beyond_the_training_range_sees_the_whole_field(distance):
     assert abs(camera.sum() - exact.sum()) < 0.01 * exact.sum()
 
 
+def test_a_crop_box_leaves_out_the_field_outside_it():
+    """A crop box (scene coordinates) x >= 0, y >= 0 of a ball seen from -y: each pixel's
+    opacity is 1 - exp(-sigma chord) of the ray's chord of the ball past the plane y = 0 on
+    the right (d_x > 0), nothing on the left; a crop that holds the field's box changes nothing."""
+    ball = Ball(radius=1.2, sigma=30.0)
+
+    def opacity(crop):
+        scene = mi.load_dict({"type": "scene", "integrator": {"type": "nerf", "aovs": "opacity"}, "sensor": sensor()})
+        scene.integrator().field, scene.integrator().grid = ball, None
+        scene.integrator().renderer.crop = crop
+        return np.array(mi.render(scene, spp=1))[..., -1]
+
+    xs = (np.arange(W) + 0.5) / W * 2 - 1
+    ys = ((np.arange(H) + 0.5) / H * 2 - 1)[:, None]
+    d = np.stack(np.broadcast_arrays(xs * np.tan(FOV / 2), np.ones((H, W)), -ys * np.tan(FOV / 2)), -1)
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    half = np.sqrt(np.maximum(ball.radius ** 2 - 16.0 * (1.0 - d[..., 1] ** 2), 0.0))  # eye 4 from the centre
+    t0, t1 = 4.0 * d[..., 1] - half, 4.0 * d[..., 1] + half
+    chord = np.where(d[..., 0] > 0, np.maximum(t1 - np.maximum(t0, 4.0 / d[..., 1]), 0.0), 0.0) * (half > 0)
+    exact = 1.0 - np.exp(-ball.sigma * chord)
+    cropped = opacity(((0.0, 0.0, -2.0), (2.0, 2.0, 2.0)))
+    assert exact.sum() > 30 and np.all(cropped[:, : W // 2] == 0.0)
+    assert abs(cropped.sum() - exact.sum()) < 0.02 * exact.sum() and np.abs(cropped - exact).mean() < 0.01
+    np.testing.assert_allclose(opacity(((-2.0,) * 3, (2.0,) * 3)), opacity(None), atol=1e-6)
+
+
 def test_a_checkpoints_frame_places_the_field_in_its_datas_coordinates(tmp_path):
     """A checkpoint trained in frame F renders, under the scene's to_world T, as the same
     field with the identity frame under T F^-1 (field -> data -> scene), and without a

@@ -50,7 +50,8 @@ def _photos(folder, count, size=(24, 32)):
 
 
 def test_too_few_photos_unreadable_ones_and_a_used_folder_are_named(tmp_path, capsys):
-    """One line each, naming the folder or file; no capture and no partial folder is left."""
+    """One line each, naming the folder or file (photos of two sizes too: one camera is one size);
+    no capture and no partial folder is left."""
     _photos(tmp_path / "two", 2)
     with pytest.raises(InputError, match="two holds 2 images .* needs at least 3"):
         poses.run_poses(tmp_path / "two", tmp_path / "out")
@@ -58,12 +59,16 @@ def test_too_few_photos_unreadable_ones_and_a_used_folder_are_named(tmp_path, ca
     (tmp_path / "bad" / "p1.png").write_bytes(b"not a png")
     with pytest.raises(InputError, match="p1.png is not a readable image"):
         poses.run_poses(tmp_path / "bad", tmp_path / "out")
+    _photos(tmp_path / "sizes", 4)
+    iio.imwrite(tmp_path / "sizes" / "p9.png", np.zeros((32, 48, 3), np.uint8))
+    with pytest.raises(InputError, match=r"sizes are of 2 sizes \(4 of \d+x\d+, 1 like p9.png of 48x32\)"):
+        poses.run_poses(tmp_path / "sizes", tmp_path / "out")
     (tmp_path / "used").mkdir()
     (tmp_path / "used" / "keep.txt").write_text("mine")
     assert cli.main(["poses", str(tmp_path / "two"), str(tmp_path / "used")]) == 2
     assert "used exists and is not empty" in capsys.readouterr().err
     assert (tmp_path / "used" / "keep.txt").read_text() == "mine"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad", "two", "used"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad", "sizes", "two", "used"]
 
 
 def test_photos_that_do_not_register_say_so(tmp_path):

@@ -248,6 +248,7 @@ def _train_parser(sub) -> None:
     t.add_argument("--resume", action="store_true",
                    help="continue the run in RUN with its own settings; only --iters, --epochs and --minutes "
                         "may be given with it")
+    cli_render.train_view_arguments(t, _positive_int)
 
 
 def cmd_bench(args):
@@ -272,7 +273,7 @@ def cmd_dataset(args):
 
 def cmd_train(args):
     given = {k: v for k, v in vars(args).items()
-             if v is not None and k not in ("data", "run", "resume", "command", "variant")}
+             if v is not None and k not in ("data", "run", "resume", "command", "variant", *cli_render.VIEW_OPTIONS)}
     if "field_options" in given:
         given["field_options"] = {k: parse_value(v) for k, v in given["field_options"]}
     if args.resume:
@@ -282,7 +283,8 @@ def cmd_train(args):
             raise InputError(f"--resume continues {args.run} with its own settings; {flags} cannot change "
                              "(only --iters, --epochs and --minutes can)")
     config = TrainConfig(**given)
-    s = train(args.data, args.run, config, resume=args.resume)
+    view = cli_render.train_view(args, config)
+    s = train(args.data, args.run, config, resume=args.resume, **view.train_options() if view else {})
     print(f"{args.run}: {s['steps']} steps in {s['seconds']:.1f} s, loss {s['loss']:.5f} "
           f"(training PSNR {s['psnr']:.2f} dB), {s['samples_per_ray']:.1f} samples/ray evaluated, "
           f"{100 * s['occupied']:.1f}% of the grid occupied, {s['param_bytes'] / 2**20:.1f} MiB of "
@@ -291,6 +293,8 @@ def cmd_train(args):
         m = s["materials"]
         print(f"{args.run}: materials fitted under {m['light']}: {m['points']} surface points, their light in "
               f"{m['shading_seconds']:.1f} s, {m['steps']} steps (PSNR {mse_to_psnr(m['loss']):.2f} dB on them)")
+    if view:
+        view.stay()
 
 
 def cmd_eval(args):

@@ -1,8 +1,10 @@
 """The ``mi-nerf render`` and ``mi-nerf view`` commands: a scene file to an image, a run or a
-scene along a camera path to a video (``video``), and the live viewer (``viewer``).
-``cli`` builds the parser and runs them; its option types are passed in."""
+scene along a camera path to a video (``video``), and the live viewer (``viewer``), also in
+training (``mi-nerf train --view``: ``trainview``). ``cli`` builds the parser and runs them;
+its option types are passed in."""
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import mitsuba as mi
@@ -11,8 +13,10 @@ import numpy as np
 from .. import data
 from ..data import camerapath, images
 from ..errors import InputError, MissingFileError, scene_message
-from . import video
-from .viewer import Viewer
+from . import trainview, video
+from .viewer import Viewer, check_port
+
+VIEW_OPTIONS = ("view", "view_port", "view_share")   # mi-nerf train's options that are not settings
 
 
 def render_parser(sub, fmt, define, positive_int) -> None:
@@ -92,3 +96,55 @@ def cmd_view(args):
         viewer.stopped.wait()
     finally:
         viewer.stop()
+
+
+def train_view_arguments(t, positive_int) -> None:
+    """``mi-nerf train``'s --view options."""
+    t.add_argument("--view", action="store_true",
+                   help="serve the live view of the field as it trains on http://localhost:PORT (mi-nerf view's page: "
+                        "the step, loss, PSNR and time left shown); it stays open after training until Ctrl-C")
+    t.add_argument("--view-port", type=positive_int, default=7007, help="with --view: the port on localhost")
+    t.add_argument("--view-share", type=_share, default=trainview.SHARE,
+                   help="with --view: the share of the time the view may take from training (the page can change it)")
+
+
+def _share(text: str) -> float:
+    import argparse
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a share between 0 and 1, got {text!r}")
+    return value
+
+
+class _TrainView:
+    """``mi-nerf train --view``: the split loaded once, for training and the frustums; the
+    callback; the view kept open after training."""
+
+    def __init__(self, args, config):
+        check_port(args.view_port)   # before training starts
+        self.args = args
+        self.split = None if args.resume else data.load_split(args.data, "train", background=config.background,
+                                                              res=config.res)
+        self.view = trainview.TrainView(args.data, args.run, port=args.view_port, share=args.view_share,
+                                        split=self.split)
+
+    def train_options(self) -> dict:
+        return dict(callback=self.view, **({"split": self.split} if self.split is not None else {}))
+
+    def stay(self) -> None:
+        if self.view.viewer is None:
+            return
+        self.view.finish()
+        print(f"mi-nerf train: training done; the view stays at {self.view.url} (Ctrl-C to stop)", flush=True)
+        try:
+            self.view.viewer.stopped.wait()
+        finally:
+            self.view.stop()
+
+
+def train_view(args, config):
+    """The --view of ``mi-nerf train`` (None without it)."""
+    return _TrainView(args, config) if args.view else None

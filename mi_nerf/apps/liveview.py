@@ -7,7 +7,8 @@ next frame for it, through ``render(camera, width, height) -> image``, on the th
 
 - **moving** (the camera changed within ``settle`` seconds): the frame is drawn at the height
   that keeps ``fps`` frames per second at the measured rate of pixels per second (a running
-  mean over frames), rounded down to one of ``HEIGHTS`` (a few sizes, so that Dr.Jit compiles a
+  mean over frames; times ``share``, the part of the time frames may take, where the thread
+  also trains), rounded down to one of ``HEIGHTS`` (a few sizes, so that Dr.Jit compiles a
   few kernels, not one per size) and at least ``min_height``;
 - **at rest**: once, at full size (``max_width`` wide, capped by the viewer's own width);
 - a frame whose camera moved while it rendered is **stale**: dropped, not shown.
@@ -98,6 +99,7 @@ class LiveView:
         self.render, self.show, self.clock = render, show, clock
         self.fps, self.max_width, self.min_height, self.settle = fps, max_width, min_height, settle
         self.pixels_per_second = None   # the running mean rate, measured
+        self.share = 1.0                 # of the time frames may take (less while training)
         self._lock = threading.Lock()
         self._wanted = None              # (camera, the viewer's width in pixels or None)
         self._moved_at = -np.inf
@@ -128,7 +130,7 @@ class LiveView:
         if self.pixels_per_second is None:
             height = self.min_height
         else:
-            fit = np.sqrt(self.pixels_per_second / self.fps / camera.aspect)
+            fit = np.sqrt(self.share * self.pixels_per_second / self.fps / camera.aspect)
             height = max([h for h in HEIGHTS if h <= fit], default=self.min_height)
         height = min(max(height, self.min_height), full_h)
         return max(1, round(height * camera.aspect)), height

@@ -111,14 +111,22 @@ def _copy_images(folder: Path, target: Path) -> list:
     if len(files) < MIN_IMAGES:
         raise InputError(f"poses: {folder} holds {len(files)} images ({', '.join(IMAGE_EXTENSIONS)}); "
                          f"structure from motion needs at least {MIN_IMAGES}")
-    target.mkdir(parents=True)
+    sizes = {}   # (width, height) -> the files of that size
     for f in files:
         try:
-            readable = iio.imread(f).ndim in (2, 3)
+            shape = iio.imread(f).shape
         except Exception:
-            readable = False
-        if not readable:
+            shape = ()
+        if len(shape) not in (2, 3):
             raise InputError(f"poses: {f} is not a readable image")
+        sizes.setdefault((shape[1], shape[0]), []).append(f)
+    if len(sizes) > 1:
+        (size, most), (other, few) = sorted(sizes.items(), key=lambda kv: -len(kv[1]))[:2]
+        raise InputError(f"poses: the photos in {folder} are of {len(sizes)} sizes ({len(most)} of {size[0]}x{size[1]}, "
+                         f"{len(few)} like {few[0].name} of {other[0]}x{other[1]}); one camera needs one size: "
+                         "resize or rotate them to one, or pose each size in its own folder")
+    target.mkdir(parents=True)
+    for f in files:
         shutil.copy2(f, target / f.name)
     return [f.name for f in files]
 

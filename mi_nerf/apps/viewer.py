@@ -4,28 +4,41 @@ A viser server (the library nerfstudio's viewer is built on) on ``http://localho
 browser tab's camera goes anywhere (the field is sampled wherever a ray crosses its box), and
 one thread, which owns every Mitsuba call, renders it through the ``nerf`` integrator by
 ``liveview.LiveView``'s rules (small frames at the target rate while the camera moves, one full
-frame once it rests, stale frames dropped) into the page's background. Controls: what to show
-(RGB, depth, opacity), the resolution cap, the training cameras as frustums (with ``data``;
-clicking one looks through it), saving the current view (PNG and EXR) and the mesh into the run,
-and a camera-path editor: keyframes from the current view, the duration, saved as nerfstudio's
-camera-path JSON, which ``mi-nerf render RUN OUT.mp4 --camera-path`` renders.
+frame once it rests, stale frames dropped) into the page's background. What the page asks of
+Mitsuba (a setting, an export) is queued to that thread (``call``). That thread is the
+viewer's own (``start``), or the caller's, which renders what is due with ``pump``
+(``trainview``: between training steps).
+
+Controls: what to show (RGB, depth, opacity), the resolution cap, in a scene the transport
+(camera or path), a crop box (the scene's coordinates; drawn as a wire box) outside which the
+field is not sampled, the training cameras as frustums (with ``data``; clicking one looks
+through it), saving the current view (PNG and EXR) and the field's mesh within the crop
+(``export``) into the run, and a camera-path editor: keyframes from the current view, the
+duration, a preview that flies the camera along the path, saved as and loaded from nerfstudio's
+camera-path JSON (``camera_path.json`` in the run), which ``mi-nerf render RUN OUT.mp4
+--camera-path`` renders.
 """
 from __future__ import annotations
 
+import queue
 import socket
 import threading
+import time
 from pathlib import Path
 
-import mitsuba as mi
 import numpy as np
 
 from .. import data as datasets
 from ..data import camerapath, cameras, images
 from ..errors import InputError
-from . import video
+from ..train import rundir
+from . import export
+from .fieldview import FieldView
 from .liveview import Camera, LiveView, gl_to_opencv, opencv_to_gl
 
 SHOW = ("RGB", "depth", "opacity")
+TRANSPORTS = ("camera", "path")
+PREVIEW_FPS = 10.0   # the path preview's camera updates per second
 
 
 def check_port(port: int) -> None:
@@ -37,71 +50,36 @@ def check_port(port: int) -> None:
             raise InputError(f"--port {port} is taken by another program; choose another") from None
 
 
-class FieldView:
-    """Renders ``source`` (a run, a checkpoint or a scene XML) for any camera: one sensor per
-    image size (few sizes: ``liveview.HEIGHTS``), moved to each camera."""
-
-    def __init__(self, source, start_pose, show: str = "RGB"):
-        first = camerapath.CameraPath(start_pose[None], np.array([60.0]), 64, 48, 1.0)
-        self.scene, _, self.spp = video.path_scene(source, first, aovs="depth,opacity")
-        self.sensors, self.show = {}, show
-        self.last = None   # the last full frame: (linear rgb, camera)
-
-    def _sensor(self, width: int, height: int, aovs: bool):
-        key = (width, height, aovs)
-        if key not in self.sensors:
-            d = cameras.perspective_sensor_dict(np.eye(4), width, height, 1.0, spp=self.spp)
-            d["film"]["pixel_format"] = "rgba"
-            self.sensors[key] = mi.load_dict(d)
-        return self.sensors[key]
-
-    def render(self, camera: Camera, width: int, height: int) -> np.ndarray:
-        """The sRGB image (height, width, 3) float32 of what ``show`` asks for."""
-        sensor = self._sensor(width, height, self.show != "RGB")
-        params = mi.traverse(sensor)
-        params["to_world"] = cameras.mitsuba_to_world(camera.pose)
-        params["x_fov"] = float(np.degrees(camera.fov_x))
-        params.update()
-        img = np.array(mi.render(self.scene, sensor=sensor, spp=self.spp), dtype=np.float32)
-        self.last = (img, camera)
-        if self.show == "RGB" or img.shape[-1] < 6:
-            return np.clip(images.linear_to_srgb(np.clip(img[..., :3], 0, None)), 0, 1)
-        opacity = np.clip(img[..., 5], 0, 1)
-        if self.show == "opacity":
-            return np.repeat(opacity[..., None], 3, -1)
-        d = images.unpremultiply(img[..., 4], opacity)
-        valid = opacity > 0.5
-        lo, hi = np.percentile(d[valid], [1, 99]) if valid.any() else (0.0, 1.0)
-        shade = np.where(valid, 1.0 - np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1), 0.0)
-        return np.repeat(shade[..., None], 3, -1).astype(np.float32)
-
-
 class Viewer:
-    """The server, its controls and the render thread (the module's description)."""
+    """The server, its controls and the render loop (the module's description). ``data``: the
+    dataset (a folder, or its training ``Split``) whose cameras show as frustums, or None;
+    ``field``: a ``FieldView`` to show instead of one of ``source``; ``thread``: start the
+    render thread."""
 
     def __init__(self, source, data=None, port: int = 7007, max_width: int = 512, fps: float = 10.0,
-                 out=None):
+                 out=None, field=None, thread: bool = True):
         import viser
         check_port(port)
         self.source, self.out = Path(source), Path(out or (Path(source) if Path(source).is_dir() else "."))
-        self.split = datasets.load_split(data, "train") if data is not None else None
+        self.split = data if isinstance(data, datasets.Split) or data is None else datasets.load_split(data, "train")
         start = self._start_pose()
-        self.field = FieldView(source, start)
-        self.start, self.max_width, self.fps = start, max_width, fps
-        self.keyframes, self.views, self.pending_show = [], {}, None
-        self.show_lock = threading.Lock()  # the GUI's thread sets pending_show, the render thread takes it
+        self.field = field or FieldView(source, start)
+        self.start_pose, self.max_width, self.fps, self.share = start, max_width, fps, 1.0
+        self.keyframes, self.views, self.tasks = [], {}, queue.SimpleQueue()
         self.wake = threading.Event()   # set by any viewer's camera or setting
         self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
         self.port = port
         up = self.split.frame.up if self.split is not None else np.array([0.0, 0.0, 1.0])
         self.server.scene.set_up_direction(tuple(float(v) for v in up))
         self._controls()
+        self._crop_controls()
+        self._path_controls()
         self._frustums()
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(lambda client: self.views.pop(client.client_id, None))
-        self.stopped = threading.Event()
-        self.thread = threading.Thread(target=self._loop, daemon=True, name="mi-nerf view renderer")
-        self.thread.start()
+        self.stopped, self.thread = threading.Event(), None
+        if thread:
+            self.start()
 
     def _start_pose(self) -> np.ndarray:
         """The first view: the first training camera, stepped back along its axis by half its
@@ -120,18 +98,66 @@ class Viewer:
 
     def _controls(self) -> None:
         gui = self.server.gui
-        self.show = gui.add_dropdown("Show", SHOW, initial_value="RGB")
+        show = gui.add_dropdown("Show", SHOW, initial_value="RGB")
         self.cap = gui.add_slider("Resolution cap", 32, max(1024, self.max_width), 32, self.max_width)
         self.status = gui.add_markdown("")
-        save = gui.add_button("Save view (PNG, EXR)")
-        self.seconds = gui.add_number("Path seconds", 4.0, min=0.5, max=600.0, step=0.5)
-        add = gui.add_button("Add keyframe")
-        save_path = gui.add_button("Save camera path")
-        self.show.on_update(lambda _: self._refresh(show=self.show.value))
-        self.cap.on_update(lambda _: self._refresh())
-        save.on_click(lambda _: self.save_view())
-        add.on_click(lambda event: self.add_keyframe(event.client))
-        save_path.on_click(lambda _: self.save_path())
+        show.on_update(lambda _: self._setting(lambda: setattr(self.field, "show", show.value)))
+        self.cap.on_update(lambda _: self._setting(lambda: None))
+        if self.field.scene_file:
+            transport = gui.add_dropdown("Transport", TRANSPORTS, initial_value=self.field.transport)
+            transport.on_update(lambda _: self._setting(lambda: setattr(self.field, "transport", transport.value)))
+        gui.add_button("Save view (PNG, EXR)").on_click(lambda _: self.save_view())
+        if self.field.renderer is not None and not self.field.scene_file:
+            mesh = gui.add_button("Export mesh (PLY, within the crop)")
+            mesh.on_click(lambda _: self.tasks.put((self.export_mesh, None)) or self.wake.set())
+
+    def _crop_controls(self) -> None:
+        self.crop_on, self.crop_handle = None, None
+        if self.field.renderer is None:
+            return
+        lo, hi = (np.round(v, 3) for v in self.field.box())
+        with self.server.gui.add_folder("Crop box", expand_by_default=False):
+            self.crop_on = self.server.gui.add_checkbox("Crop", False)
+            self.crop_lo = self.server.gui.add_vector3("Min", tuple(lo), step=0.01)
+            self.crop_hi = self.server.gui.add_vector3("Max", tuple(hi), step=0.01)
+        for handle in (self.crop_on, self.crop_lo, self.crop_hi):
+            handle.on_update(lambda _: self.set_crop(self.crop_box()))
+
+    def crop_box(self):
+        """The page's crop box (lo, hi) in the scene's coordinates, or None (off)."""
+        if self.crop_on is None or not self.crop_on.value:
+            return None
+        lo, hi = np.array(self.crop_lo.value, np.float64), np.array(self.crop_hi.value, np.float64)
+        return (np.minimum(lo, hi), np.maximum(lo, hi))
+
+    def set_crop(self, box) -> None:
+        """Crop the field to ``box`` ((lo, hi), or None for none), drawn as a wire box."""
+        if self.crop_handle is not None:
+            self.crop_handle.remove()
+            self.crop_handle = None
+        if box is not None:
+            lo, hi = box
+            self.crop_handle = self.server.scene.add_box(
+                "/crop", color=(255, 200, 0), dimensions=tuple(float(v) for v in hi - lo), wireframe=True,
+                position=tuple(float(v) for v in 0.5 * (lo + hi)))
+        self._setting(lambda: setattr(self.field.renderer, "crop", box))
+
+    def _path_controls(self) -> None:
+        gui = self.server.gui
+        with gui.add_folder("Camera path"):
+            self.seconds = gui.add_number("Seconds", 4.0, min=0.5, max=600.0, step=0.5)
+            self.path_file = gui.add_text("File", "camera_path.json")
+            self.path_status = gui.add_markdown("")
+            buttons = {"Add keyframe": lambda event: self.add_keyframe(event.client),
+                       "Clear keyframes": lambda _: self.keyframes.clear() or self._path_said(),
+                       "Preview": lambda event: self.preview(event.client),
+                       "Save camera path": lambda _: self.save_path(),
+                       "Load camera path": lambda _: self.load_path()}
+            for label, action in buttons.items():
+                gui.add_button(label).on_click(action)
+
+    def _path_said(self, extra: str = "") -> None:
+        self.path_status.content = f"{len(self.keyframes)} keyframes{extra}"
 
     def _frustums(self) -> None:
         if self.split is None:
@@ -154,8 +180,9 @@ class Viewer:
     def _connect(self, client) -> None:
         view = LiveView(self.field.render, lambda image, camera, full, c=client: self._show(c, image, full),
                         fps=self.fps, max_width=int(self.cap.value), wake=self.wake)
+        view.share = self.share
         self.views[client.client_id] = (client, view)
-        self.look_through(client, self.start)
+        self.look_through(client, self.start_pose)
         client.camera.on_update(lambda cam: view.request(self.camera_of(cam), None))
         view.request(self.camera_of(client.camera), None)
 
@@ -168,25 +195,66 @@ class Viewer:
         h, w = image.shape[:2]
         self.status.content = f"{w}x{h}{'' if full else ' (moving)'}"
 
-    def _refresh(self, show=None) -> None:
-        for _, view in list(self.views.values()):
-            view.max_width = int(self.cap.value)
-            view.refresh()
-        if show is not None:
-            with self.show_lock:
-                self.pending_show = show
+    def _setting(self, change) -> None:
+        """Apply ``change`` on the render thread, then every viewer's frame again at full size."""
+        def apply():
+            change()
+            self.refresh()
+        self.tasks.put((apply, None))
         self.wake.set()
 
+    def refresh(self) -> None:
+        """Every viewer's current camera again at full size (the field or a setting changed)."""
+        for _, view in list(self.views.values()):
+            view.max_width, view.share = int(self.cap.value), self.share
+            view.refresh()
+        self.wake.set()
+
+    def call(self, fn):
+        """``fn()``'s value, run on the render thread (now, if there is none)."""
+        if self.thread is None or threading.current_thread() is self.thread:
+            return fn()
+        done = [threading.Event(), None, None]
+        self.tasks.put((fn, done))
+        self.wake.set()
+        done[0].wait()
+        if done[2] is not None:
+            raise done[2]
+        return done[1]
+
+    def pump(self) -> bool:
+        """The queued tasks, then one due frame for every viewer: whether anything ran."""
+        ran = False
+        while not self.tasks.empty():
+            fn, done = self.tasks.get()
+            ran = True
+            try:
+                value = fn()
+                if done is not None:
+                    done[1] = value
+            except Exception as err:   # a task's user error belongs to the page, not the loop
+                if done is None:
+                    self.status.content = f"error: {err}"
+                else:
+                    done[2] = err
+            if done is not None:
+                done[0].set()
+        views = [view for _, view in list(self.views.values())]
+        return any([view.step() != "idle" for view in views]) or ran
+
+    def due_in(self) -> float:
+        return min([v.due_in() for _, v in list(self.views.values())] + [0.25])
+
+    def start(self) -> None:
+        """Start the render thread (the viewer's own loop)."""
+        self.thread = threading.Thread(target=self._loop, daemon=True, name="mi-nerf view renderer")
+        self.thread.start()
+
     def _loop(self) -> None:
-        """The render thread: every viewer's due frame, else sleep until one is due."""
+        """The render thread: what is due, else sleep until something is."""
         while not self.stopped.is_set():
-            with self.show_lock:
-                show, self.pending_show = self.pending_show, None
-            if show is not None:
-                self.field.show = show
-            views = [view for _, view in list(self.views.values())]
-            if not any([view.step() != "idle" for view in views]):
-                self.wake.wait(min([v.due_in() for v in views] + [0.25]))
+            if not self.pump():
+                self.wake.wait(self.due_in())
                 self.wake.clear()
 
     def save_view(self) -> Path | None:
@@ -199,19 +267,75 @@ class Viewer:
         images.write_exr(self.out / f"view_{n}.exr", img[..., :4])
         return self.out / f"view_{n}.png"
 
+    def checkpoint(self) -> Path:
+        """The checkpoint the mesh is exported from (a training view saves the field first)."""
+        return self.source if self.source.suffix == ".npz" else rundir.checkpoint_path(self.source)
+
+    def export_mesh(self, res: int | None = None) -> Path:
+        """The field's mesh (``export``: PLY and its scene; ``res``: its lattice, else export's
+        default) within the crop box, in the run's folder as mesh_N.ply; on the render thread."""
+        box = self.crop_box()
+        crop = None if box is None else self.field.field_crop(*box)
+        out = self.out / f"mesh_{len(list(self.out.glob('mesh_*.ply')))}.ply"
+        info = export.export(self.checkpoint(), out, res=res, crop=crop)
+        self.status.content = f"{out.name}: {info['vertices']} vertices"
+        return out
+
     def add_keyframe(self, client) -> None:
         self.keyframes.append(self.camera_of(client.camera))
+        self._path_said()
 
-    def save_path(self, fps: float = 24.0, width: int = 640) -> Path | None:
-        """The keyframes as a camera path (``camerapath.from_keyframes``) in the run's folder."""
+    def path(self, fps: float = 24.0, width: int = 640) -> camerapath.CameraPath | None:
+        """The keyframes' camera path (``camerapath.from_keyframes``), or None under two."""
         if len(self.keyframes) < 2:
             return None
-        path = camerapath.from_keyframes([k.pose for k in self.keyframes], float(np.degrees(self.keyframes[0].fov_y)),
-                                         width, round(width / self.keyframes[0].aspect), float(self.seconds.value), fps)
-        camerapath.write(self.out / "camera_path.json", path)
-        return self.out / "camera_path.json"
+        first = self.keyframes[0]
+        return camerapath.from_keyframes([k.pose for k in self.keyframes], float(np.degrees(first.fov_y)),
+                                         width, round(width / first.aspect), float(self.seconds.value), fps)
+
+    def save_path(self, fps: float = 24.0, width: int = 640) -> Path | None:
+        """The keyframes as a camera path in the run's folder (the page's file name)."""
+        path = self.path(fps, width)
+        if path is None:
+            self._path_said(": two are needed to save a path")
+            return None
+        file = self.out / Path(self.path_file.value).name
+        camerapath.write(file, path)
+        self._path_said(f": saved {file.name}")
+        return file
+
+    def load_path(self) -> int:
+        """The keyframes of the page's camera-path file (``camerapath.keyframes_of``); how many."""
+        file = self.out / Path(self.path_file.value).name
+        try:
+            path = camerapath.read(file)
+        except (InputError, FileNotFoundError) as err:
+            self._path_said(f": {err}")
+            return 0
+        fov_y, aspect = np.radians(float(path.fov[0])), path.width / path.height
+        self.keyframes = [Camera.of(p, fov_y, aspect) for p in camerapath.keyframes_of(path)]
+        self.seconds.value = float(path.seconds)
+        self._path_said(f": loaded {file.name}")
+        return len(self.keyframes)
+
+    def preview(self, client, sleep=time.sleep) -> threading.Thread | None:
+        """Fly ``client``'s camera along the path, ``PREVIEW_FPS`` poses a second (a thread)."""
+        path = self.path(PREVIEW_FPS)
+        if path is None:
+            self._path_said(": two are needed to preview a path")
+            return None
+
+        def fly():
+            for c2w in path.poses:
+                self.look_through(client, c2w)
+                sleep(1.0 / PREVIEW_FPS)
+        thread = threading.Thread(target=fly, daemon=True, name="mi-nerf view path preview")
+        thread.start()
+        return thread
 
     def stop(self) -> None:
         self.stopped.set()
-        self.thread.join(timeout=10)
+        self.wake.set()
+        if self.thread is not None:
+            self.thread.join(timeout=10)
         self.server.stop()

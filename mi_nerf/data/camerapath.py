@@ -151,7 +151,23 @@ def from_keyframes(poses, fov: float, width: int, height: int, seconds: float, f
         m[:3, :3] = _slerp(a[:3, :3], b[:3, :3], f)
         m[:3, 3] = (1 - f) * a[:3, 3] + f * b[:3, 3]
         out.append(m)
-    return CameraPath(np.stack(out), np.full(frames, fov), width, height, frames / seconds)
+    keys = [{"matrix": k.ravel().tolist(), "fov": float(fov), "aspect": width / height} for k in poses]
+    return CameraPath(np.stack(out), np.full(frames, fov), width, height, frames / seconds, {"keyframes": keys})
+
+
+def keyframes_of(camera_path: CameraPath, most: int = 8) -> np.ndarray:
+    """(K, 4, 4) the keyframes an editor resumes from: those ``from_keyframes`` kept (each
+    ``matrix`` 16 numbers, an OpenGL camera-to-world row by row in the data's coordinates),
+    else up to ``most`` of the path's frames, evenly, its first and last among them."""
+    kept = camera_path.extra.get("keyframes")
+    try:
+        poses = np.array([np.asarray(k["matrix"], np.float64).reshape(4, 4) for k in kept])
+        if len(poses) >= 2 and np.all(np.isfinite(poses)):
+            return poses
+    except (TypeError, KeyError, ValueError):
+        pass   # another editor's keyframes (nerfstudio's are in its own coordinates)
+    pick = np.unique(np.round(np.linspace(0, len(camera_path) - 1, min(most, len(camera_path)))).astype(int))
+    return camera_path.poses[pick]
 
 
 def _slerp(ra, rb, f: float) -> np.ndarray:

@@ -3,7 +3,8 @@ in ``sparse/0`` (or ``sparse``), binary (``cameras.bin``, ``images.bin``) or tex
 read into a ``split.Split`` with nerfstudio's COLMAP conventions.
 
 - Each registered image is a frame, ``images/<its name>``; images the model does not register
-  are left out. Poses: COLMAP's world-to-camera (R, t) with the camera looking along +z, y
+  are left out, and how many that is is said once (``progress.note``); a model that registers
+  fewer than ``MIN_FRAMES`` images (too few to train on and hold views out) is refused. Poses: COLMAP's world-to-camera (R, t) with the camera looking along +z, y
   down, becomes the OpenGL camera-to-world of a transforms.json, inv([R | t]) with its y and z
   axes negated; the world stays COLMAP's (the field's frame is then found from the cameras,
   as for any capture without Instant-NGP's box: ``capture.capture_frame``).
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from . import capture
+from ..progress import note
 from .split import Split
 from ..errors import InputError, MissingFileError
 
@@ -38,6 +40,7 @@ CAMERA_MODELS = {
     "OPENCV": ("fl_x", "fl_y", "cx", "cy", "k1", "k2", "p1", "p2"),
 }
 MODEL_FILES = ("cameras.bin", "cameras.txt")
+MIN_FRAMES = 3
 
 
 def find(path) -> Path | None:
@@ -81,8 +84,13 @@ def transforms(path: Path, model: Path) -> dict:
             raise MissingFileError(f"{model}: image {image.name!r} is in the model but not in {path / 'images'}")
         frames.append({"file_path": f"images/{image.name}", "transform_matrix": _camera_to_world(image).tolist(),
                        **_intrinsics(reconstruction.cameras[image.camera_id], model)})
-    if not frames:
-        raise InputError(f"{model}: the model registers no image")
+    folder = sum(1 for p in (path / "images").iterdir() if p.suffix.lower() in capture.EXTENSIONS)
+    if len(frames) < MIN_FRAMES:
+        raise InputError(f"{model}: the model registers {len(frames)} of the {folder} images in {path / 'images'}; "
+                         f"at least {MIN_FRAMES} are needed to train and hold views out")
+    if len(frames) < folder:
+        note(f"{model}: the model registers {len(frames)} of the {folder} images in {path / 'images'}; "
+             "the others are left out")
     return {"frames": frames}
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from . import flight, march, occupancy, volume
 from .normals import LIFT_STEPS, probe as probe_normals
@@ -106,7 +107,9 @@ class FieldRenderer:
     ``background`` (an rgb, or "environment": the scene's environment emitter); ``whole``: a
     contracted field's camera rays march as in training, from near to infinity (its horizon
     and sky), not only through its (inner) box; ``materials``: the field's learned
-    ``fields.material.MaterialField`` (the lit field's albedo), or None.
+    ``fields.material.MaterialField`` (the lit field's albedo), or None; ``crop``: (lo, hi),
+    each (3,), a box in the scene's coordinates outside which the field is not sampled (a
+    viewer's crop box; a contracted field is then its inner box), or None.
 
     ``generated``, ``evaluated`` and ``colored`` count, of the last ``trace``, the samples
     placed, the field evaluations and the colour network's evaluations (per sample, or per
@@ -122,6 +125,7 @@ class FieldRenderer:
     background: object = (1.0, 1.0, 1.0)
     whole: bool = False
     materials: object = None
+    crop: tuple | None = None
     generated: int = 0
     evaluated: int = 0
     colored: int = 0
@@ -328,15 +332,19 @@ class FieldRenderer:
         least whole j that puts it past the box's entry (or the origin, for a ray that starts
         inside the box), so that along a training camera's ray the samples are the ones it was
         trained at, and every sample lies on the ray's chord of the box. A contracted field seen
-        ``whole`` marches from near to infinity instead."""
+        ``whole`` marches from near to infinity instead. With a ``crop`` box the chord is the
+        one of the field's box and the crop box together."""
         rays = dict(o=o, d=d, near=self.near, far=self.far, steps=self.samples)
+        crop = None if self.crop is None else _box_interval(o, d, *self.crop)   # scene distances
         o, d, scale = (self.placement or _IDENTITY).rays(o, d)
         zero = dr.zeros(mi.Float, dr.width(o))
         rays.update(o=o, d=d, start=zero, scale=mi.Float(scale) + zero)
-        if not self.whole:
+        if not self.whole or crop is not None:
             bound = self.grid.bound if self.grid is not None else self.field.bound
             dt = self.step
             t_in, t_out = march.box_interval(o, d, bound)
+            if crop is not None:
+                t_in, t_out = dr.maximum(t_in, crop[0] * scale), dr.minimum(t_out, crop[1] * scale)
             hits = (t_in <= t_out) & (t_out > 0.0)
             # The first bin whose centre lies past the entry (or the origin): all samples are
             # on the chord; start (the bin's edge) may lie up to dt / 2 before it.
@@ -352,3 +360,10 @@ class FieldRenderer:
 
 
 _IDENTITY = Placement()
+
+
+def _box_interval(o, d, lo, hi) -> tuple:
+    """(t_enter, t_exit) of rays with the box [lo, hi] ((3,) each)."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    centre, half = mi.Vector3f(*(0.5 * (lo + hi)).tolist()), mi.Vector3f(*(0.5 * (hi - lo)).tolist())
+    return march.box_interval(mi.Point3f(o) - centre, d, half)

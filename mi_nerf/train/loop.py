@@ -59,12 +59,12 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     run = Path(run_dir)
     ckpt_path = rundir.checkpoint_path(run)
     config = _run_config(run, config, resume)
-    budget_s = _field_budget(config, data_dir)
+    budget_s = field_budget(config, data_dir)
     if split is None:
         split = data.load_split(data_dir, "train", background=config.background, res=config.res)
     trainer, start_step, rows = _start(run, config, split, resume)
-    last_step = _last_step(config, trainer.batches.pixels)
-    if resume and start_step >= last_step:
+    final_step = last_step(config, trainer.batches.pixels)
+    if resume and start_step >= final_step:
         raise InputError(f"{run} has trained {start_step} steps already: --iters {config.iters} leaves nothing "
                          "to do (give more steps, or --minutes)")
     deadline = time.perf_counter() + budget_s if config.minutes else math.inf
@@ -73,12 +73,12 @@ def train(data_dir, run_dir, config: TrainConfig | None = None, resume: bool = F
     horizon_s = _horizon(config, elapsed, budget_s)
     step, loss_value = start_step, math.nan
     grid = trainer.grid
-    bar = progress_bar(total=None if math.isinf(last_step) else last_step, initial=start_step,
+    bar = progress_bar(total=None if math.isinf(final_step) else final_step, initial=start_step,
                        desc="training", unit="it", disable=not progress)
-    while step < last_step and time.perf_counter() < deadline:
+    while step < final_step and time.perf_counter() < deadline:
         t0 = time.perf_counter()
         try:
-            r = trainer.step(step, max(step / last_step, elapsed / horizon_s))
+            r = trainer.step(step, max(step / final_step, elapsed / horizon_s))
         except TrainingDiverged as e:
             bar.close()
             raise TrainingDiverged(f"{e}; training stopped, the last good checkpoint is {ckpt_path} "
@@ -119,7 +119,7 @@ def _summary(step: int, elapsed: float, loss_value: float, ckpt_path, trainer, r
             "occupied": grid.occupied_fraction() if grid is not None else 1.0}
 
 
-def _field_budget(config: TrainConfig, data_dir) -> float:
+def field_budget(config: TrainConfig, data_dir) -> float:
     """Seconds of --minutes the field trains for: all of them, or with --materials all but the
     materials' share (``materials.SHARE``; a dataset that records no light is refused first)."""
     if config.materials:
@@ -169,7 +169,7 @@ def _run_config(run: Path, config: TrainConfig | None, resume: bool) -> TrainCon
     return config
 
 
-def _last_step(config: TrainConfig, pixels: int) -> float:
+def last_step(config: TrainConfig, pixels: int) -> float:
     """The step count the budget allows: --iters, --epochs over ``pixels`` training pixels,
     the report's 3 epochs when no budget is given, inf under --minutes alone."""
     limits = [math.inf]

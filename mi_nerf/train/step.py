@@ -97,6 +97,7 @@ class Trainer:
                            split.alpha if config.grid_carve and not self.refine else None)
         self.grid = grid
         self.samples_per_ray = samples_per_ray  # of the last step: sizes the next one
+        self.last_result = None                 # the last step's StepResult
         # One frozen loss per distortion weight (a recording holds its weight as a constant).
         self._packed_loss = {0.0: FrozenFunction(self._plain_loss_fn),
                              config.distortion: FrozenFunction(self._distorted_loss_fn)}
@@ -156,7 +157,8 @@ class Trainer:
             opt.step()
             dr.eval(*[opt[k] for k in params if k in opt])
         self.samples_per_ray = generated / rays
-        return StepResult(loss_value, rays, evaluated, generated, lr)
+        self.last_result = StepResult(loss_value, rays, evaluated, generated, lr)
+        return self.last_result
 
     def _prepare(self, step: int, progress: float, phase) -> float:
         """Set this step's learning rates and the field's parameters, update the occupancy grid
