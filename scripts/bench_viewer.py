@@ -5,7 +5,8 @@
 Renders through ``fieldview.FieldView`` (what ``mi-nerf view`` renders) along the default camera
 path of DATA's training cameras at 16:9: first a moving camera (``liveview.LiveView``'s size for
 the measured rate: each frame a new pose, after a warm-up pass over the moving heights), then
-each pose at rest, 512 wide (the median of three); prints a markdown table.
+each pose at rest, 512 wide (the median of three, with the field evaluations per ray); prints a
+markdown table.
 """
 import argparse
 import time
@@ -36,13 +37,16 @@ for cam in cams:
     loop.step()
     sizes.append(loop.moving_size(cam, None))
 moving = len(cams) / (time.perf_counter() - t0)
-rest = []
+rest, per_ray = [], []
 for cam in cams[:3]:
     t = time.perf_counter()
-    field.render(cam, *loop.full_size(cam, None))
+    w, h = loop.full_size(cam, None)
+    field.render(cam, w, h)
     rest.append(time.perf_counter() - t)
+    per_ray.append(field.renderer.evaluated / (w * h))
 heights = sorted({h for _, h in sizes})
 print("| camera | frames per second | size |")
 print("|---|---|---|")
 print(f"| moving | {moving:.1f} | {', '.join(str(h) for h in heights)} pixels tall |")
-print(f"| at rest, 512 wide | {1 / np.median(rest):.1f} ({np.median(rest):.2f} s a frame) | 512x288 |")
+print(f"| at rest, 512 wide | {1 / np.median(rest):.1f} ({np.median(rest):.2f} s a frame, "
+      f"{np.median(per_ray):.1f} field evaluations per ray) | 512x288 |")
