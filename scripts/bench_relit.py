@@ -12,8 +12,9 @@ field is rendered by the ``nerf`` integrator (``transport="path"``, ``appearance
 ``emissive`` field, which ignores the light). The reference is Mitsuba's path tracer on the
 scene's own shapes under the same light. Scores: PSNR and SSIM (sRGB, clipped) on the object
 (the reference's alpha > 0.5); the ``albedo`` AOV's PSNR after a per-channel median scale
-(TensoIR's) against Mitsuba's ``albedo`` AOV; the mean normal error (degrees) against its
-``sh_normal``. Writes OUT/relit.md (the table) and OUT/relit.png (reference | materials |
+(TensoIR's) against Mitsuba's ``albedo`` AOV, and the relit image after the same scale (what
+a learned light leaves free, TensoIR's relighting score); the mean normal error (degrees)
+against its ``sh_normal``. Writes OUT/relit.md (the table) and OUT/relit.png (reference | materials |
 baked per light, the first camera).
 """
 import argparse
@@ -74,10 +75,41 @@ def scores(img, ref, mask):
     return -10 * math.log10(max(mse, 1e-12)), float(ssim_map[mask].mean()), a
 
 
+def median_scale(est, ref, mask):
+    """(3,) the per-channel median ratio of ``ref`` to ``est`` on the mask (TensoIR's scale)."""
+    return np.median(ref[mask] / np.maximum(est[mask], 1e-6), axis=0)
+
+
 def albedo_psnr(est, ref, mask):
     """PSNR of an albedo after scaling each channel by the median ratio on the mask."""
-    scale = np.median(ref[mask] / np.maximum(est[mask], 1e-6), axis=0)
+    scale = median_scale(est, ref, mask)
     return -10 * math.log10(max(np.mean((np.clip(est[mask] * scale, 0, 1) - ref[mask]) ** 2), 1e-12))
+
+
+def light_correlation(run: Path, data: Path):
+    """(over the sphere, over the upper hemisphere) the correlation, by solid angle, of a
+    learned map's luminance (RUN/light.xml) with the recorded light's (DATA/light.xml) at the
+    map's texel centres; None where either is missing."""
+    import drjit as dr
+    from mi_nerf.render import envlight
+    if not (run / "light.xml").exists() or not (data / "light.xml").exists():
+        return None
+    up = envlight.to_world_up(run / "light.xml")
+    d = envlight.directions(up)
+    lums = []
+    for xml in (run / "light.xml", data / "light.xml"):
+        emitter = mi.load_file(str(xml)).environment()
+        si = dr.zeros(mi.SurfaceInteraction3f, len(d))
+        si.wi = -mi.Vector3f(d.T.astype(np.float32))
+        e = np.array(emitter.eval(si))
+        lums.append(0.2126 * e[0] + 0.7152 * e[1] + 0.0722 * e[2])
+    w = envlight.solid_angles()
+    out = []
+    for keep in (np.ones(len(d), bool), d @ up > 0):
+        a, b, ww = lums[0][keep], lums[1][keep], w[keep] / w[keep].sum()
+        a, b = a - (ww * a).sum(), b - (ww * b).sum()
+        out.append(float((ww * a * b).sum() / np.sqrt((ww * a * a).sum() * (ww * b * b).sum())))
+    return tuple(out)
 
 
 def main():
@@ -120,6 +152,9 @@ def main():
                         "type": "nerf", "checkpoint": str(path), "transport": "path", "appearance": "lit",
                         "max_depth": args.max_depth, "jitter": True}}, args.spp)
                     row[label], _, shown = scores(img, ref, mask)
+                    if label == "materials":   # and after the albedo's per-channel scale (an unknown light's gauge)
+                        scale = median_scale(field_aov["albedo"], aov["a"], ref[..., 3] > 0.5)
+                        row["materials scaled"] = scores(img[..., :3] * scale, ref, mask)[0]
                     if k == 0:
                         strip.append(shown)
                 row["emissive"] = scores(emissive, ref, mask)[0]
@@ -132,14 +167,21 @@ def main():
                 if k == 0:
                     strip.insert(len(strip) - 2, np.clip(images.linear_to_srgb(ref[..., :3]), 0, 1))
     write(out, rows, strip, args)
+    corr = light_correlation(Path(args.run), Path(args.data))
+    if corr is not None:
+        line = f"learned light against the recorded one: correlation {corr[0]:.3f} (sphere), {corr[1]:.3f} (upper half)"
+        with open(out / "relit.md", "a") as f:
+            f.write(line + "\n")
+        print(line)
 
 
 def write(out: Path, rows, strip, args):
-    lines = ["| light | materials (dB) | baked lit (dB) | emissive (dB) |", "|---|---|---|---|"]
+    lines = ["| light | materials (dB) | materials, albedo-scaled (dB) | baked lit (dB) | emissive (dB) |",
+             "|---|---|---|---|---|"]
     for name in LIGHTS:
         r = [x for x in rows if x["light"] == name]
         lines.append(f"| {name} | " + " | ".join(f"{np.mean([x[c] for x in r]):.2f}" for c in
-                                                   ("materials", "baked lit", "emissive")) + " |")
+                                                   ("materials", "materials scaled", "baked lit", "emissive")) + " |")
     lines.append("")
     lines.append(f"albedo after the per-channel median scale: {np.mean([x['albedo'] for x in rows]):.2f} dB; "
                  f"mean normal error {np.mean([x['normal_deg'] for x in rows]):.1f} degrees "

@@ -12,7 +12,7 @@ from mi_nerf import data
 from mi_nerf.data import cameras, images
 from mi_nerf.errors import InputError
 from mi_nerf.fields.material import MaterialField
-from mi_nerf.render import tracing
+from mi_nerf.render import envlight, tracing
 from mi_nerf.train import checkpoint, materials
 
 ALBEDO = (0.7, 0.4, 0.2)
@@ -25,11 +25,16 @@ LIGHTS = {
 
 def _photos(emitter, views=12):
     """A diffuse ball of ``ALBEDO`` (radius 0.6) photographed under ``emitter``: a training split."""
+    return _photos_of({"light": emitter}, views)
+
+
+def _photos_of(emitters, views=12):
+    """The same under the ``emitters`` (a dict of scene entries)."""
     rng = np.random.default_rng(5)
     poses = np.stack([cameras.look_at(4.0 * v / np.linalg.norm(v)) for v in rng.normal(size=(views, 3))])
     scene = mi.load_dict({"type": "scene", "ball": {"type": "sphere", "radius": 0.6,
                                                     "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": ALBEDO}}},
-                          "light": emitter, "integrator": {"type": "path", "max_depth": 2, "hide_emitters": True}})
+                          **emitters, "integrator": {"type": "path", "max_depth": 2, "hide_emitters": True}})
     shots = []
     for c2w in poses:
         sensor = mi.load_dict(cameras.perspective_sensor_dict(c2w, RES, RES, 0.69, spp=256))
@@ -192,9 +197,68 @@ def test_the_fits_gradients_match_central_differences():
         assert grad[index] == pytest.approx(numeric, rel=0.02), (name, index, grad[index], numeric)
 
 
-def test_materials_on_data_that_records_no_light_are_refused_by_name(copy, tmp_path):
+def test_a_recorded_light_mitsuba_cannot_load_is_named(copy, tmp_path):
     from mi_nerf.train import TrainConfig, train
-    (copy / "light.xml").unlink()
-    with pytest.raises(InputError, match=f"--materials: {copy} records no light"):
+    (copy / "light.xml").write_text("<scene version='3.0.0'><emitter type='nonesuch'/></scene>")
+    with pytest.raises(InputError, match="Mitsuba cannot load .*light.xml"):
         train(copy, tmp_path / "run", TrainConfig(field="hash", materials=True, iters=1), progress=False)
     assert not (tmp_path / "run").exists()  # refused before anything is written
+
+
+def test_the_learned_lights_gradients_match_central_differences():
+    """d objective / d log radiance of a texel, through ``envlight.shade`` (samples of random
+    texels and transmittances) and the gauge, against central differences."""
+    rng = np.random.default_rng(3)
+    n, texels = 256, envlight.WIDTH * envlight.HEIGHT
+    f32 = lambda a: mi.Float(np.asarray(a, np.float32))  # noqa: E731
+    env = dict(field_s=mi.Color3f(*(f32(rng.uniform(0, 0.1, n)) for _ in range(3))),
+               field_r=mi.Color3f(*(f32(rng.uniform(0, 0.02, n)) for _ in range(3))),
+               vis_s=f32(rng.uniform(0, 2.0 / texels, n * texels)),
+               bin_r=mi.UInt32(rng.integers(0, texels, n).astype(np.uint32)), coat_r=f32(rng.uniform(0, 0.1, n)),
+               texels=texels, k_coat=1)
+    take = {"x": mi.Point3f(*(f32(rng.uniform(-0.5, 0.5, n)) for _ in range(3))), "opacity": f32(rng.uniform(0.6, 1, n)),
+            "color": mi.Color3f(*(f32(rng.uniform(0.1, 0.9, n)) for _ in range(3))),
+            "idx": dr.arange(mi.UInt32, n), "env": env}
+    jitter = mi.Vector3f(*(f32(rng.normal(0, 0.03, n)) for _ in range(3)))
+    material, light = MaterialField(bound=1.5, seed=4), materials.LearnedLight((0.0, 0.0, 1.0), 0.8)
+    base = rng.normal(0, 0.3, (texels, 3)).astype(np.float32)
+    light.params[light.NAME] = mi.TensorXf(base)
+    for v in [*material.params.values(), light.params[light.NAME]]:
+        dr.enable_grad(v)
+    objective, _ = materials.objective_of(material, take, mi.Color3f(1.0), jitter, light)
+    dr.backward(objective)
+    grad = dr.grad(light.params[light.NAME]).numpy().ravel()
+    for index in np.argsort(-np.abs(grad))[:3]:
+        sides = []
+        for step in (1e-2, -1e-2):
+            moved = base.copy()
+            moved.ravel()[index] += step
+            light.params[light.NAME] = mi.TensorXf(moved)
+            sides.append(float(materials.objective_of(material, take, mi.Color3f(1.0), jitter, light)[0][0]))
+        assert grad[index] == pytest.approx((sides[0] - sides[1]) / 2e-2, rel=0.02), index
+
+
+@pytest.mark.slow  # (a fit, ~10 s)
+def test_a_ball_under_an_unknown_light_finds_the_sun():
+    """The ball under a dim sky and a sun, its light not given: the learned map is brightest
+    within 25 degrees of the sun (measured: 5, the texel's own size), at the gauge's mean; the
+    pixels are reproduced, and the albedo is one colour (after the per-channel scale that an
+    unknown light leaves free: within 5% on average over the points the sun lights)."""
+    sky_and_sun = {"sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.3}}, "sun": LIGHTS["sun"]}
+    split = _photos_of(sky_and_sun)
+    targets = materials.surface_targets(_renderer(), None, split, points=4096)
+    material = MaterialField(bound=1.5)
+    light = materials.LearnedLight((0.0, 0.0, 1.0), 1.0)
+    light.start_from(targets)
+    info = materials.fit_albedo(material, targets, 0.0, progress=False, steps=300, light=light)
+    e = np.array(light.radiance())
+    brightest = envlight.directions((0.0, 0.0, 1.0))[np.argmax(e.sum(0))]
+    sun = -np.array(LIGHTS["sun"]["direction"]) / np.linalg.norm(LIGHTS["sun"]["direction"])
+    assert np.degrees(np.arccos(np.clip(brightest @ sun, -1, 1))) < 25.0, brightest
+    lum = 0.2126 * e[0] + 0.7152 * e[1] + 0.0722 * e[2]
+    assert (lum * envlight.solid_angles()).sum() / (4 * np.pi) == pytest.approx(1.0, rel=1e-4)
+    assert info["loss"] < 1e-4
+    a = np.array(material.evaluate(targets["x"])[0])
+    s, _ = envlight.shade(light.radiance(), targets["env"], dr.arange(mi.UInt32, dr.width(targets["x"])))
+    lit = np.array(s).mean(0) > np.median(np.array(s).mean(0))
+    assert np.abs(a[:, lit] / np.median(a[:, lit], axis=1, keepdims=True) - 1).mean() < 0.05

@@ -291,7 +291,8 @@ def cmd_train(args):
           f"parameters; checkpoint {s['checkpoint']}")
     if s.get("materials"):
         m = s["materials"]
-        print(f"{args.run}: materials fitted under {m['light']}: {m['points']} surface points, their light in "
+        under = f"the light learned with them, {m['light']}" if m.get("learned_light") else m["light"]
+        print(f"{args.run}: materials fitted under {under}: {m['points']} surface points, their light in "
               f"{m['shading_seconds']:.1f} s, {m['steps']} steps (PSNR {mse_to_psnr(m['loss']):.2f} dB on them)")
     if view:
         view.stay()

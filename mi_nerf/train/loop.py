@@ -121,7 +121,8 @@ def _summary(step: int, elapsed: float, loss_value: float, ckpt_path, trainer, r
 
 def field_budget(config: TrainConfig, data_dir) -> float:
     """Seconds of --minutes the field trains for: all of them, or with --materials all but the
-    materials' share (``materials.SHARE``; a dataset that records no light is refused first)."""
+    materials' share (``materials.SHARE``; a recorded light Mitsuba cannot load is refused
+    first, before anything is written)."""
     if config.materials:
         materials.light_of(data_dir)
     return 60.0 * (config.minutes or 0.0) * (1.0 - materials.SHARE if config.materials else 1.0)

@@ -19,6 +19,18 @@ shading normals are ``render.normals.probe``'s, as the ``nerf`` integrator's lit
 What the photos show beyond these two lobes (a metal, a rough coat, subsurface light) the
 model cannot.
 
+Data that records no light (a capture, ``mi-nerf poses`` output, an older dataset) gets its
+light learned with the albedo (``LearnedLight``): an environment map (``render.envlight``, 32x16
+texels of RGB radiance, exp of a parameter: non-negative; ``ENV_POINTS`` points), saved beside the checkpoint as
+``light.exr`` and ``light.xml`` (a Mitsuba scene that uses it). S and R are then linear in the
+map (``envlight.samples``: each direction's texel and the field's transmittance along it, and
+the emissive field's radiance as the indirect light), and the fit is bilinear in albedo and
+light. Their product alone is seen, so their scale is a choice (the gauge): the map's mean
+radiance over the sphere (luminance, by solid angle) is held at twice the mean linear
+luminance of the fitted pixels (an albedo of about a half where a surface sees the whole sky);
+compare an albedo or a relit image with a true one after a per-channel scale (TensoIR's
+median scale), as the benchmarks do.
+
 The points are ``POINTS`` pixels drawn at random from every training view where the field
 is opaque and, where the data has alpha, the image too (both > ``MIN_OPACITY``: not the edges,
 whose colour is part background), at their centres.
@@ -27,6 +39,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import drjit as dr
 import mitsuba as mi
@@ -34,12 +47,12 @@ import numpy as np
 
 from . import checkpoint
 from .metrics import mse_to_psnr
-from ..data import cameras, light as light_record
+from ..data import cameras, images, light as light_record
 from ..errors import InputError
 from ..fields.material import MaterialField
 from ..progress import bar as progress_bar
 from ..render.placement import Placement
-from ..render import irradiance
+from ..render import envlight, irradiance
 from ..render.srgb import linear_to_srgb, srgb_to_linear
 from ..render.tracing import FieldRenderer
 
@@ -55,6 +68,55 @@ ROBUST = 0.01
 SMOOTH = 1.0
 SMOOTH_RADIUS = 0.03
 COAT_PENALTY = 0.01
+ENV_LR = 0.05        # the learned light's log radiance
+ENV_POINTS = 1 << 16  # surface points where the light is learned (each sees every texel)
+ENV_COAT_SAMPLES = 4  # the coat's directions per point (``envlight.samples``)
+
+
+class LearnedLight:
+    """The environment map learned where the data records no light (the module's description):
+    ``params[NAME]`` the log radiance (texels, 3); ``up`` the data's up (the map's rows are
+    elevations about it); ``mean`` the gauge, the map's solid-angle mean luminance."""
+    NAME = "env.log"
+
+    def __init__(self, up, mean: float):
+        self.up, self.mean = np.asarray(up, np.float64), float(mean)
+        texels = envlight.WIDTH * envlight.HEIGHT
+        self.params = {self.NAME: mi.TensorXf(np.zeros((texels, 3), np.float32))}
+        self.weight = mi.Float((envlight.solid_angles() / (4.0 * np.pi)).astype(np.float32))
+
+    def log(self) -> mi.Color3f:
+        t = self.params[self.NAME].array
+        return mi.Color3f(*(dr.gather(mi.Float, t, dr.arange(mi.UInt32, dr.width(t) // 3) * 3 + c) for c in range(3)))
+
+    def radiance(self) -> mi.Color3f:
+        """The map (one value per texel), at the gauge's mean."""
+        e = dr.exp(self.log())
+        lum = 0.2126 * e.x + 0.7152 * e.y + 0.0722 * e.z
+        return e * (self.mean / dr.sum(self.weight * lum))
+
+    def start_from(self, targets: dict, albedo: float = 0.5, ridge: float = 1e-3) -> None:
+        """Start from the map that best explains the targets' pixels with one grey albedo (a
+        linear least-squares fit of the light alone, ridge-regularised, clipped positive):
+        left at zero, the albedo, which learns faster, takes the shading first."""
+        env = targets["env"]
+        o = np.array(targets["opacity"])[:, None]
+        color = np.array(srgb_to_linear(targets["color"])).T
+        background = np.array(targets["background"]).reshape(1, 3)
+        want = (color - (1.0 - o) * background) / (np.maximum(o, 1e-3) * albedo) - np.array(env["field_s"]).T
+        t = np.array(env["vis_s"]).reshape(len(o), env["texels"]).astype(np.float64)
+        gram = t.T @ t
+        e = np.linalg.solve(gram + ridge * np.trace(gram) / len(gram) * np.eye(len(gram)), t.T @ want)
+        e = np.maximum(e, 1e-3 * max(float(e.mean()), 1e-6))
+        self.params[self.NAME] = mi.TensorXf(np.log(e).astype(np.float32))
+
+    def write(self, folder) -> Path:
+        """``folder``/light.exr (the map) and light.xml (a scene with it as an envmap)."""
+        folder = Path(folder)
+        values = np.array(self.radiance()).T.reshape(envlight.HEIGHT, envlight.WIDTH, 3)
+        images.write_exr(folder / "light.exr", values.astype(np.float32))
+        images.atomic_write_text(folder / "light.xml", envlight.scene_xml("light.exr", self.up))
+        return folder / "light.xml"
 
 
 def renderer_of(path) -> FieldRenderer:
@@ -68,12 +130,11 @@ def renderer_of(path) -> FieldRenderer:
 
 
 def light_of(data_dir):
-    """The Mitsuba scene of the dataset's recorded light, or an error naming the folder."""
+    """The Mitsuba scene of the dataset's recorded light, None where it records none (the
+    light is then learned), or an error naming a file Mitsuba cannot load."""
     path = light_record.path_of(data_dir)
     if path is None:
-        raise InputError(f"--materials: {data_dir} records no light ({light_record.FILE}): it was not rendered by "
-                         "`mi-nerf dataset` (a capture, or an older dataset); learning an unknown light is not "
-                         "built yet")
+        return None
     try:
         return mi.load_file(str(path))
     except Exception as e:  # noqa: BLE001  (Mitsuba raises RuntimeError with its own message)
@@ -82,7 +143,8 @@ def light_of(data_dir):
 
 def surface_targets(renderer, light, split, points: int = POINTS, samples: int = SAMPLES, seed: int = 0) -> dict:
     """The fit's data: per surface point (up to ``points``) its field-frame position ``x``,
-    opacity, shading S (linear) and the pixel's sRGB colour."""
+    opacity, the pixel's sRGB colour, and its shading S and coat R (linear) under ``light``;
+    with ``light`` None, ``env``: their light-free samples (``envlight.samples``) instead."""
     rng = np.random.default_rng(seed)
     n_views, h, w = split.images.shape[:3]
     pick = rng.choice(n_views * h * w, size=min(4 * points, n_views * h * w), replace=False)
@@ -96,36 +158,48 @@ def surface_targets(renderer, light, split, points: int = POINTS, samples: int =
     keep = np.flatnonzero((np.asarray(opacity) > MIN_OPACITY) & covered)[:points]
     idx = mi.UInt32(keep.astype(np.uint32))
     x, normal = dr.gather(mi.Point3f, x, idx), dr.gather(mi.Vector3f, normal, idx)
-    shading = irradiance.reflected(renderer, light, x, normal, samples, seed)
-    coat = irradiance.coat(renderer, light, x, normal, dr.gather(mi.Vector3f, d, idx), seed=seed)
+    view_d = dr.gather(mi.Vector3f, d, idx)
     color = split.images[view[keep], pixel[keep] // w, pixel[keep] % w]
-    return dict(x=renderer.field_points(x), opacity=dr.gather(mi.Float, opacity, idx), shading=shading, coat=coat,
-                color=mi.Color3f(color.T.astype(np.float32)), background=srgb_to_linear(mi.Color3f(split.background)))
+    out = dict(x=renderer.field_points(x), opacity=dr.gather(mi.Float, opacity, idx),
+               color=mi.Color3f(color.T.astype(np.float32)), background=srgb_to_linear(mi.Color3f(split.background)))
+    if light is None:   # the light is learned: its samples, not its shading
+        out["env"] = envlight.samples(renderer, x, normal, view_d, ENV_COAT_SAMPLES, seed, split.frame.up)
+    else:
+        out["shading"] = irradiance.reflected(renderer, light, x, normal, samples, seed)
+        out["coat"] = irradiance.coat(renderer, light, x, normal, view_d, seed=seed)
+    return out
 
 
 def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int = 0, progress: bool = True,
-               steps: int | None = None) -> dict:
+               steps: int | None = None, light: LearnedLight | None = None) -> dict:
     """Adam on ``material``'s parameters for ``seconds`` (or ``steps`` steps): batches of
     ``BATCH`` of the targets' points. The objective is robust, Charbonnier's sqrt(|e|^2 +
     ``ROBUST``^2) of the sRGB error e (a point whose light was misjudged, by a shadow the field
     casts wrongly, is an outlier; squares would paint it into the albedo), plus ``SMOOTH`` times
     |a(x) - a(x + u)|^2, u ~ N(0, ``SMOOTH_RADIUS``^2) per axis (TensoIR's albedo smoothness:
     surfaces are mostly of one paint), plus ``COAT_PENALTY`` times the mean coat weight (a coat
-    only where the data needs one). Returns the last batch's mean squared error and the steps
-    taken."""
+    only where the data needs one); with a ``light`` to learn (targets of ``env`` samples), its
+    map too (no smoothness term: its texels are few, and one kept the sun from concentrating,
+    leaving its shading in the albedo). Returns the last batch's mean squared error and the
+    steps taken."""
     opt = mi.ad.Adam(lr=LR, beta_1=0.9, beta_2=0.99, epsilon=1e-15)
-    for name, value in material.params.items():
+    learned = {} if light is None else light.params
+    for name, value in {**material.params, **learned}.items():
         opt[name] = value
+    if learned:
+        opt.set_learning_rate({name: ENV_LR for name in learned})
     n = dr.width(targets["opacity"])
     rng = np.random.default_rng(seed + 1)
     deadline, done, loss_value = time.perf_counter() + seconds, 0, math.nan
     bar = progress_bar(total=None, desc="fitting the albedo", unit="it", disable=not progress)
     while (steps is None and time.perf_counter() < deadline) or (steps is not None and done < steps):
         idx = mi.UInt32(rng.integers(0, n, BATCH).astype(np.uint32))
-        take = {k: dr.gather(type(v), v, idx) for k, v in targets.items() if k != "background"}
+        take = {k: dr.gather(type(v), v, idx) for k, v in targets.items() if k not in ("background", "env")}
+        take.update(idx=idx, env=targets.get("env"))
         material.set_params({k: opt[k] for k in material.params})
+        learned.update({k: opt[k] for k in learned})
         jitter = mi.Vector3f(*[mi.Float(rng.normal(0, SMOOTH_RADIUS, BATCH).astype(np.float32)) for _ in range(3)])
-        objective, loss = objective_of(material, take, targets["background"], jitter)
+        objective, loss = objective_of(material, take, targets["background"], jitter, light)
         dr.backward(objective)
         opt.step()
         loss_value, done = float(loss[0]), done + 1
@@ -133,12 +207,17 @@ def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int
         bar.set_postfix(psnr=f"{mse_to_psnr(loss_value):.2f}", refresh=False)
     bar.close()
     material.set_params({k: opt[k] for k in material.params})
+    learned.update({k: dr.detach(opt[k]) for k in learned})
     return {"steps": done, "loss": loss_value}
 
 
-def objective_of(material: MaterialField, take: dict, background, jitter) -> tuple:
+def objective_of(material: MaterialField, take: dict, background, jitter, light=None) -> tuple:
     """(the fit's objective, the mean squared sRGB error) on the points ``take`` (a batch of
-    ``surface_targets``), ``jitter`` the smoothness term's offsets (see ``fit_albedo``)."""
+    ``surface_targets``), ``jitter`` the smoothness term's offsets (see ``fit_albedo``); with a
+    ``light`` to learn, S and R from its map and ``take``'s ``env`` samples of points ``idx``."""
+    if light is not None:
+        take = dict(take)
+        take["shading"], take["coat"] = envlight.shade(light.radiance(), take["env"], take["idx"])
     a, k = material.evaluate(take["x"])
     surface = a * take["shading"] + (k * take["coat"] if COAT else 0.0)
     pred = take["opacity"] * surface + (1.0 - take["opacity"]) * background
@@ -155,16 +234,24 @@ def objective_of(material: MaterialField, take: dict, background, jitter) -> tup
 
 def fit(checkpoint_path, data_dir, split, seconds: float, seed: int = 0, progress: bool = True) -> dict:
     """Learn the albedo of the field in ``checkpoint_path`` under ``data_dir``'s recorded
-    light from the training ``split``, in about ``seconds`` in all, and add it to the
-    checkpoint. Returns what was done (points, seconds of shading, fit steps, loss)."""
+    light (or, where it records none, with the light: ``LearnedLight``, written beside the
+    checkpoint) from the training ``split``, in about ``seconds`` in all, and add it to the
+    checkpoint. Returns what was done (points, seconds of shading, fit steps, loss, light)."""
     light = light_of(data_dir)
     start = time.perf_counter()
     renderer = renderer_of(checkpoint_path)
-    targets = surface_targets(renderer, light, split, seed=seed)
+    targets = surface_targets(renderer, light, split, POINTS if light is not None else ENV_POINTS, seed=seed)
     shaded_s = time.perf_counter() - start
     material = MaterialField(bound=renderer.field.bound, contract=renderer.field.contract, seed=seed + 1)
-    info = fit_albedo(material, targets, max(seconds - shaded_s, 5.0), seed, progress)
+    learned = None
+    if light is None:   # the gauge: twice the pixels' mean linear luminance
+        linear = srgb_to_linear(targets["color"])
+        learned = LearnedLight(split.frame.up, 2.0 * float(dr.mean(0.2126 * linear.x + 0.7152 * linear.y +
+                                                                  0.0722 * linear.z)[0]))
+        learned.start_from(targets)
+    info = fit_albedo(material, targets, max(seconds - shaded_s, 5.0), seed, progress, light=learned)
+    where = light_record.path_of(data_dir) if learned is None else learned.write(Path(checkpoint_path).parent)
     info.update(points=dr.width(targets["opacity"]), shading_seconds=shaded_s,
-                seconds=time.perf_counter() - start, light=str(light_record.path_of(data_dir)))
+                seconds=time.perf_counter() - start, light=str(where), learned_light=learned is not None)
     checkpoint.save_materials(checkpoint_path, material, info)
     return info
