@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mi_nerf import data, train
-from mi_nerf.apps import cli
+from mi_nerf.apps import cli, cli_render
 from mi_nerf.train import config, schedule
 
 
@@ -23,7 +23,7 @@ def test_each_documented_setting_is_one_option_of_train():
     given on the command line, a value reaches TrainConfig as that setting parses it."""
     actions = _train_options()
     documented = [s for s in fields(train.TrainConfig) if s.metadata.get("help") is not None]
-    assert {s.name for s in documented} == set(actions) - {"help", "data", "run", "resume"}
+    assert {s.name for s in documented} == set(actions) - {"help", "data", "run", "resume", *cli_render.VIEW_OPTIONS}
     assert "grid_threshold" not in actions and "grid_warmup" not in actions
     assert actions["samples"].help.endswith("(default: 192 for classic, 256 for hash)")
     assert actions["pose_lr"].help.endswith("(default: 0.005)")
@@ -36,6 +36,12 @@ def test_each_documented_setting_is_one_option_of_train():
     assert args.lr is None and args.refine_poses is None  # not given: TrainConfig decides
     with pytest.raises(SystemExit):
         cli.build_parser().parse_args(["train", "D", "R", "--samples", "0"])
+    # --view is the viewer's, not a setting: off by default, its share a fraction
+    args = cli.build_parser().parse_args(["train", "D", "R", "--view", "--view-share", "0.3"])
+    assert (args.view, args.view_share, args.view_port) == (True, 0.3, 7007)
+    assert cli.build_parser().parse_args(["train", "D", "R"]).view is False
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(["train", "D", "R", "--view-share", "1.5"])
 
 
 def test_settings_parse_numbers_words_and_text():
