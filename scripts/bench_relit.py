@@ -13,8 +13,9 @@ field is rendered by the ``nerf`` integrator (``transport="path"``, ``appearance
 scene's own shapes under the same light. Scores: PSNR and SSIM (sRGB, clipped) on the object
 (the reference's alpha > 0.5); the ``albedo`` AOV's PSNR after a per-channel median scale
 (TensoIR's) against Mitsuba's ``albedo`` AOV, and the relit image after the same scale (what
-a learned light leaves free, TensoIR's relighting score); the mean normal error (degrees)
-against its ``sh_normal``. Writes OUT/relit.md (the table) and OUT/relit.png (reference | materials |
+a learned light leaves free, TensoIR's relighting score); the mesh ``mi-nerf export`` writes
+(coloured by the learned albedo) path traced under the same light; the mean normal error
+(degrees) against its ``sh_normal``. Writes OUT/relit.md (the table) and OUT/relit.png (reference | materials |
 baked per light, the first camera).
 """
 import argparse
@@ -27,6 +28,7 @@ import mitsuba as mi
 import numpy as np
 
 import mi_nerf  # noqa: F401  (selects the variant)
+from mi_nerf.apps import export
 from mi_nerf.data import cameras, images, scenes
 from mi_nerf.train import rundir
 
@@ -135,6 +137,9 @@ def main():
     rows, strip = [], []
     with tempfile.TemporaryDirectory() as tmp:
         baked = baked_copy(ckpt, Path(tmp))
+        export.export(ckpt, Path(tmp) / "mesh.ply")   # coloured by the learned albedo
+        mesh = {"type": "ply", "filename": str(Path(tmp) / "mesh.ply"), "bsdf": {
+            "type": "diffuse", "reflectance": {"type": "mesh_attribute", "name": "vertex_color"}}}
         for k, c2w in enumerate(poses):
             sensor = cameras.perspective_sensor_dict(c2w, args.res, args.res, angle)
             aov = channels({**objects, "sensor": sensor, "integrator": {"type": "aov", "aovs": "a:albedo,n:sh_normal"}},
@@ -158,6 +163,8 @@ def main():
                     if k == 0:
                         strip.append(shown)
                 row["emissive"] = scores(emissive, ref, mask)[0]
+                row["mesh"] = scores(render({"mesh": mesh, "light": emitter, "sensor": sensor, "integrator": {
+                    "type": "path", "max_depth": 8, "hide_emitters": True}}, args.spp), ref, mask)[0]
                 row["albedo"] = albedo_psnr(field_aov["albedo"], aov["a"], mask)
                 n_est, n_ref = field_aov["normals"], aov["n"]
                 cos = np.sum(n_est * n_ref, -1) / np.maximum(np.linalg.norm(n_est, axis=-1) * np.linalg.norm(n_ref, axis=-1), 1e-9)
@@ -176,12 +183,13 @@ def main():
 
 
 def write(out: Path, rows, strip, args):
-    lines = ["| light | materials (dB) | materials, albedo-scaled (dB) | baked lit (dB) | emissive (dB) |",
-             "|---|---|---|---|---|"]
+    lines = ["| light | materials (dB) | materials, albedo-scaled (dB) | baked lit (dB) | emissive (dB) | "
+             "mesh with the albedo (dB) |", "|---|---|---|---|---|---|"]
     for name in LIGHTS:
         r = [x for x in rows if x["light"] == name]
         lines.append(f"| {name} | " + " | ".join(f"{np.mean([x[c] for x in r]):.2f}" for c in
-                                                   ("materials", "materials scaled", "baked lit", "emissive")) + " |")
+                                                   ("materials", "materials scaled", "baked lit", "emissive", "mesh"))
+                     + " |")
     lines.append("")
     lines.append(f"albedo after the per-channel median scale: {np.mean([x['albedo'] for x in rows]):.2f} dB; "
                  f"mean normal error {np.mean([x['normal_deg'] for x in rows]):.1f} degrees "

@@ -35,6 +35,18 @@ def test_ball_mesh_lies_on_the_level_set():
                                atol=1e-6)
 
 
+def test_a_mesh_of_a_field_with_materials_is_coloured_by_its_albedo(tmp_path):
+    """With learned materials the vertex colours are the albedo there (not the photographed
+    colour, whose light is baked in)."""
+    from mi_nerf.fields.material import MaterialField
+    material = MaterialField(bound=1.5, seed=3)
+    ball = Ball(radius=0.5, rgb=(0.1, 0.6, 0.9))
+    verts, _, colour = export.mesh(ball, None, 24, 25.0, materials=material)
+    expected = np.array(material.albedo(mi.Point3f(*(mi.Float(np.ascontiguousarray(verts[:, k])) for k in range(3)))))
+    np.testing.assert_allclose(colour, expected.T, atol=1e-6)
+    assert np.abs(colour - images.srgb_to_linear(np.array([0.1, 0.6, 0.9]))).max() > 0.05
+
+
 def test_ply_loads_in_mitsuba_with_its_vertex_colours(tmp_path):
     verts, faces, colour = export.mesh(Ball(radius=0.5, rgb=(0.1, 0.6, 0.9)), None, 24, 25.0)
     colour = colour * np.linspace(0.5, 1.0, len(colour))[:, None]  # distinct per vertex

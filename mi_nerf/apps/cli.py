@@ -311,7 +311,8 @@ def cmd_export(args):
     run = Path(args.run)
     ckpt = run if run.suffix == ".npz" else rundir.checkpoint_path(run)
     info = export.export(ckpt, args.out, res=args.res, threshold=args.threshold, crop=args.crop)
-    detail = (f"{info['vertices']} vertices, {info['faces']} triangles at density {info['threshold']:.3g}"
+    detail = (f"{info['vertices']} vertices, {info['faces']} triangles at density {info['threshold']:.3g}, "
+              f"coloured by {info['colour']}"
               if "faces" in info
               else f"{'x'.join(map(str, info['shape']))} voxels of {info['voxel']:.4f}")
     print(f"{args.out}: {detail}; wrote {', '.join(info['files'])}")

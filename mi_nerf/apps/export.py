@@ -7,8 +7,10 @@ box for a field without a grid), zero in cells the grid marks empty, as renderin
 
 - ``.ply``: the level set sigma = threshold by marching cubes (scikit-image), triangles
   wound counter-clockwise seen from outside (normals point out of the content), and a
-  ``vertex_color`` per vertex: the field's colour at the vertex seen head-on (view
-  direction -n), converted from the field's sRGB to linear, in [0, 1]. Mitsuba loads it as
+  ``vertex_color`` per vertex: the learned diffuse albedo there, for a run trained with
+  ``--materials`` (so the mesh relights as the material it is; its clear coat is left out),
+  else the field's colour at the vertex seen head-on (view direction -n: its light baked in),
+  converted from the field's sRGB to linear, in [0, 1]. Mitsuba loads it as
   ``<shape type="ply">``; ``<texture type="mesh_attribute" name="reflectance">`` with
   ``vertex_color`` uses the colours as albedo.
 - ``.vol``: the density (scene units^-1, clamped so that one voxel absorbs at most
@@ -137,8 +139,9 @@ def crop_box(field, crop=None, box=None):
     return crop[:3], crop[3:]
 
 
-def mesh(field, grid, res: int, threshold: float, crop=None, box=None):
-    """(vertices (V, 3), faces (F, 3), linear vertex colours (V, 3)) of sigma = threshold."""
+def mesh(field, grid, res: int, threshold: float, crop=None, box=None, materials=None):
+    """(vertices (V, 3), faces (F, 3), linear vertex colours (V, 3)) of sigma = threshold;
+    the colours are the learned albedo where ``materials`` (a ``MaterialField``) is given."""
     from skimage import measure
     lattice = Lattice(*occupied_box(grid, crop_box(field, crop, box)), res)
     sigma = sample_density(field, grid, lattice)
@@ -151,7 +154,11 @@ def mesh(field, grid, res: int, threshold: float, crop=None, box=None):
                                                       spacing=(lattice.h,) * 3, gradient_direction="ascent")
     verts = verts + lattice.lo
     n = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    colour = images.srgb_to_linear(np.clip(field_colour(field, verts, -n), 0.0, 1.0))
+    if materials is not None:
+        colour = np.concatenate([np.array(materials.albedo(_to_drjit(mi.Point3f, verts[i:i + _CHUNK]))).T
+                                 for i in range(0, len(verts), _CHUNK)])
+    else:
+        colour = images.srgb_to_linear(np.clip(field_colour(field, verts, -n), 0.0, 1.0))
     return verts.astype(np.float32), faces.astype(np.int32), colour.astype(np.float32)
 
 
@@ -208,10 +215,12 @@ def export(checkpoint_path, out, res: int | None = None, threshold: float | None
         raise InputError(f"export: threshold must be positive (got {threshold})")
     scene = out.with_name(out.name + ".xml")  # lego.ply.xml beside lego.vol.xml
     if out.suffix == ".ply":
-        verts, faces, colour = mesh(field, grid, res, threshold, crop, render.get("box"))
+        materials = checkpoint.load_materials(checkpoint_path)
+        verts, faces, colour = mesh(field, grid, res, threshold, crop, render.get("box"), materials)
         write_ply(out, frame.points_to_world(verts).astype(np.float32), faces, colour)
         images.atomic_write_text(scene, mesh_scene_xml(out.name, verts.min(0), verts.max(0), frame))
-        return dict(files=[str(out), str(scene)], vertices=len(verts), faces=len(faces), threshold=threshold)
+        return dict(files=[str(out), str(scene)], vertices=len(verts), faces=len(faces), threshold=threshold,
+                    colour="the learned albedo" if materials is not None else "the field's colour")
     sigma, albedo, lattice = density_volume(field, grid, res, crop, render.get("box"))
     albedo_path = out.with_name(out.stem + "_albedo.vol")
     write_vol(out, sigma * frame.scale)  # per world unit: t_field = scale t_world
