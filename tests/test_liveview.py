@@ -205,3 +205,9 @@ def test_a_scenes_transport_is_the_pages_to_choose(field_run, tmp_path):
         np.testing.assert_allclose(frames[kind], fieldview.FieldView(scene(kind), pose).render(camera, 16, 16),
                                    atol=1e-4)
     assert np.abs(frames["path"] - frames["camera"]).mean() > 1e-3
+    v = viewer.Viewer(scene("camera"), port=free_port(), max_width=32, out=tmp_path)   # the page's controls
+    try:
+        v.call(lambda: setattr(v.field, "transport", "path"))
+        assert v.field.transport == "path" and v.crop_on is not None
+    finally:
+        v.stop()

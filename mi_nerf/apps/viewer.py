@@ -20,6 +20,8 @@ camera-path JSON (``camera_path.json`` in the run), which ``mi-nerf render RUN O
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import queue
 import socket
 import threading
@@ -67,7 +69,8 @@ class Viewer:
         self.start_pose, self.max_width, self.fps, self.share = start, max_width, fps, 1.0
         self.keyframes, self.views, self.tasks = [], {}, queue.SimpleQueue()
         self.wake = threading.Event()   # set by any viewer's camera or setting
-        self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+        with contextlib.redirect_stdout(io.StringIO()):   # (viser's banner, verbose or not: the URL is ours)
+            self.server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
         self.port = port
         up = self.split.frame.up if self.split is not None else np.array([0.0, 0.0, 1.0])
         self.server.scene.set_up_direction(tuple(float(v) for v in up))
