@@ -8,7 +8,7 @@ import numpy as np
 
 from analytic import Ball, SoftBall
 from mi_nerf import fields
-from mi_nerf.render import irradiance, tracing
+from mi_nerf.render import irradiance, normals, tracing
 
 
 def _renderer(field, samples=192):
@@ -131,3 +131,31 @@ def test_the_estimators_mean_over_seeds_is_their_high_sample_value():
         reference = np.array(estimate(2048, 99))
         error = runs.std(0) / math.sqrt(len(runs))
         assert np.all(np.abs(runs.mean(0) - reference) <= 4 * error + 2e-3), (runs.mean(0), reference, error)
+
+
+class _Block(fields.Field):
+    """A dense block x in [0, 1], y in [-1, 0], |z| <= 1: a face x = 0 with an edge at y = 0."""
+    kind = "block"
+
+    def density(self, x):
+        inside = (x.x >= 0.0) & (x.x <= 1.0) & (x.y >= -1.0) & (x.y <= 0.0) & (dr.abs(x.z) <= 1.0)
+        return dr.select(inside, mi.Float(500.0), 0.0)
+
+    def __call__(self, x, d):
+        return self.density(x), mi.Color3f(0.5) + 0.0 * x.x
+
+
+def test_normals_beside_an_edge_come_from_the_probes_that_hit():
+    """Rays meeting the face x = 0 within a probe's offset of its edge: the outer probe passes
+    the edge, and the normal, from the probes that hit and the ray's own point, is the face's
+    (-1, 0, 0) to 1 degree (-grad sigma there leans 45 degrees toward the edge)."""
+    r = _renderer(_Block())
+    eps = normals.EPS_STEPS * r.step
+    yy, zz = (a.ravel().astype(np.float32) for a in np.meshgrid(np.linspace(-0.8, -0.2, 8) * eps,
+                                                                np.linspace(-0.5, 0.5, 8)))
+    o = mi.Point3f(np.full_like(yy, -4.0), yy, zz)
+    d = mi.Vector3f(1.0, 0.0, 0.0) + dr.zeros(mi.Vector3f, len(yy))
+    _, n, opacity = irradiance.surfaces(r, o, d)
+    n = np.array(n)
+    assert np.array(opacity).min() > 0.99
+    assert np.degrees(np.arccos(np.clip(-n[0], -1, 1))).max() < 1.0, n[:, :4]

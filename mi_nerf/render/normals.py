@@ -14,8 +14,10 @@ each probe marched over [0, 2 L] to the sample where its transmittance falls to 
 (``FieldRenderer.flight``: densities alone, through the occupancy grid) and its point moved to
 where the density crosses a march step's opacity of 1/2 near there (``_refined``: marched
 samples sit at steps' centres, which would make a plane seen obliquely a staircase), the
-normal turned to face -d. Where a probe misses the surface (its transmittance stays above 1/2: the
-ray meets an edge) the normal falls back to -grad sigma (``FieldRenderer.gradient_normals``). The
+normal turned to face -d. Where one probe of a pair misses the surface (its transmittance stays
+above 1/2: the ray meets an edge), that axis takes the chord from the other to the ray's own
+crossing (a fifth probe along the ray, found and refined as theirs); where both miss, the
+normal falls back to -grad sigma (``FieldRenderer.gradient_normals``). The
 same function serves training (``train.materials``, at the expected surface points of camera
 rays) and rendering (``transport``'s lit field, at its scattering points), so a field is lit
 with the normals its albedo was fitted under.
@@ -47,24 +49,27 @@ def probe(renderer, o, d, t):
     eps = EPS_STEPS * renderer.step / scale + dr.zeros(mi.Float, n)
     length = LENGTH_STEPS * renderer.step / scale + dr.zeros(mi.Float, n)
     base = o + d * (t - length)
-    offsets = (frame.s, -frame.s, frame.t, -frame.t)
+    offsets = (frame.s, -frame.s, frame.t, -frame.t, mi.Vector3f(0.0))   # (the last: the ray itself)
     starts = [base + eps * e for e in offsets]
     origin = mi.Point3f(*[dr.concat([s[i] for s in starts]) for i in range(3)])
-    direction = mi.Vector3f(*[dr.concat([d[i]] * 4) for i in range(3)])
-    reach = dr.concat([2.0 * length] * 4)
+    direction = mi.Vector3f(*[dr.concat([d[i]] * 5) for i in range(3)])
+    reach = dr.concat([2.0 * length] * 5)
     # Where each probe's optical depth reaches ln 2 (its transmittance 1/2), refined to where the
     # density crosses a step's opacity of 1/2 within a step and a half of it.
     hit, t_hit, _, _ = renderer.flight(origin, direction, reach, math.log(2.0))
-    t_probe = _refined(renderer, origin, direction, t_hit, dr.concat([scale + dr.zeros(mi.Float, n)] * 4))
+    t_probe = _refined(renderer, origin, direction, t_hit, dr.concat([scale + dr.zeros(mi.Float, n)] * 5))
     q = mi.Point3f(origin + direction * t_probe)
     k = dr.arange(mi.UInt32, n)
-    point = [dr.gather(mi.Point3f, q, k + j * n) for j in range(4)]
-    seen = dr.gather(mi.Bool, hit, k)
-    for j in range(1, 4):
-        seen &= dr.gather(mi.Bool, hit, k + j * n)
-    normal = dr.normalize(dr.cross(point[0] - point[1], point[2] - point[3]))
+    point = [dr.gather(mi.Point3f, q, k + j * n) for j in range(5)]
+    seen = [dr.gather(mi.Bool, hit, k + j * n) for j in range(5)]
+    centre = dr.select(seen[4], point[4], mi.Point3f(o + d * t))
+    # Along each axis the chord of its two probes, or, where one missed (an edge), of the one
+    # that hit and the ray's own crossing (found and refined as the probes').
+    u = dr.select(seen[0] & seen[1], point[0] - point[1], dr.select(seen[0], point[0] - centre, centre - point[1]))
+    v = dr.select(seen[2] & seen[3], point[2] - point[3], dr.select(seen[2], point[2] - centre, centre - point[3]))
+    normal = dr.normalize(dr.cross(u, v))
     normal = dr.select(dr.dot(normal, d) > 0, -normal, normal)
-    fallback = ~seen | ~dr.all(dr.isfinite(normal))
+    fallback = ~((seen[0] | seen[1]) & (seen[2] | seen[3])) | ~dr.all(dr.isfinite(normal))
     if dr.any(fallback):
         normal = dr.select(fallback, renderer.gradient_normals(o + d * t, d), normal)
     normal = mi.Vector3f(normal)
