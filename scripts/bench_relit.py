@@ -94,6 +94,7 @@ def light_correlation(run: Path, data: Path):
     map's texel centres; None where either is missing."""
     import drjit as dr
     from mi_nerf.render import envlight
+    from mi_nerf.render.srgb import luminance
     if not (run / "light.xml").exists() or not (data / "light.xml").exists():
         return None
     up = envlight.to_world_up(run / "light.xml")
@@ -104,7 +105,7 @@ def light_correlation(run: Path, data: Path):
         si = dr.zeros(mi.SurfaceInteraction3f, len(d))
         si.wi = -mi.Vector3f(d.T.astype(np.float32))
         e = np.array(emitter.eval(si))
-        lums.append(0.2126 * e[0] + 0.7152 * e[1] + 0.0722 * e[2])
+        lums.append(luminance(e))
     w = envlight.solid_angles()
     out = []
     for keep in (np.ones(len(d), bool), d @ up > 0):

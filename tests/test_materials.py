@@ -13,6 +13,7 @@ from mi_nerf.data import cameras, images
 from mi_nerf.errors import InputError
 from mi_nerf.fields.material import MaterialField
 from mi_nerf.render import envlight, tracing
+from mi_nerf.render.srgb import luminance
 from mi_nerf.train import checkpoint, materials
 
 ALBEDO = (0.7, 0.4, 0.2)
@@ -255,8 +256,7 @@ def test_a_ball_under_an_unknown_light_finds_the_sun():
     brightest = envlight.directions((0.0, 0.0, 1.0))[np.argmax(e.sum(0))]
     sun = -np.array(LIGHTS["sun"]["direction"]) / np.linalg.norm(LIGHTS["sun"]["direction"])
     assert np.degrees(np.arccos(np.clip(brightest @ sun, -1, 1))) < 25.0, brightest
-    lum = 0.2126 * e[0] + 0.7152 * e[1] + 0.0722 * e[2]
-    assert (lum * envlight.solid_angles()).sum() / (4 * np.pi) == pytest.approx(1.0, rel=1e-4)
+    assert (luminance(e) * envlight.solid_angles()).sum() / (4 * np.pi) == pytest.approx(1.0, rel=1e-4)
     assert info["loss"] < 1e-4
     a = np.array(material.evaluate(targets["x"])[0])
     s, _ = envlight.shade(light.radiance(), targets["env"], dr.arange(mi.UInt32, dr.width(targets["x"])))

@@ -125,7 +125,6 @@ class _TrainView:
 
     def __init__(self, args, config):
         check_port(args.view_port)   # before training starts
-        self.args = args
         self.split = None if args.resume else data.load_split(args.data, "train", background=config.background,
                                                               res=config.res)
         self.view = trainview.TrainView(args.data, args.run, port=args.view_port, share=args.view_share,

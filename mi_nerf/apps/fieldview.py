@@ -39,18 +39,15 @@ class FieldView:
 
     def box(self) -> tuple:
         """(lo, hi) (3,) the scene-space box around the field's box (a crop's starting value)."""
-        to_scene = np.linalg.inv(self.renderer.placement.inverse) if self.renderer.placement else np.eye(4)
         b = self.renderer.field.bound
-        corners = np.array([[x, y, z, 1.0] for x in (-b, b) for y in (-b, b) for z in (-b, b)]) @ to_scene.T
-        return corners[:, :3].min(0), corners[:, :3].max(0)
+        placed = self.renderer.placement
+        return _box_through(np.linalg.inv(placed.inverse) if placed else np.eye(4), np.full(3, -b), np.full(3, b))
 
     def field_crop(self, lo, hi) -> list:
         """Export's crop (x0 y0 z0 x1 y1 z1, field units): the field-frame box around the
         scene-space box [lo, hi]."""
-        to_field = self.renderer.placement.inverse if self.renderer.placement else np.eye(4)
-        corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                            for z in (lo[2], hi[2])]) @ to_field.T
-        return corners[:, :3].min(0).tolist() + corners[:, :3].max(0).tolist()
+        placed = self.renderer.placement
+        return np.concatenate(_box_through(placed.inverse if placed else np.eye(4), lo, hi)).tolist()
 
     def _sensor(self, width: int, height: int, aovs: bool):
         key = (width, height, aovs)
@@ -79,3 +76,10 @@ class FieldView:
         lo, hi = np.percentile(d[valid], [1, 99]) if valid.any() else (0.0, 1.0)
         shade = np.where(valid, 1.0 - np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1), 0.0)
         return np.repeat(shade[..., None], 3, -1).astype(np.float32)
+
+
+def _box_through(m, lo, hi) -> tuple:
+    """(lo, hi) (3,) the axis-aligned box around the box [lo, hi] moved by the 4x4 ``m``."""
+    corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    moved = (corners @ np.asarray(m).T)[:, :3]
+    return moved.min(0), moved.max(0)

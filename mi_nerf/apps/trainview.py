@@ -13,9 +13,9 @@ most about that part of its steps (measured by ``scripts/bench_trainview.py``). 
 rest gets a full frame of the newest field every ``REFRESH_S`` seconds. The page shows the
 step, the loss, the training PSNR and the time left.
 
-The mesh button exports the field as it is: the trainer saves it to a temporary checkpoint in
-the run's folder first. When training ends (``finish``), the view goes on from its own thread
-with the final field until the process stops.
+The mesh button exports the field as it is: the trainer saves it to a temporary checkpoint
+first (in a folder of its own, removed with the view). When training ends (``finish``), the
+view goes on from its own thread with the final field until the process stops.
 """
 from __future__ import annotations
 
@@ -40,7 +40,8 @@ class TrainView:
                  fps: float = 10.0, clock=time.perf_counter, split=None):
         self.data_dir, self.run, self.split = data_dir, Path(run_dir), split
         self.port, self.share, self.max_width, self.fps, self.clock = port, float(share), max_width, fps, clock
-        self.viewer, self.trainer = None, None
+        self.viewer, self.trainer, self.saved = None, None, None
+        self.budget_s = math.nan   # with --minutes: the field's seconds (``loop.field_budget``)
         self.began = self.view_s = 0.0
         self.refreshed = self.said = -math.inf
         self.steps_at_start, self.step = 0, 0
@@ -52,12 +53,14 @@ class TrainView:
     def open(self, trainer) -> Viewer:
         """The viewer of ``trainer``'s field (its integrator built from a temporary checkpoint,
         then given the trainer's field and grid themselves)."""
-        self.trainer = trainer
-        with tempfile.TemporaryDirectory(dir=self.run) as tmp:
-            first = Path(tmp) / "view.npz"
-            trainer.save(first, 0)
-            viewer = Viewer(first, data=self.split if self.split is not None else self.data_dir, port=self.port, max_width=self.max_width, fps=self.fps,
-                            out=self.run, thread=False)
+        self.trainer, self.saved = trainer, tempfile.TemporaryDirectory(prefix="mi-nerf-view-")
+        if trainer.config.minutes:
+            self.budget_s = loop.field_budget(trainer.config, self.data_dir)
+        first = Path(self.saved.name) / "view.npz"
+        trainer.save(first, 0)
+        data = self.split if self.split is not None else self.data_dir
+        viewer = Viewer(first, data=data, port=self.port, max_width=self.max_width, fps=self.fps, out=self.run,
+                        thread=False)
         field = viewer.field
         field.renderer.field, field.renderer.grid = trainer.field, trainer.grid
         viewer.checkpoint = self.checkpoint
@@ -74,7 +77,7 @@ class TrainView:
 
     def checkpoint(self) -> Path:
         """The field as it is now, saved for the mesh export (``Viewer.checkpoint``)."""
-        path = self.run / ".view_export.npz"
+        path = Path(self.saved.name) / "view.npz"
         self.trainer.save(path, self.step)
         return path
 
@@ -104,7 +107,7 @@ class TrainView:
         loss = "" if result is None else f" · loss {result.loss:.4g} · PSNR {mse_to_psnr(result.loss):.2f} dB"
         elapsed = now - self.began
         if config.minutes:
-            left = loop.field_budget(config, self.data_dir) - elapsed
+            left = self.budget_s - elapsed
         else:
             last = loop.last_step(config, trainer.batches.pixels)
             done = max(step - self.steps_at_start, 1)
@@ -123,3 +126,5 @@ class TrainView:
     def stop(self) -> None:
         if self.viewer is not None:
             self.viewer.stop()
+        if self.saved is not None:
+            self.saved.cleanup()

@@ -112,7 +112,7 @@ class Viewer:
         gui.add_button("Save view (PNG, EXR)").on_click(lambda _: self.save_view())
         if self.field.renderer is not None and not self.field.scene_file:
             mesh = gui.add_button("Export mesh (PLY, within the crop)")
-            mesh.on_click(lambda _: self.tasks.put((self.export_mesh, None)) or self.wake.set())
+            mesh.on_click(lambda _: self._queue(self.export_mesh))
 
     def _crop_controls(self) -> None:
         self.crop_on, self.crop_handle = None, None
@@ -198,13 +198,17 @@ class Viewer:
         h, w = image.shape[:2]
         self.status.content = f"{w}x{h}{'' if full else ' (moving)'}"
 
+    def _queue(self, fn, done=None) -> None:
+        """Run ``fn`` on the render thread (``pump``; ``done``: ``call``'s reply)."""
+        self.tasks.put((fn, done))
+        self.wake.set()
+
     def _setting(self, change) -> None:
         """Apply ``change`` on the render thread, then every viewer's frame again at full size."""
         def apply():
             change()
             self.refresh()
-        self.tasks.put((apply, None))
-        self.wake.set()
+        self._queue(apply)
 
     def refresh(self) -> None:
         """Every viewer's current camera again at full size (the field or a setting changed)."""
@@ -218,8 +222,7 @@ class Viewer:
         if self.thread is None or threading.current_thread() is self.thread:
             return fn()
         done = [threading.Event(), None, None]
-        self.tasks.put((fn, done))
-        self.wake.set()
+        self._queue(fn, done)
         done[0].wait()
         if done[2] is not None:
             raise done[2]

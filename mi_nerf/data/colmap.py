@@ -4,7 +4,8 @@ read into a ``split.Split`` with nerfstudio's COLMAP conventions.
 
 - Each registered image is a frame, ``images/<its name>``; images the model does not register
   are left out, and how many that is is said once (``progress.note``); a model that registers
-  fewer than ``MIN_FRAMES`` images (too few to train on and hold views out) is refused. Poses: COLMAP's world-to-camera (R, t) with the camera looking along +z, y
+  fewer than ``MIN_FRAMES`` images (too few to train on and hold views out) is refused.
+  Poses: COLMAP's world-to-camera (R, t) with the camera looking along +z, y
   down, becomes the OpenGL camera-to-world of a transforms.json, inv([R | t]) with its y and z
   axes negated; the world stays COLMAP's (the field's frame is then found from the cameras,
   as for any capture without Instant-NGP's box: ``capture.capture_frame``).

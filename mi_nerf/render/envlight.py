@@ -30,8 +30,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .irradiance import CHUNK, _incoming
-from .lobes import COAT_IOR, COAT_ROUGHNESS
+from .irradiance import CHUNK, coat_sample, incoming, lifted
+from .lobes import COAT_ROUGHNESS
 from .normals import LIFT_STEPS
 
 WIDTH, HEIGHT = 16, 8
@@ -88,34 +88,24 @@ def samples(renderer, x, normal, view, k_coat: int = 4, seed: int = 0, up=(0.0, 
     m = dr.width(x)
     out = {key: [] for key in ("field_s", "vis_s", "field_r", "bin_r", "coat_r")}
     distribution = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, COAT_ROUGHNESS, True)
-    chunk = max(1, CHUNK // 4)
+    chunk, lift = max(1, CHUNK // 4), LIFT_STEPS * renderer.step
     for start in range(0, m, chunk):
         n = min(chunk, m - start)
         # S: every texel's centre, its solid angle times cos / pi (the sphere's quadrature).
         copy = dr.arange(mi.UInt32, n * texels) // texels
         texel = dr.arange(mi.UInt32, n * texels) % texels
-        ns = dr.gather(mi.Vector3f, normal, copy + start)
+        it, ns = lifted(x, normal, copy + start, lift)
         d = dr.gather(mi.Vector3f, mi.Vector3f(centres.T.astype(np.float32)), texel)
         cos = dr.dot(ns, d)
         w = dr.select(cos > 0, cos * dr.gather(mi.Float, weight, texel), 0.0)
-        it = dr.zeros(mi.Interaction3f, n * texels)
-        it.p = dr.gather(mi.Point3f, x, copy + start) + ns * (LIFT_STEPS * renderer.step)
         field, opacity = _looking(renderer, empty, it, d, cos > 0, seed)
         _gathered(out, "s", n, copy, w * field, w * (1.0 - opacity), None)
         # R: the coat's lobe, sampled.
         copy = dr.arange(mi.UInt32, n * k_coat) // k_coat
-        ns = dr.gather(mi.Vector3f, normal, copy + start)
+        it, ns = lifted(x, normal, copy + start, lift)
         rng = mi.PCG32(n * k_coat, dr.arange(mi.UInt64, n * k_coat) + start * k_coat, mi.UInt64(seed * 2654435761 + 2))
-        it = dr.zeros(mi.Interaction3f, n * k_coat)
-        it.p = dr.gather(mi.Point3f, x, copy + start) + ns * (LIFT_STEPS * renderer.step)
-        frame = mi.Frame3f(ns)
-        wi = frame.to_local(-dr.gather(mi.Vector3f, view, copy + start))
-        h, _ = distribution.sample(wi, mi.Point2f(rng.next_float32(), rng.next_float32()))
-        local = mi.reflect(wi, h)
-        w = mi.fresnel(dr.dot(wi, h), COAT_IOR)[0] * distribution.G(wi, local, h) / distribution.smith_g1(wi, h)
-        valid = (local.z > 0) & (wi.z > 0)
-        w = dr.select(valid, w, 0.0) / k_coat
-        d = frame.to_world(local)
+        d, w, valid = coat_sample(distribution, ns, dr.gather(mi.Vector3f, view, copy + start), rng)
+        w = w / k_coat
         field, opacity = _looking(renderer, empty, it, d, valid, seed)
         _gathered(out, "r", n, copy, w * field, w * (1.0 - opacity), bins(d, up))
     joined = {key: np.concatenate(v) for key, v in out.items()}
@@ -126,7 +116,7 @@ def samples(renderer, x, normal, view, k_coat: int = 4, seed: int = 0, up=(0.0, 
 
 def _looking(renderer, empty, it, d, active, seed):
     """(the emissive field's radiance, its opacity) along ``d`` from ``it`` where ``active``."""
-    field, opacity, _, _ = _incoming(renderer, empty, it, d, seed)
+    field, opacity, _, _ = incoming(renderer, empty, it, d, seed)
     return dr.select(active, field, 0.0), dr.select(active, opacity, 1.0)
 
 

@@ -83,14 +83,33 @@ def coat(renderer, light, x, normal, view, roughness: float = COAT_ROUGHNESS, sa
     distribution = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, roughness, True)
 
     def estimate(it, ns, rng, take):
-        frame = mi.Frame3f(ns)
-        wi = frame.to_local(-take(mi.Vector3f, view))
-        h, _ = distribution.sample(wi, mi.Point2f(rng.next_float32(), rng.next_float32()))
-        wo = mi.reflect(wi, h)
-        weight = mi.fresnel(dr.dot(wi, h), COAT_IOR)[0] * distribution.G(wi, wo, h) / distribution.smith_g1(wi, h)
-        field, opacity, emitter, _ = _incoming(renderer, light, it, frame.to_world(wo), seed)
-        return dr.select((wo.z > 0) & (wi.z > 0), weight * (field + (1.0 - opacity) * emitter), 0.0)
+        d, weight, valid = coat_sample(distribution, ns, take(mi.Vector3f, view), rng)
+        field, opacity, emitter, _ = incoming(renderer, light, it, d, seed)
+        return dr.select(valid, weight * (field + (1.0 - opacity) * emitter), 0.0)
     return _per_point(renderer, x, normal, samples, seed * 2654435761 + 7, offset, estimate)
+
+
+def coat_sample(distribution, ns, view, rng) -> tuple:
+    """A direction of the clear coat's lobe (``distribution``, a ``mi.MicrofacetDistribution``)
+    at unit normals ``ns`` for views ``view`` (from the camera to the point), by its visible
+    normals: (the world direction, its weight F(wi . m) G(wi, w) / G1(wi), zero where either
+    direction is below the surface; that mask)."""
+    frame = mi.Frame3f(ns)
+    wi = frame.to_local(-view)
+    h, _ = distribution.sample(wi, mi.Point2f(rng.next_float32(), rng.next_float32()))
+    wo = mi.reflect(wi, h)
+    valid = (wo.z > 0) & (wi.z > 0)
+    weight = mi.fresnel(dr.dot(wi, h), COAT_IOR)[0] * distribution.G(wi, wo, h) / distribution.smith_g1(wi, h)
+    return frame.to_world(wo), dr.select(valid, weight, 0.0), valid
+
+
+def lifted(x, normal, idx, lift) -> tuple:
+    """(an interaction at each world point ``x[idx]`` lifted ``lift`` along its unit normal,
+    those normals ``mi.Vector3f``): where rays leave a surface point."""
+    ns = dr.gather(mi.Vector3f, normal, idx)
+    it = dr.zeros(mi.Interaction3f, dr.width(idx))
+    it.p = dr.gather(mi.Point3f, x, idx) + ns * lift
+    return it, ns
 
 
 def _per_point(renderer, x, normal, samples: int, stream: int, offset, estimate):
@@ -106,10 +125,8 @@ def _per_point(renderer, x, normal, samples: int, stream: int, offset, estimate)
         k = min(CHUNK, m - start)
         copy = dr.arange(mi.UInt32, k * samples) // samples
         idx = copy + start
-        ns = dr.gather(mi.Vector3f, normal, idx)
+        it, ns = lifted(x, normal, idx, lift)
         rng = mi.PCG32(k * samples, dr.arange(mi.UInt64, k * samples) + start * samples, mi.UInt64(stream))
-        it = dr.zeros(mi.Interaction3f, k * samples)
-        it.p = dr.gather(mi.Point3f, x, idx) + ns * lift
         value = estimate(it, ns, rng, lambda kind, a: dr.gather(kind, a, idx))
         sums = dr.zeros(mi.Color3f, k)
         dr.scatter_add(sums, value, copy)
@@ -118,7 +135,7 @@ def _per_point(renderer, x, normal, samples: int, stream: int, offset, estimate)
     return out
 
 
-def _incoming(renderer, light, it, d, seed: int):
+def incoming(renderer, light, it, d, seed: int):
     """Along unit directions ``d`` from ``it``: (the emissive field's radiance, composited over
     black; its opacity; the radiance of the light scene behind it; that emitter's direction
     sample, for MIS weights)."""
@@ -149,6 +166,6 @@ def _from_hemisphere(renderer, light, it, ns, rng, seed: int, cache: bool = True
     estimation (cos / pi over its density is 1)."""
     local = mi.warp.square_to_cosine_hemisphere(mi.Point2f(rng.next_float32(), rng.next_float32()))
     pdf_cos = local.z * dr.inv_pi
-    field, opacity, emitter, ds = _incoming(renderer, light, it, mi.Frame3f(ns).to_world(local), seed)
+    field, opacity, emitter, ds = incoming(renderer, light, it, mi.Frame3f(ns).to_world(local), seed)
     behind = emitter * mis_weight(pdf_cos, light.pdf_emitter_direction(it, ds, True)) * (1.0 - opacity)
     return dr.select(local.z > 0, (field if cache else 0.0) + behind, 0.0)

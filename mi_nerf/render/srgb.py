@@ -18,3 +18,9 @@ def srgb_to_linear(c):
 def linear_to_srgb(c):
     c = dr.maximum(c, 0.0)
     return dr.select(c <= 0.0031308, c * 12.92, 1.055 * dr.power(c, 1.0 / 2.4) - 0.055)
+
+
+def luminance(c):
+    """Rec. 709 luminance of linear RGB ``c``: a Dr.Jit colour, or a NumPy array with the
+    channels first."""
+    return 0.2126 * c[0] + 0.7152 * c[1] + 0.0722 * c[2]

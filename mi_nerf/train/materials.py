@@ -53,7 +53,7 @@ from ..fields.material import MaterialField
 from ..progress import bar as progress_bar
 from ..render.placement import Placement
 from ..render import envlight, irradiance
-from ..render.srgb import linear_to_srgb, srgb_to_linear
+from ..render.srgb import linear_to_srgb, luminance, srgb_to_linear
 from ..render.tracing import FieldRenderer
 
 # The share of a --minutes budget the materials take (the surface points' light, then the fit).
@@ -92,8 +92,7 @@ class LearnedLight:
     def radiance(self) -> mi.Color3f:
         """The map (one value per texel), at the gauge's mean."""
         e = dr.exp(self.log())
-        lum = 0.2126 * e.x + 0.7152 * e.y + 0.0722 * e.z
-        return e * (self.mean / dr.sum(self.weight * lum))
+        return e * (self.mean / dr.sum(self.weight * luminance(e)))
 
     def start_from(self, targets: dict, albedo: float = 0.5, ridge: float = 1e-3) -> None:
         """Start from the map that best explains the targets' pixels with one grey albedo (a
@@ -245,9 +244,7 @@ def fit(checkpoint_path, data_dir, split, seconds: float, seed: int = 0, progres
     material = MaterialField(bound=renderer.field.bound, contract=renderer.field.contract, seed=seed + 1)
     learned = None
     if light is None:   # the gauge: twice the pixels' mean linear luminance
-        linear = srgb_to_linear(targets["color"])
-        learned = LearnedLight(split.frame.up, 2.0 * float(dr.mean(0.2126 * linear.x + 0.7152 * linear.y +
-                                                                  0.0722 * linear.z)[0]))
+        learned = LearnedLight(split.frame.up, 2.0 * float(dr.mean(luminance(srgb_to_linear(targets["color"])))[0]))
         learned.start_from(targets)
     info = fit_albedo(material, targets, max(seconds - shaded_s, 5.0), seed, progress, light=learned)
     where = light_record.path_of(data_dir) if learned is None else learned.write(Path(checkpoint_path).parent)
