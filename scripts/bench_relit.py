@@ -44,6 +44,37 @@ LIGHTS = {
 }
 
 
+# The benchmark's two more (issue 44: five held-out lights): an area light, and a sunset map
+# (``sunset``) unlike the data's sky.
+MORE_LIGHTS = {
+    "area light": {"type": "rectangle", "to_world": mi.ScalarTransform4f().look_at([0.5, -2.5, 3.5], [0, 0, 0], [0, 0, 1])
+                   @ mi.ScalarTransform4f().scale(0.6),
+                   "emitter": {"type": "area", "radiance": {"type": "rgb", "value": [45.0, 45.0, 50.0]}}},
+    "sunset map": None,   # (written by ``sunset`` into the run's temporary folder)
+}
+
+
+def sunset(folder: Path) -> dict:
+    """An envmap emitter of a sunset (64x32, Z up): a warm horizon under a deep blue zenith,
+    a sun 8 degrees high at azimuth 60 degrees, the ground dark brown."""
+    h, w = 32, 64
+    theta = (np.arange(h) + 0.5) / h * np.pi                # from the zenith
+    phi = (np.arange(w) + 0.5) / w * 2 * np.pi
+    elev = 0.5 * np.pi - theta[:, None] + 0 * phi[None]
+    up = np.clip(elev / (0.5 * np.pi), 0, 1)[..., None]
+    sky = (1 - up) * np.array([2.0, 0.9, 0.35]) + up * np.array([0.15, 0.3, 0.9])
+    img = np.where(elev[..., None] > 0, sky, np.array([0.08, 0.05, 0.03]))
+    d = np.stack([np.sin(theta)[:, None] * np.cos(phi), np.sin(theta)[:, None] * np.sin(phi) + 0 * phi,
+                  np.cos(theta)[:, None] + 0 * phi], -1)
+    sun = np.array([np.cos(np.radians(8)) * np.cos(np.radians(60)), np.cos(np.radians(8)) * np.sin(np.radians(60)),
+                    np.sin(np.radians(8))])
+    img = img + (d @ sun > np.cos(np.radians(4)))[..., None] * np.array([60.0, 35.0, 15.0])
+    path = folder / "sunset.exr"
+    mi.Bitmap(img.astype(np.float32)).write(str(path))
+    # (the map's own frame is Y up: turn it to Z up as the data's sky is)
+    return {"type": "envmap", "filename": str(path), "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], 90)}
+
+
 def baked_copy(ckpt: Path, folder: Path) -> Path:
     """The checkpoint without its materials (the baked ``lit``)."""
     with np.load(ckpt, allow_pickle=False) as z:
@@ -124,6 +155,8 @@ def main():
     p.add_argument("--spp", type=int, default=64)
     p.add_argument("--ref-spp", type=int, default=256)
     p.add_argument("--cameras", type=int, default=4, help="how many of the four cameras")
+    p.add_argument("--lights", type=int, choices=(3, 5), default=3,
+                   help="3: the small check's; 5: also an area light and a sunset map (the benchmark's)")
     p.add_argument("--max-depth", type=int, default=5, help="the field's paths' longest, in vertices")
     p.add_argument("--out", default=None, help="folder of relit.md and relit.png (default: RUN)")
     args = p.parse_args()
@@ -137,6 +170,9 @@ def main():
                                            math.sin(math.radians(20))])) for a in (20, 110, 200, 290)][:args.cameras]
     rows, strip = [], []
     with tempfile.TemporaryDirectory() as tmp:
+        lights = dict(LIGHTS)
+        if args.lights == 5:
+            lights.update({**MORE_LIGHTS, "sunset map": sunset(Path(tmp))})
         baked = baked_copy(ckpt, Path(tmp))
         export.export(ckpt, Path(tmp) / "mesh.ply")   # coloured by the learned albedo
         mesh = {"type": "ply", "filename": str(Path(tmp) / "mesh.ply"), "bsdf": {
@@ -148,7 +184,7 @@ def main():
             field_aov = channels({"sensor": sensor, "integrator": {"type": "nerf", "checkpoint": str(ckpt),
                                                                    "aovs": "albedo,normals"}}, 1)
             emissive = render({"sensor": sensor, "integrator": {"type": "nerf", "checkpoint": str(ckpt)}}, 1)
-            for name, emitter in LIGHTS.items():
+            for name, emitter in lights.items():
                 ref = render({**objects, "light": emitter, "sensor": sensor,
                               "integrator": {"type": "path", "max_depth": 8, "hide_emitters": True}}, args.ref_spp)
                 mask = ref[..., 3] > 0.5
@@ -174,7 +210,7 @@ def main():
                 print(row, flush=True)
                 if k == 0:
                     strip.insert(len(strip) - 2, np.clip(images.linear_to_srgb(ref[..., :3]), 0, 1))
-    write(out, rows, strip, args)
+    write(out, rows, strip, args, list(lights))
     corr = light_correlation(Path(args.run), Path(args.data))
     if corr is not None:
         line = f"learned light against the recorded one: correlation {corr[0]:.3f} (sphere), {corr[1]:.3f} (upper half)"
@@ -183,10 +219,10 @@ def main():
         print(line)
 
 
-def write(out: Path, rows, strip, args):
+def write(out: Path, rows, strip, args, names):
     lines = ["| light | materials (dB) | materials, albedo-scaled (dB) | baked lit (dB) | emissive (dB) | "
              "mesh with the albedo (dB) |", "|---|---|---|---|---|---|"]
-    for name in LIGHTS:
+    for name in names:
         r = [x for x in rows if x["light"] == name]
         lines.append(f"| {name} | " + " | ".join(f"{np.mean([x[c] for x in r]):.2f}" for c in
                                                    ("materials", "materials scaled", "baked lit", "emissive", "mesh"))

@@ -131,6 +131,18 @@ def test_scene_with_the_field_placed_on_a_floor_renders(tmp_path):
     assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.min() > 0
 
 
+def test_the_capture_relit_in_the_stage_renders(tmp_path):
+    """scenes/capture_light_transport.xml: a field cropped, turned and scaled into the stage,
+    lit by its emitters."""
+    ckpt = tmp_path / "f.npz"
+    checkpoint.save(ckpt, fields.HashField(**TINY_HASH))
+    out = tmp_path / "s.exr"
+    assert cli.main(["render", "scenes/capture_light_transport.xml", str(out), "-D", f"checkpoint={ckpt}",
+                     "-D", "res=8", "-D", "spp=2"]) == 0
+    img = images.read_image(out)
+    assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.max() > 0
+
+
 def test_scene_errors_are_one_line_naming_file_line_and_parameter(tmp_path, capsys):
     """A bad nerf parameter in a scene file: Mitsuba's parser error without the Python
     traceback it embeds; a missing environment: the integrator's message, not Dr.Jit's wrapper

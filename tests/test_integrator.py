@@ -132,6 +132,8 @@ def test_checkpoint_says_how_to_render_it(tmp_path):
     ('<string name="encoding" value="fourier"/>', "encoding must be"),
     ('<string name="aovs" value="shininess"/>', "unknown aovs shininess"),
     ('<string name="background" value="sky"/>', "background must be"),
+    ('<string name="crop" value="0 0 0 1 1"/>', "crop must be 'x0 y0 z0 x1 y1 z1'"),
+    ('<string name="crop" value="0 0 0 1 -1 1"/>', "crop must be 'x0 y0 z0 x1 y1 z1'"),
 ])
 def test_bad_parameters_are_named(props, message):
     with pytest.raises(Exception, match=message):
@@ -193,3 +195,31 @@ def test_standard_optimisation_loop_lowers_the_loss(small_checkpoint):
         params.update(opt)
         losses.append(float(loss.numpy()))
     assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
+
+
+def test_a_crop_box_empties_the_field_outside_it():
+    """A dense ball of radius 0.6 seen from -y: cropped to x >= 0.2, a pixel's opacity is 1
+    exactly where its ray meets the ball at some x >= 0.2, the closed form of its chord."""
+    from analytic import Ball
+    c2w = cameras.look_at((0.0, -4.0, 0.0))
+    res = 24
+    scene = mi.load_dict({"type": "scene", "integrator": {"type": "nerf", "samples": 256, "aovs": "opacity",
+                                                          "crop": "0.2 -2 -2 2 2 2"},
+                          "sensor": cameras.perspective_sensor_dict(c2w, res, res, 0.5)})
+    integrator = scene.integrator()
+    integrator.field, integrator.grid = Ball(radius=0.6, sigma=1e3), None
+    opacity = np.array(mi.render(scene, spp=1))[..., -1]
+    ys, xs = np.mgrid[0:res, 0:res]
+    o, d = cameras.rays(cameras.flatten_poses([c2w]), cameras.flatten_intrinsics(cameras.pinhole(res, res, 0.5)),
+                        mi.UInt32(np.zeros(res * res, np.uint32)),
+                        mi.Point2f(mi.Float(xs.ravel() + 0.5), mi.Float(ys.ravel() + 0.5)))
+    o, d = np.array(o).T.astype(np.float64), np.array(d).T.astype(np.float64)
+    b, c = (o * d).sum(1), (o * o).sum(1) - 0.36   # |o + t d|^2 = 0.36
+    disc = b * b - c
+    t0, t1 = -b - np.sqrt(np.maximum(disc, 0)), -b + np.sqrt(np.maximum(disc, 0))
+    x_max = np.maximum(o[:, 0] + t0 * d[:, 0], o[:, 0] + t1 * d[:, 0])
+    inside = (disc > 0) & (x_max > 0.25)
+    outside = (disc <= 0) | (x_max < 0.15)
+    assert inside.sum() > 20 and outside.sum() > 200
+    flat = opacity.ravel()
+    assert flat[inside].min() > 0.99 and flat[outside].max() < 1e-6

@@ -114,7 +114,7 @@ def test_an_environment_map_matches_its_float64_integral():
 def test_the_estimators_mean_over_seeds_is_their_high_sample_value():
     # Under a sky with a bright lobe and a sun, beside a ball that shadows part of the sky:
     # the mean of 16 seeds' estimates (4 directions each) against one of 2 048 directions,
-    # within 4 standard errors (the reflected light and the coat's).
+    # within 4 standard errors.
     sky = np.full((16, 32, 3), 0.4, np.float32)
     sky[3:5, 8:11] = 40.0
     light = mi.load_dict({"type": "scene", "sky": {"type": "envmap", "bitmap": mi.Bitmap(sky),
@@ -124,13 +124,27 @@ def test_the_estimators_mean_over_seeds_is_their_high_sample_value():
     r = _renderer(_TwoBalls())
     x = mi.Point3f([0.6, 0.45, 0.0], [0.0, 0.0, 0.45], [0.0, 0.0, 0.0])
     n = mi.Vector3f([1.0, 0.7071, 0.0], [0.0, 0.0, 0.7071], [0.0, 0.0, 0.7071])
-    view = dr.normalize(mi.Vector3f([-1.0, -0.5, 0.0], [0.3, 0.0, -0.5], [-0.2, -0.5, -1.0]))
-    for estimate in (lambda k, s: irradiance.reflected(r, light, x, n, samples=k, seed=s),
-                     lambda k, s: irradiance.coat(r, light, x, n, view, samples=k, seed=s)):
-        runs = np.stack([np.array(estimate(4, seed)) for seed in range(16)])
-        reference = np.array(estimate(2048, 99))
-        error = runs.std(0) / math.sqrt(len(runs))
-        assert np.all(np.abs(runs.mean(0) - reference) <= 4 * error + 2e-3), (runs.mean(0), reference, error)
+    runs = np.stack([np.array(irradiance.reflected(r, light, x, n, samples=4, seed=seed)) for seed in range(16)])
+    reference = np.array(irradiance.reflected(r, light, x, n, samples=2048, seed=99))
+    error = runs.std(0) / math.sqrt(len(runs))
+    assert np.all(np.abs(runs.mean(0) - reference) <= 4 * error + 2e-3), (runs.mean(0), reference, error)
+
+
+def test_the_coat_reflects_the_sky_in_the_mirror_direction_and_no_sun():
+    # A hard ball under a constant sky of 0.7 and a sun: R = F(n . -view) 0.7 where the mirror
+    # direction leaves the ball (a convex surface sees the sky there); the sun, a delta, is
+    # reflected in no camera's direction; a view from behind the surface reflects nothing.
+    light = mi.load_dict({"type": "scene", "sky": {"type": "constant", "radiance": {"type": "rgb", "value": 0.7}},
+                          "sun": {"type": "directional", "direction": [0.3, 0.2, -0.9],
+                                  "irradiance": {"type": "rgb", "value": 5.0}}})
+    r = _renderer(Ball(radius=0.6, sigma=50.0))
+    o, d = _camera_rays(64, seed=2)
+    x, n, _ = irradiance.surfaces(r, o, d)
+    coat = np.array(irradiance.coat(r, light, x, n, d))
+    cos = -np.sum(np.array(n) * np.array(d), 0)
+    fresnel = np.array(mi.fresnel(mi.Float(cos.astype(np.float32)), 1.5)[0])
+    assert np.allclose(coat, 0.7 * fresnel[None], rtol=1e-3, atol=1e-6)
+    assert np.all(np.array(irradiance.coat(r, light, x, n, -d)) == 0)
 
 
 class _Block(fields.Field):

@@ -1,5 +1,6 @@
-"""The lit field's vertex lobe (``render.lobes``): its density integrates to one, its samples'
-weights are f cos / pdf, and without a coat it is Lambert's."""
+"""The lit field's vertex lobe (``render.lobes``): its non-delta density integrates to the
+diffuse share, its samples' weights are f cos / pdf or the mirror's k F / P, and without a coat
+it is Lambert's."""
 import math
 
 import drjit as dr
@@ -33,21 +34,32 @@ def test_without_a_coat_the_lobe_is_lamberts():
     assert np.allclose(np.array(pdf), cos / math.pi, atol=1e-6)
 
 
-def test_the_density_integrates_to_one_and_the_weights_to_the_albedo():
+def test_the_density_integrates_to_its_diffuse_share_and_the_weights_to_the_reflectance():
+    """The mixture's non-delta density integrates to 1 - P; the samples' mean weight is the
+    lobe's reflectance a + k F (the diffuse part by uniform integration, the mirror's in closed
+    form); mirror samples are deltas in the mirror direction, weight k F / P."""
     for k in (0.0, 0.5, 1.0):
         rng, normal, wi, albedo, coat = _setup(k)
+        fresnel = float(np.array(mi.fresnel(mi.Float(0.8), lobes.COAT_IOR)[0])[0])
+        share = k * fresnel / (k * fresnel + (0.6 + 0.3 + 0.1) / 3 + 1e-6) if k > 0 else 0.0
         wo = _uniform_sphere(rng)
         value, pdf = lobes.evaluate(normal, wi, wo, albedo, coat)
         # Monte Carlo over the sphere (density 1 / 4 pi): the integral of pdf, and of f cos
-        assert abs(np.mean(np.array(pdf)) * 4 * math.pi - 1) < 0.03, k
-        reflected = np.mean(np.array(value), axis=1) * 4 * math.pi
+        assert abs(np.mean(np.array(pdf)) * 4 * math.pi - (1 - share)) < 0.03, k
+        diffuse = np.mean(np.array(value), axis=1) * 4 * math.pi
         u1 = mi.Float(rng.random(N).astype(np.float32))
         u2 = mi.Point2f(*[mi.Float(rng.random(N).astype(np.float32)) for _ in range(2)])
-        wo_s, weight, pdf_s = lobes.sample(normal, wi, albedo, coat, u1, u2)
+        wo_s, weight, pdf_s, delta = lobes.sample(normal, wi, albedo, coat, u1, u2)
+        delta = np.array(delta)
+        assert abs(delta.mean() - share) < 0.01, k
         value_s, pdf_e = lobes.evaluate(normal, wi, wo_s, albedo, coat)
-        assert np.allclose(np.array(pdf_s), np.array(pdf_e))
-        ok = np.array(pdf_s) > 0
+        ok = ~delta & (np.array(pdf_s) > 0)
+        assert np.allclose(np.array(pdf_s)[~delta], np.array(pdf_e)[~delta])
         assert np.allclose(np.array(weight)[:, ok], np.array(value_s)[:, ok] / np.array(pdf_s)[ok], rtol=1e-4)
-        assert np.all(np.array(weight)[:, ~ok] == 0)
-        # E[weight] is the lobe's reflectance, by sampling as by uniform integration
-        assert np.allclose(np.mean(np.array(weight), axis=1), reflected, rtol=0.03), k
+        if k > 0:   # the mirror: reflect(wi) = (-0.6, -0.1, 0.8) / |.|, weight k F / P, no density
+            w = np.array(wo_s)[:, delta]
+            assert np.allclose(w, (np.array([-0.6, -0.1, 0.8]) / np.linalg.norm([0.6, 0.1, 0.8]))[:, None], atol=1e-5)
+            assert np.allclose(np.array(weight)[:, delta], k * fresnel / share, rtol=1e-3)
+            assert np.all(np.array(pdf_s)[delta] == 0)
+        # E[weight] is the lobe's reflectance, by sampling as by integration
+        assert np.allclose(np.mean(np.array(weight), axis=1), diffuse + k * fresnel, rtol=0.03), k

@@ -162,6 +162,25 @@ def test_a_dense_slab_lit_with_learned_materials_is_lambertian_in_their_albedo()
                                                       (64, 3)), rtol=3e-3)
 
 
+def test_a_coated_slab_under_a_constant_sky_shows_its_albedo_and_the_coats_fresnel():
+    # Under a constant sky L the slab's face (facing the whole hemisphere) shows (a + k F) L,
+    # F the Fresnel reflectance of index 1.5 toward the camera: the coat's mirror, a delta,
+    # reaches the sky by sampling alone (weight 1 against next-event estimation).
+    sky, k = 0.8, 0.5
+    face, eye = np.array([-0.5, 0.0, 0.0]), np.array([-3.5, 2.0, 0.0])
+    scene = mi.load_dict({
+        "type": "scene", "integrator": {"type": "nerf", "transport": "path", "appearance": "lit", "max_depth": 2},
+        "sensor": cameras.perspective_sensor_dict(cameras.look_at(eye, face), 8, 8, math.radians(2.0)),
+        "sky": {"type": "constant", "radiance": {"type": "rgb", "value": sky}}})
+    integrator = scene.integrator()
+    integrator.field, integrator.grid = Slab(sigma=1e4, a=-0.5, b=0.5, color=(0.9, 0.9, 0.9)), None
+    integrator.renderer.materials = constant_material(ALBEDO, coat=k)
+    image = np.array(mi.render(scene, spp=256), np.float64)[..., :3].reshape(-1, 3)
+    cos = 3.0 / math.hypot(3.0, 2.0)
+    fresnel = float(np.array(mi.fresnel(mi.Float(cos), 1.5)[0])[0])
+    np.testing.assert_allclose(image.mean(0), (np.array(ALBEDO) + k * fresnel) * sky, rtol=0.01)
+
+
 def test_the_fits_gradients_match_central_differences():
     # d objective / d parameter by Dr.Jit's AD against central differences, for the entry of
     # each kind of parameter the objective depends on most (float32 steps, small across ReLU kinks).
@@ -216,7 +235,7 @@ def test_the_learned_lights_gradients_match_central_differences():
                field_r=mi.Color3f(*(f32(rng.uniform(0, 0.02, n)) for _ in range(3))),
                vis_s=f32(rng.uniform(0, 2.0 / texels, n * texels)),
                bin_r=mi.UInt32(rng.integers(0, texels, n).astype(np.uint32)), coat_r=f32(rng.uniform(0, 0.1, n)),
-               texels=texels, k_coat=1)
+               texels=texels)
     take = {"x": mi.Point3f(*(f32(rng.uniform(-0.5, 0.5, n)) for _ in range(3))), "opacity": f32(rng.uniform(0.6, 1, n)),
             "color": mi.Color3f(*(f32(rng.uniform(0.1, 0.9, n)) for _ in range(3))),
             "idx": dr.arange(mi.UInt32, n), "env": env}

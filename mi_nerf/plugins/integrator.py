@@ -46,6 +46,10 @@ with ``surfaces``, as Mitsuba's own integrators); the AOVs ``depth`` (expected t
    * - occupancy (boolean)
      - march through the checkpoint's occupancy grid, where it has one (true): no sample
        in empty cells, early termination
+   * - crop (string)
+     - "x0 y0 z0 x1 y1 z1": a box in the scene's coordinates outside which the field is
+       empty, for every ray (camera, bounce and shadow rays): a capture's object without its
+       room (default: none)
    * - to_world (transform)
      - places the coordinates of the field's training data in the scene
        (``render.placement``; default identity): a field trained on a scene's dataset
@@ -110,7 +114,7 @@ from ..train import checkpoint as ckpt
 
 _KNOWN = {"checkpoint", "field", "encoding", "samples", "near", "far", "background", "jitter",
           "seed", "chunk", "aovs", "occupancy", "to_world", "surfaces", "transport", "max_depth", "appearance",
-          "phase"}
+          "phase", "crop"}
 TRANSPORTS = ("camera", "path")
 APPEARANCES = ("emissive", "lit")
 
@@ -133,7 +137,7 @@ class NerfIntegrator(mi.ad.integrators.common.ADIntegrator):
             background=_background(props, trained),
             # A contracted field is seen whole by the cameras of its own frame; placed in a
             # scene (to_world) or in its light transport, it is its inner box.
-            whole=field.contract and "to_world" not in props and self.transport == "camera")
+            whole=field.contract and "to_world" not in props and self.transport == "camera", crop=_crop(props))
         self.aovs = _aovs(props)
         self.renderer.materials = _check_materials(materials, props.get("checkpoint", ""), self.appearance,
                                                    self.aovs)
@@ -339,6 +343,20 @@ def _background(props, trained: dict):
             raise InputError(f"nerf integrator: background must be an rgb value or 'environment', not {bg!r}")
         return "environment"
     return mi.ScalarColor3f(bg if bg is not None else trained.get("background", 1.0))
+
+
+def _crop(props) -> tuple | None:
+    """The ``crop`` box ("x0 y0 z0 x1 y1 z1", the scene's coordinates) as (lo, hi), or None."""
+    if "crop" not in props:
+        return None
+    try:
+        v = [float(x) for x in str(props.get("crop")).replace(",", " ").split()]
+    except ValueError:
+        v = []
+    if len(v) != 6 or not all(a < b for a, b in zip(v[:3], v[3:])):
+        raise InputError(f"nerf integrator: crop must be 'x0 y0 z0 x1 y1 z1' with x0 < x1, y0 < y1, z0 < z1, "
+                         f"not {props.get('crop')!r}")
+    return tuple(v[:3]), tuple(v[3:])
 
 
 def _chunk(props) -> int | None:

@@ -12,13 +12,13 @@ to the data's up, so that its rows are elevations. Texel b spans ``solid_angles(
 depend on the light, so that for any map E (a value per texel b)
 
     S(x) = field_s(x) + sum_b vis_b E_b,   vis_b = T(x, w_b) max(0, n . w_b) omega_b / pi,
-    R(x) = field_r(x) + 1/K' sum_k coat_k E[bin(w_k)]     (w_k by the coat's lobe),
+    R(x) = field_r(x) + coat E[bin(w_r)]     (w_r the coat's mirror direction),
 
 S the radiance a white Lambertian surface reflects, by quadrature over the texels' centres w_b
 (their solid angles omega_b; T the field's transmittance: its own shadow): every texel is
 seen by every point, so a sun, one bright texel, shades all of them without noise (cosine
 sampling, 16 directions a point, missed it at most points); R the clear coat's reflection
-(``irradiance.coat``'s lobe sampled, its weight times T), field_* the emissive field's
+(``irradiance.coat``'s mirror direction, coat = F T), field_* the emissive field's
 radiance along the same directions (the indirect light, as ``irradiance`` takes it). The fit
 (``train.materials``) then learns E with the albedo, a regression bilinear in both.
 """
@@ -30,8 +30,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from .irradiance import CHUNK, coat_sample, incoming, lifted
-from .lobes import COAT_ROUGHNESS
+from .irradiance import CHUNK, incoming, lifted
+from .lobes import mirror
 from .normals import LIFT_STEPS
 
 WIDTH, HEIGHT = 16, 8
@@ -76,18 +76,17 @@ def solid_angles(width: int = WIDTH, height: int = HEIGHT) -> np.ndarray:
     return np.repeat(rows, width)
 
 
-def samples(renderer, x, normal, view, k_coat: int = 4, seed: int = 0, up=(0.0, 0.0, 1.0)) -> dict:
+def samples(renderer, x, normal, view, seed: int = 0, up=(0.0, 0.0, 1.0)) -> dict:
     """The light-free pieces of S and R at world points ``x`` (normals ``normal``, seen along
     unit ``view``; the map's ``up``): field_s, field_r (``mi.Color3f`` (M,)); vis_s ((M B,),
-    B = ``WIDTH`` x ``HEIGHT``: point i's texel b at i B + b); bin_r, coat_r ((M k_coat,): point
-    i's at i k_coat ... i k_coat + k_coat - 1); and texels B, k_coat."""
+    B = ``WIDTH`` x ``HEIGHT``: point i's texel b at i B + b); bin_r, coat_r ((M,): the texel of
+    each point's mirror direction and its weight F T); and texels B."""
     texels = WIDTH * HEIGHT
     centres = directions(up)
     weight = mi.Float((solid_angles() / np.pi).astype(np.float32))
     empty = mi.load_dict({"type": "scene"})
     m = dr.width(x)
     out = {key: [] for key in ("field_s", "vis_s", "field_r", "bin_r", "coat_r")}
-    distribution = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, COAT_ROUGHNESS, True)
     chunk, lift = max(1, CHUNK // 4), LIFT_STEPS * renderer.step
     for start in range(0, m, chunk):
         n = min(chunk, m - start)
@@ -100,18 +99,17 @@ def samples(renderer, x, normal, view, k_coat: int = 4, seed: int = 0, up=(0.0, 
         w = dr.select(cos > 0, cos * dr.gather(mi.Float, weight, texel), 0.0)
         field, opacity = _looking(renderer, empty, it, d, cos > 0, seed)
         _gathered(out, "s", n, copy, w * field, w * (1.0 - opacity), None)
-        # R: the coat's lobe, sampled.
-        copy = dr.arange(mi.UInt32, n * k_coat) // k_coat
+        # R: the coat's mirror direction.
+        copy = dr.arange(mi.UInt32, n)
         it, ns = lifted(x, normal, copy + start, lift)
-        rng = mi.PCG32(n * k_coat, dr.arange(mi.UInt64, n * k_coat) + start * k_coat, mi.UInt64(seed * 2654435761 + 2))
-        d, w, valid = coat_sample(distribution, ns, dr.gather(mi.Vector3f, view, copy + start), rng)
-        w = w / k_coat
+        d, w, valid = mirror(ns, -dr.gather(mi.Vector3f, view, copy + start))
         field, opacity = _looking(renderer, empty, it, d, valid, seed)
-        _gathered(out, "r", n, copy, w * field, w * (1.0 - opacity), bins(d, up))
+        _gathered(out, "r", n, copy, dr.select(valid, w, 0.0) * field, dr.select(valid, w, 0.0) * (1.0 - opacity),
+                  bins(d, up))
     joined = {key: np.concatenate(v) for key, v in out.items()}
     color = lambda a: mi.Color3f(np.ascontiguousarray(a.T, np.float32))  # noqa: E731
     return dict(field_s=color(joined["field_s"]), field_r=color(joined["field_r"]), vis_s=mi.Float(joined["vis_s"]),
-                bin_r=mi.UInt32(joined["bin_r"]), coat_r=mi.Float(joined["coat_r"]), texels=texels, k_coat=k_coat)
+                bin_r=mi.UInt32(joined["bin_r"]), coat_r=mi.Float(joined["coat_r"]), texels=texels)
 
 
 def _looking(renderer, empty, it, d, active, seed):
@@ -139,10 +137,8 @@ def shade(env, take: dict, idx) -> tuple:
     point, texel = lane // texels, lane % texels
     vis = dr.gather(mi.Float, take["vis_s"], dr.gather(mi.UInt32, idx, point) * texels + texel)
     s = dr.gather(mi.Color3f, take["field_s"], idx) + dr.block_sum(vis * dr.gather(mi.Color3f, env, texel), texels)
-    r = dr.gather(mi.Color3f, take["field_r"], idx)
-    for j in range(take["k_coat"]):
-        at = idx * take["k_coat"] + j
-        r += dr.gather(mi.Float, take["coat_r"], at) * dr.gather(mi.Color3f, env, dr.gather(mi.UInt32, take["bin_r"], at))
+    r = dr.gather(mi.Color3f, take["field_r"], idx) + dr.gather(mi.Float, take["coat_r"], idx) * dr.gather(
+        mi.Color3f, env, dr.gather(mi.UInt32, take["bin_r"], idx))
     return s, r
 
 

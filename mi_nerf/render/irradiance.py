@@ -33,7 +33,7 @@ import mitsuba as mi
 
 from . import normals
 from .normals import LIFT_STEPS
-from .lobes import COAT_IOR, COAT_ROUGHNESS
+from .lobes import mirror
 from .transport import mis_weight
 
 # Points per pass of ``reflected`` (each with 2 K rays).
@@ -67,40 +67,22 @@ def reflected(renderer, light, x, normal, samples: int = 16, seed: int = 0, offs
     return _per_point(renderer, x, normal, samples, seed * 2654435761 + 1442695040888963407, offset, estimate)
 
 
-def coat(renderer, light, x, normal, view, roughness: float = COAT_ROUGHNESS, samples: int = 4, seed: int = 0,
-         offset: float | None = None):
-    """R (``mi.Color3f`` (M,), linear): the radiance a clear coat (a dielectric of index
-    ``COAT_IOR`` over the surface, GGX of ``roughness``) at world points ``x`` with unit
-    normals ``normal`` reflects toward the camera along unit ``view`` (from the camera to x):
+def coat(renderer, light, x, normal, view, seed: int = 0, offset: float | None = None):
+    """R (``mi.Color3f`` (M,), linear): the radiance a smooth clear coat (a dielectric of index
+    ``COAT_IOR`` over the surface, a mirror: ``lobes``) at world points ``x`` with unit normals
+    ``normal`` reflects toward the camera along unit ``view`` (from the camera to x):
 
-        R = integral of L_i(x, w) f_coat(w, -view) cos dw,
+        R = F(n . -view) L_i(x, reflect(-view, n)),
 
-    by sampling the visible normals of the microfacets (``samples`` per point): each sample
-    reflects about a microfacet normal m into w and weighs L_i(w) by F(wi . m) G(wi, w) /
-    G1(wi), L_i as in ``reflected`` (the field's radiance and the light behind it). A
-    coat reflects what surrounds the surface, so under a sky it is bluish on every colour:
-    without it the sky's reflection is read as part of the albedo."""
-    distribution = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, roughness, True)
-
+    L_i as in ``reflected`` (the field's radiance and the light behind it); zero where the view meets the surface from behind. A coat
+    reflects what surrounds the surface, so under a sky it is bluish on every colour: without it
+    the sky's reflection is read as part of the albedo; a point or directional light it
+    reflects in no direction but one (none of a camera's)."""
     def estimate(it, ns, rng, take):
-        d, weight, valid = coat_sample(distribution, ns, take(mi.Vector3f, view), rng)
+        d, weight, valid = mirror(ns, -take(mi.Vector3f, view))
         field, opacity, emitter, _ = incoming(renderer, light, it, d, seed)
         return dr.select(valid, weight * (field + (1.0 - opacity) * emitter), 0.0)
-    return _per_point(renderer, x, normal, samples, seed * 2654435761 + 7, offset, estimate)
-
-
-def coat_sample(distribution, ns, view, rng) -> tuple:
-    """A direction of the clear coat's lobe (``distribution``, a ``mi.MicrofacetDistribution``)
-    at unit normals ``ns`` for views ``view`` (from the camera to the point), by its visible
-    normals: (the world direction, its weight F(wi . m) G(wi, w) / G1(wi), zero where either
-    direction is below the surface; that mask)."""
-    frame = mi.Frame3f(ns)
-    wi = frame.to_local(-view)
-    h, _ = distribution.sample(wi, mi.Point2f(rng.next_float32(), rng.next_float32()))
-    wo = mi.reflect(wi, h)
-    valid = (wo.z > 0) & (wi.z > 0)
-    weight = mi.fresnel(dr.dot(wi, h), COAT_IOR)[0] * distribution.G(wi, wo, h) / distribution.smith_g1(wi, h)
-    return frame.to_world(wo), dr.select(valid, weight, 0.0), valid
+    return _per_point(renderer, x, normal, 1, seed * 2654435761 + 7, offset, estimate)
 
 
 def lifted(x, normal, idx, lift) -> tuple:

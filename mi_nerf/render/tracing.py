@@ -201,7 +201,9 @@ class FieldRenderer:
         with dr.resume_grad(when=gradients):
             out = volume.render_rays(self.field, take["o"], take["d"], take["near"], take["far"], steps,
                                      mi.Color3f(background), seed if self.jitter else None,
-                                     dr.opaque(mi.UInt32, start * steps), grid=self.grid, t_max=take.get("t_max"))
+                                     # (the jitter stream's index wraps: a big frame of a capture passes 2^32)
+                                     dr.opaque(mi.UInt32, (start * steps) & 0xFFFFFFFF), grid=self.grid,
+                                     t_max=take.get("t_max"))
             self.evaluated += out.evaluated
             self.generated += out.generated
             self.colored += out.colored

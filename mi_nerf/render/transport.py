@@ -215,11 +215,12 @@ def _scattered(sampler, vertex, si, bsdf, ctx, surface, in_field):
     sample, weight = bsdf.sample(ctx, si, sampler.next_1d(surface), sampler.next_2d(surface), surface)
     u1, u2 = sampler.next_1d(medium), sampler.next_2d(medium)
     if in_field.normal is None:  # isotropic: its own sampling density, weight 1
-        wo, wo_pdf, lobe_weight = mi.warp.square_to_uniform_sphere(u2), mi.Float(ISOTROPIC), 1.0
-    else:
-        wo, lobe_weight, wo_pdf = lobes.sample(in_field.normal, in_field.wi, in_field.albedo, in_field.coat, u1, u2)
+        wo, wo_pdf, lobe_weight, mirror = mi.warp.square_to_uniform_sphere(u2), mi.Float(ISOTROPIC), 1.0, False
+    else:  # (the coat's mirror is a delta, as a smooth BSDF's)
+        wo, lobe_weight, wo_pdf, mirror = lobes.sample(in_field.normal, in_field.wi, in_field.albedo, in_field.coat,
+                                                       u1, u2)
     d = dr.select(medium, wo, si.to_world(sample.wo))
     ray = si.spawn_ray(d)
     ray.o = dr.select(medium, vertex.p, ray.o)
-    delta = ~medium & mi.has_flag(sample.sampled_type, mi.BSDFFlags.Delta)
+    delta = dr.select(medium, mirror, mi.has_flag(sample.sampled_type, mi.BSDFFlags.Delta))
     return ray, dr.select(medium, lobe_weight, weight), (vertex, dr.select(medium, wo_pdf, sample.pdf), delta)

@@ -65,12 +65,11 @@ BATCH = 1 << 14
 LR = 1e-2
 COAT = True
 ROBUST = 0.01
+COAT_PENALTY = 0.01
 SMOOTH = 1.0
 SMOOTH_RADIUS = 0.03
-COAT_PENALTY = 0.01
 ENV_LR = 0.05        # the learned light's log radiance
 ENV_POINTS = 1 << 16  # surface points where the light is learned (each sees every texel)
-ENV_COAT_SAMPLES = 4  # the coat's directions per point (``envlight.samples``)
 
 
 class LearnedLight:
@@ -162,7 +161,7 @@ def surface_targets(renderer, light, split, points: int = POINTS, samples: int =
     out = dict(x=renderer.field_points(x), opacity=dr.gather(mi.Float, opacity, idx),
                color=mi.Color3f(color.T.astype(np.float32)), background=srgb_to_linear(mi.Color3f(split.background)))
     if light is None:   # the light is learned: its samples, not its shading
-        out["env"] = envlight.samples(renderer, x, normal, view_d, ENV_COAT_SAMPLES, seed, split.frame.up)
+        out["env"] = envlight.samples(renderer, x, normal, view_d, seed, split.frame.up)
     else:
         out["shading"] = irradiance.reflected(renderer, light, x, normal, samples, seed)
         out["coat"] = irradiance.coat(renderer, light, x, normal, view_d, seed=seed)
@@ -176,8 +175,9 @@ def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int
     ``ROBUST``^2) of the sRGB error e (a point whose light was misjudged, by a shadow the field
     casts wrongly, is an outlier; squares would paint it into the albedo), plus ``SMOOTH`` times
     |a(x) - a(x + u)|^2, u ~ N(0, ``SMOOTH_RADIUS``^2) per axis (TensoIR's albedo smoothness:
-    surfaces are mostly of one paint), plus ``COAT_PENALTY`` times the mean coat weight (a coat
-    only where the data needs one); with a ``light`` to learn (targets of ``env`` samples), its
+    surfaces are mostly of one paint), plus ``COAT_PENALTY`` times the coat's mean weight (under
+    an even sky a coat's reflection is nearly a constant, which the albedo explains as well: the
+    coat only where the data needs it); with a ``light`` to learn (targets of ``env`` samples), its
     map too (no smoothness term: its texels are few, and one kept the sun from concentrating,
     leaving its shading in the albedo). Returns the last batch's mean squared error and the
     steps taken."""
@@ -225,10 +225,7 @@ def objective_of(material: MaterialField, take: dict, background, jitter, light=
     objective = loss if ROBUST == 0 else dr.mean(dr.sqrt(dr.squared_norm(error) + ROBUST ** 2))
     if SMOOTH > 0:  # neighbours a random offset apart share their albedo
         objective = objective + SMOOTH * dr.mean(dr.squared_norm(material.evaluate(take["x"] + jitter)[0] - a))
-    if COAT:  # the coat only where it explains what the albedo cannot (under an even sky a
-        # coat's reflection is a constant that the albedo explains as well)
-        objective = objective + COAT_PENALTY * dr.mean(k)
-    return objective, loss
+    return objective + COAT_PENALTY * dr.mean(k), loss
 
 
 def fit(checkpoint_path, data_dir, split, seconds: float, seed: int = 0, progress: bool = True) -> dict:
