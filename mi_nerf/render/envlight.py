@@ -104,8 +104,7 @@ def samples(renderer, x, normal, view, seed: int = 0, up=(0.0, 0.0, 1.0)) -> dic
         it, ns = lifted(x, normal, copy + start, lift)
         d, w, valid = mirror(ns, -dr.gather(mi.Vector3f, view, copy + start))
         field, opacity = _looking(renderer, empty, it, d, valid, seed)
-        _gathered(out, "r", n, copy, dr.select(valid, w, 0.0) * field, dr.select(valid, w, 0.0) * (1.0 - opacity),
-                  bins(d, up))
+        _gathered(out, "r", n, copy, w * field, w * (1.0 - opacity), bins(d, up))
     joined = {key: np.concatenate(v) for key, v in out.items()}
     color = lambda a: mi.Color3f(np.ascontiguousarray(a.T, np.float32))  # noqa: E731
     return dict(field_s=color(joined["field_s"]), field_r=color(joined["field_r"]), vis_s=mi.Float(joined["vis_s"]),

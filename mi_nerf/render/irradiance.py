@@ -74,10 +74,10 @@ def coat(renderer, light, x, normal, view, seed: int = 0, offset: float | None =
 
         R = F(n . -view) L_i(x, reflect(-view, n)),
 
-    L_i as in ``reflected`` (the field's radiance and the light behind it); zero where the view meets the surface from behind. A coat
-    reflects what surrounds the surface, so under a sky it is bluish on every colour: without it
-    the sky's reflection is read as part of the albedo; a point or directional light it
-    reflects in no direction but one (none of a camera's)."""
+    L_i as in ``reflected`` (the field's radiance and the light behind it); zero where the view
+    meets the surface from behind. A coat reflects what surrounds the surface, so under a sky it
+    is bluish on every colour: without it the sky's reflection is read as part of the albedo; a
+    point or directional light it reflects in no direction but one (none of a camera's)."""
     def estimate(it, ns, rng, take):
         d, weight, valid = mirror(ns, -take(mi.Vector3f, view))
         field, opacity, emitter, _ = incoming(renderer, light, it, d, seed)
