@@ -20,7 +20,7 @@ What the photos show beyond these two lobes (a metal, a rough coat, subsurface l
 model cannot.
 
 Data that records no light (a capture, ``mi-nerf poses`` output, an older dataset) gets its
-light learned with the albedo (``LearnedLight``): an environment map (``render.envlight``, 32x16
+light learned with the albedo (``LearnedLight``): an environment map (``render.envlight``, 16x8
 texels of RGB radiance, exp of a parameter: non-negative; ``ENV_POINTS`` points), saved beside the checkpoint as
 ``light.exr`` and ``light.xml`` (a Mitsuba scene that uses it). S and R are then linear in the
 map (``envlight.samples``: each direction's texel and the field's transmittance along it, and
