@@ -56,16 +56,16 @@ MORE_LIGHTS = {
 
 def sunset(folder: Path) -> dict:
     """An envmap emitter of a sunset (64x32, Z up): a warm horizon under a deep blue zenith,
-    a sun 8 degrees high at azimuth 60 degrees, the ground dark brown."""
+    a sun 8 degrees high (a disc of 4 degrees about the map's column at 60 degrees), the ground
+    dark brown."""
     h, w = 32, 64
-    theta = (np.arange(h) + 0.5) / h * np.pi                # from the zenith
-    phi = (np.arange(w) + 0.5) / w * 2 * np.pi
-    elev = 0.5 * np.pi - theta[:, None] + 0 * phi[None]
+    theta, phi = np.meshgrid((np.arange(h) + 0.5) / h * np.pi,          # from the zenith
+                             (np.arange(w) + 0.5) / w * 2 * np.pi, indexing="ij")
+    elev = 0.5 * np.pi - theta
     up = np.clip(elev / (0.5 * np.pi), 0, 1)[..., None]
     sky = (1 - up) * np.array([2.0, 0.9, 0.35]) + up * np.array([0.15, 0.3, 0.9])
     img = np.where(elev[..., None] > 0, sky, np.array([0.08, 0.05, 0.03]))
-    d = np.stack([np.sin(theta)[:, None] * np.cos(phi), np.sin(theta)[:, None] * np.sin(phi) + 0 * phi,
-                  np.cos(theta)[:, None] + 0 * phi], -1)
+    d = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], -1)
     sun = np.array([np.cos(np.radians(8)) * np.cos(np.radians(60)), np.cos(np.radians(8)) * np.sin(np.radians(60)),
                     np.sin(np.radians(8))])
     img = img + (d @ sun > np.cos(np.radians(4)))[..., None] * np.array([60.0, 35.0, 15.0])

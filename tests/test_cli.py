@@ -120,27 +120,18 @@ def test_unknown_field_option_is_a_user_error(tiny_dataset, tmp_path, capsys):
     assert not (tmp_path / "r").exists()
 
 
-def test_scene_with_the_field_placed_on_a_floor_renders(tmp_path):
-    """scenes/nerf_in_scene.xml: the field moved by to_world, shapes and sky by a nested path tracer."""
+@pytest.mark.parametrize("scene", ["nerf_in_scene", "capture_light_transport"])
+def test_a_scene_with_the_field_placed_in_it_renders(scene, tmp_path):
+    """scenes/nerf_in_scene.xml (the field moved by to_world, shapes and sky by a nested path
+    tracer) and scenes/capture_light_transport.xml (the field cropped, turned and scaled into the
+    stage, lit by its emitters)."""
     ckpt = tmp_path / "f.npz"
     checkpoint.save(ckpt, fields.HashField(**TINY_HASH))
     out = tmp_path / "s.exr"
-    assert cli.main(["render", "scenes/nerf_in_scene.xml", str(out), "-D", f"checkpoint={ckpt}",
+    assert cli.main(["render", f"scenes/{scene}.xml", str(out), "-D", f"checkpoint={ckpt}",
                      "-D", "res=8", "-D", "spp=2"]) == 0
     img = images.read_image(out)
     assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.min() > 0
-
-
-def test_the_capture_relit_in_the_stage_renders(tmp_path):
-    """scenes/capture_light_transport.xml: a field cropped, turned and scaled into the stage,
-    lit by its emitters."""
-    ckpt = tmp_path / "f.npz"
-    checkpoint.save(ckpt, fields.HashField(**TINY_HASH))
-    out = tmp_path / "s.exr"
-    assert cli.main(["render", "scenes/capture_light_transport.xml", str(out), "-D", f"checkpoint={ckpt}",
-                     "-D", "res=8", "-D", "spp=2"]) == 0
-    img = images.read_image(out)
-    assert img.shape == (8, 8, 3) and np.all(np.isfinite(img)) and img.max() > 0
 
 
 def test_scene_errors_are_one_line_naming_file_line_and_parameter(tmp_path, capsys):

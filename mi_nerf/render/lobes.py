@@ -37,32 +37,36 @@ def mirror(normal, wi) -> tuple:
     return 2.0 * cos * normal - wi, mi.fresnel(dr.abs(cos), COAT_IOR)[0], cos > 0
 
 
-def _coat_share(normal, wi, albedo, coat):
-    """The probability of sampling the coat's mirror direction."""
-    w = coat * mirror(normal, wi)[1]
+def _coat_share(fresnel, albedo, coat):
+    """The probability of sampling the coat's mirror direction, from its Fresnel reflectance."""
+    w = coat * fresnel
     mean_albedo = (albedo.x + albedo.y + albedo.z) / 3.0
     return dr.select(w > 0, w / (w + mean_albedo + 1e-6), 0.0)
+
+
+def _diffuse(normal, wi, wo, albedo, share):
+    """(a cos_o / pi, (1 - share) cos_o / pi), zero unless wi and wo are above the surface."""
+    cos_i, cos_o = dr.dot(normal, wi), dr.dot(normal, wo)
+    up = (cos_i > 0) & (cos_o > 0)
+    diffuse = dr.maximum(cos_o, 0.0) * dr.inv_pi
+    return dr.select(up, albedo * diffuse, 0.0), dr.select(up, (1.0 - share) * diffuse, 0.0)
 
 
 def evaluate(normal, wi, wo, albedo, coat):
     """(f cos_o ``mi.Color3f`` of the diffuse lobe, its density per steradian in the mixture)
     at vertices of unit ``normal`` (facing wi's side): the coat's delta is never evaluated."""
-    cos_i, cos_o = dr.dot(normal, wi), dr.dot(normal, wo)
-    up = (cos_i > 0) & (cos_o > 0)
-    diffuse = dr.maximum(cos_o, 0.0) * dr.inv_pi
-    pdf = (1.0 - _coat_share(normal, wi, albedo, coat)) * diffuse
-    return dr.select(up, albedo * diffuse, 0.0), dr.select(up, pdf, 0.0)
+    return _diffuse(normal, wi, wo, albedo, _coat_share(mirror(normal, wi)[1], albedo, coat))
 
 
 def sample(normal, wi, albedo, coat, u1, u2):
     """(unit world direction, its weight ``mi.Color3f``, its density, whether it is the coat's
     delta) drawn from the mixture with uniform ``u1`` (which lobe) and 2D ``u2``: the mirror's
     weight k F / P, the cosine lobe's f cos / pdf."""
-    share = _coat_share(normal, wi, albedo, coat)
     reflected, fresnel, above = mirror(normal, wi)
+    share = _coat_share(fresnel, albedo, coat)
     on_coat = u1 < share
     diffuse = mi.Frame3f(normal).to_world(mi.warp.square_to_cosine_hemisphere(u2))
-    value, pdf = evaluate(normal, wi, diffuse, albedo, coat)
+    value, pdf = _diffuse(normal, wi, diffuse, albedo, share)
     weight = dr.select(pdf > 0, value / dr.maximum(pdf, 1e-12), 0.0)
     coat_weight = dr.select(above & (share > 0), coat * fresnel / dr.maximum(share, 1e-12), 0.0)
     wo = dr.select(on_coat, reflected, diffuse)

@@ -225,7 +225,7 @@ def objective_of(material: MaterialField, take: dict, background, jitter, light=
     objective = loss if ROBUST == 0 else dr.mean(dr.sqrt(dr.squared_norm(error) + ROBUST ** 2))
     if SMOOTH > 0:  # neighbours a random offset apart share their albedo
         objective = objective + SMOOTH * dr.mean(dr.squared_norm(material.evaluate(take["x"] + jitter)[0] - a))
-    return objective + COAT_PENALTY * dr.mean(k), loss
+    return objective + (COAT_PENALTY * dr.mean(k) if COAT else 0.0), loss
 
 
 def fit(checkpoint_path, data_dir, split, seconds: float, seed: int = 0, progress: bool = True) -> dict:
