@@ -4,7 +4,8 @@ under the same lights (TensoIR's protocol on this project's scenes, issue 44's s
     .venv/bin/python scripts/bench_relit.py RUN DATA [--scene lego --res 128 --spp 64 --out OUT]
 
 RUN was trained on DATA (rendered from ``--scene`` by ``mi-nerf dataset``). From four new
-cameras (an orbit at 20 degrees elevation, radius 4, azimuths 20, 110, 200, 290), under three
+cameras (an orbit at 20 degrees elevation, radius 4, azimuths 20, 110, 200, 290; with
+``--cameras 8``, the benchmark's, four more at 50 degrees, azimuths 65, 155, 245, 335), under three
 lights (a warm point light, a low coloured sun, the dataset's sky turned by 150 degrees), the
 field is rendered by the ``nerf`` integrator (``transport="path"``, ``appearance="lit"``,
 ``--max-depth``, 5) with its learned materials, and the same with them removed (today's baked
@@ -87,6 +88,12 @@ def baked_copy(ckpt: Path, folder: Path) -> Path:
     return out
 
 
+def orbit(azimuth: float, elevation: float) -> np.ndarray:
+    """(4, 4) a camera-to-world pose at radius 4 looking at the origin (Z up; degrees)."""
+    a, e = math.radians(azimuth), math.radians(elevation)
+    return cameras.look_at(4 * np.array([math.cos(a) * math.cos(e), math.sin(a) * math.cos(e), math.sin(e)]))
+
+
 def render(scene: dict, spp: int) -> np.ndarray:
     return np.array(mi.render(mi.load_dict({"type": "scene", **scene}), spp=spp), np.float64)
 
@@ -154,7 +161,8 @@ def main():
     p.add_argument("--res", type=int, default=128)
     p.add_argument("--spp", type=int, default=64)
     p.add_argument("--ref-spp", type=int, default=256)
-    p.add_argument("--cameras", type=int, default=4, help="how many of the four cameras")
+    p.add_argument("--cameras", type=int, choices=(1, 2, 3, 4, 8), default=4,
+                   help="4: the small check's; 8: also four higher (the benchmark's)")
     p.add_argument("--lights", type=int, choices=(3, 5), default=3,
                    help="3: the small check's; 5: also an area light and a sunset map (the benchmark's)")
     p.add_argument("--max-depth", type=int, default=5, help="the field's paths' longest, in vertices")
@@ -165,9 +173,8 @@ def main():
     angle = json.loads((Path(args.data) / "transforms_test.json").read_text())["camera_angle_x"]
     shapes = mi.load_file(str(scenes.resolve(args.scene))).shapes()
     objects = {f"shape{k}": s for k, s in enumerate(shapes)}
-    poses = [cameras.look_at(4 * np.array([math.cos(math.radians(a)) * math.cos(math.radians(20)),
-                                           math.sin(math.radians(a)) * math.cos(math.radians(20)),
-                                           math.sin(math.radians(20))])) for a in (20, 110, 200, 290)][:args.cameras]
+    poses = [orbit(a, e) for e, azimuths in ((20, (20, 110, 200, 290)), (50, (65, 155, 245, 335)))
+             for a in azimuths][:args.cameras]
     rows, strip = [], []
     with tempfile.TemporaryDirectory() as tmp:
         lights = dict(LIGHTS)

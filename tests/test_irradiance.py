@@ -173,3 +173,20 @@ def test_normals_beside_an_edge_come_from_the_probes_that_hit():
     n = np.array(n)
     assert np.array(opacity).min() > 0.99
     assert np.degrees(np.arccos(np.clip(-n[0], -1, 1))).max() < 1.0, n[:, :4]
+
+
+def test_the_probes_plane_is_fitted_exactly_and_ignores_the_probes_that_missed():
+    # Depths on a plane h = c + a u + b v are fitted exactly (every pass: no residuals); a
+    # probe that missed weighs nothing whatever its depth; under three hits there is no fit.
+    offsets = [(2.0 * math.cos(2 * math.pi * j / normals.RING), 2.0 * math.sin(2 * math.pi * j / normals.RING))
+               for j in range(normals.RING)] + [(0.0, 0.0)]
+    a, b, c = np.array([0.3, -1.2, 2.0], np.float32), np.array([0.5, 0.0, -0.7], np.float32), 1.5
+    depth = [mi.Float(c + a * u + b * v) for u, v in offsets]
+    missed = {1, 2, 5}
+    depth = [mi.Float(np.float32(40.0) + 0 * a) if j in missed else h for j, h in enumerate(depth)]
+    seen = [mi.Bool(np.full(3, j not in missed)) for j in range(len(offsets))]
+    fa, fb, fitted = normals._plane(offsets, depth, seen)
+    assert np.allclose(np.array(fa), a, atol=1e-4) and np.allclose(np.array(fb), b, atol=1e-4)
+    assert np.all(np.array(fitted))
+    few = [mi.Bool(np.full(3, j in (0, 3))) for j in range(len(offsets))]
+    assert not np.any(np.array(normals._plane(offsets, depth, few)[2]))

@@ -4,23 +4,29 @@ A trained field's density is exact where the cameras constrain it (where its sur
 and arbitrary inside its objects, and its gradient -grad sigma, at the scale of the finest
 hash-grid cells, is mostly that noise: on the project's lego ~30 degrees from the true
 normals (median). Its *depth* is what the photographs fix. So, as depth-map normals are made,
-a ray o + t d that meets the field at distance t gets the normal of the plane through the
-surface points of four probe rays parallel to it, offset by +-``eps`` along two
-directions perpendicular to d:
+a ray o + t d that meets the field at distance t gets the normal of the plane fitted to the
+surface points of ``RING`` probe rays parallel to it, on a circle of radius ``eps`` about it in
+the plane perpendicular to d (at angles 2 pi j / ``RING``), and of the ray itself:
 
-    q_k = p_k + d t_k,   p_k = o + (t - L) d + eps e_k,   n ~ (q_1 - q_2) x (q_3 - q_4),
+    q_j = p_j + d t_j,   p_j = o + (t - L) d + eps (u_j e_1 + v_j e_2),
 
 each probe marched over [0, 2 L] to the sample where its transmittance falls to 1/2
 (``FieldRenderer.flight``: densities alone, through the occupancy grid) and its point moved to
 where the density crosses a march step's opacity of 1/2 near there (``_refined``: marched
-samples sit at steps' centres, which would make a plane seen obliquely a staircase), the
-normal turned to face -d. Where one probe of a pair misses the surface (its transmittance stays
-above 1/2: the ray meets an edge), that axis takes the chord from the other to the ray's own
-crossing (a fifth probe along the ray, found and refined as theirs); where both miss, the
-normal falls back to -grad sigma (``FieldRenderer.gradient_normals``). The
-same function serves training (``train.materials``, at the expected surface points of camera
-rays) and rendering (``transport``'s lit field, at its scattering points), so a field is lit
-with the normals its albedo was fitted under.
+samples sit at steps' centres, which would make a plane seen obliquely a staircase). In the
+probes' own frame (u, v along e_1, e_2 and h = t_j along d, in march steps) the plane
+h = c + a u + b v is fitted by weighted least squares, ``FITS`` times (iteratively reweighted:
+a probe's weight 1 / (1 + (r / ``TAU_STEPS``)^2) from its residual r of the previous fit; a probe
+that misses the surface, its transmittance staying above 1/2, weighs 0; the ray's own point
+counts twice), and the normal is (a e_1 + b e_2 - d) normalized, facing -d. Nine points
+average the depth's noise, which two chords of four probes (the estimator before) took whole,
+and the reweighting lets the few probes that meet another surface pull the plane less (both
+measured on the lego in docs/benchmarks.md). It does not reject a step in the surface within the
+ring (a terrace one to three steps high tilts the normal as the chords did): at edges the
+normals stay worst. Where fewer than three probes hit, the normal falls back to -grad sigma
+(``FieldRenderer.gradient_normals``). The same function serves training (``train.materials``,
+at the expected surface points of camera rays) and rendering (``transport``'s lit field, at its
+scattering points), so a field is lit with the normals its albedo was fitted under.
 """
 from __future__ import annotations
 
@@ -32,9 +38,13 @@ import mitsuba as mi
 # How far a surface point is lifted along its normal before rays leave it (shadow rays, the
 # light it gathers), in march steps: out of the surface's own soft shell of density.
 LIFT_STEPS = 2.0
-# The probes' offset and half-length, in march steps of the field (``FieldRenderer.step``).
+# The probes: how many on the circle, its radius, their half-length, in march steps of the field
+# (``FieldRenderer.step``); the fit's passes and its residuals' scale.
+RING = 8
 EPS_STEPS = 2.0
 LENGTH_STEPS = 8.0
+FITS = 3
+TAU_STEPS = 1.0
 # The search for where a probe's density crosses a step's opacity of 1/2 (``_refined``).
 BRACKET_STEPS = 1.5
 BISECTIONS = 10
@@ -46,35 +56,54 @@ def probe(renderer, o, d, t):
     n = dr.width(o)
     frame = mi.Frame3f(d)
     scale = 1.0 if renderer.placement is None else renderer.placement.rays(o, d)[2]
-    eps = EPS_STEPS * renderer.step / scale + dr.zeros(mi.Float, n)
-    length = LENGTH_STEPS * renderer.step / scale + dr.zeros(mi.Float, n)
+    unit = renderer.step / scale + dr.zeros(mi.Float, n)   # a march step, scene units
+    length = LENGTH_STEPS * unit
+    offsets = [(EPS_STEPS * math.cos(2 * math.pi * j / RING), EPS_STEPS * math.sin(2 * math.pi * j / RING))
+               for j in range(RING)] + [(0.0, 0.0)]   # (the last: the ray itself)
     base = o + d * (t - length)
-    offsets = (frame.s, -frame.s, frame.t, -frame.t, mi.Vector3f(0.0))   # (the last: the ray itself)
-    starts = [base + eps * e for e in offsets]
+    starts = [base + unit * (u * frame.s + v * frame.t) for u, v in offsets]
     origin = mi.Point3f(*[dr.concat([s[i] for s in starts]) for i in range(3)])
-    direction = mi.Vector3f(*[dr.concat([d[i]] * 5) for i in range(3)])
-    reach = dr.concat([2.0 * length] * 5)
+    direction = mi.Vector3f(*[dr.concat([d[i]] * len(offsets)) for i in range(3)])
     # Where each probe's optical depth reaches ln 2 (its transmittance 1/2), refined to where the
     # density crosses a step's opacity of 1/2 within a step and a half of it.
-    hit, t_hit, _, _ = renderer.flight(origin, direction, reach, math.log(2.0))
-    t_probe = _refined(renderer, origin, direction, t_hit, dr.concat([scale + dr.zeros(mi.Float, n)] * 5))
-    q = mi.Point3f(origin + direction * t_probe)
+    hit, t_hit, _, _ = renderer.flight(origin, direction, dr.concat([2.0 * length] * len(offsets)), math.log(2.0))
+    t_probe = _refined(renderer, origin, direction, t_hit, dr.concat([scale + dr.zeros(mi.Float, n)] * len(offsets)))
     k = dr.arange(mi.UInt32, n)
-    point = [dr.gather(mi.Point3f, q, k + j * n) for j in range(5)]
-    seen = [dr.gather(mi.Bool, hit, k + j * n) for j in range(5)]
-    centre = dr.select(seen[4], point[4], mi.Point3f(o + d * t))
-    # Along each axis the chord of its two probes, or, where one missed (an edge), of the one
-    # that hit and the ray's own crossing (found and refined as the probes').
-    u = dr.select(seen[0] & seen[1], point[0] - point[1], dr.select(seen[0], point[0] - centre, centre - point[1]))
-    v = dr.select(seen[2] & seen[3], point[2] - point[3], dr.select(seen[2], point[2] - centre, centre - point[3]))
-    normal = dr.normalize(dr.cross(u, v))
-    normal = dr.select(dr.dot(normal, d) > 0, -normal, normal)
-    fallback = ~((seen[0] | seen[1]) & (seen[2] | seen[3])) | ~dr.all(dr.isfinite(normal))
+    depth = [dr.gather(mi.Float, t_probe, k + j * n) / unit - LENGTH_STEPS for j in range(len(offsets))]
+    seen = [dr.gather(mi.Bool, hit, k + j * n) for j in range(len(offsets))]
+    a, b, fitted = _plane(offsets, depth, seen)
+    normal = dr.normalize(a * frame.s + b * frame.t - d)
+    fallback = ~fitted | ~dr.all(dr.isfinite(normal))
     if dr.any(fallback):
         normal = dr.select(fallback, renderer.gradient_normals(o + d * t, d), normal)
     normal = mi.Vector3f(normal)
     dr.eval(normal)
     return normal
+
+
+def _plane(offsets, depth, seen) -> tuple:
+    """(a, b, whether fitted) of the plane h = c + a u + b v through the probes' points
+    (``offsets`` (u, v), ``depth`` h: per probe, in march steps; ``seen``: which hit), by
+    ``FITS`` passes of weighted least squares (the module's description); not fitted where
+    fewer than three probes hit."""
+    base = [dr.select(s, 1.0, 0.0) * (2.0 if (u, v) == (0.0, 0.0) else 1.0) for (u, v), s in zip(offsets, seen)]
+    weight = base
+    for _ in range(FITS):
+        m = [[dr.zeros(mi.Float, dr.width(depth[0])) for _ in range(3)] for _ in range(3)]
+        rhs = [dr.zeros(mi.Float, dr.width(depth[0])) for _ in range(3)]
+        for (u, v), h, w in zip(offsets, depth, weight):
+            row = (1.0, u, v)
+            for i in range(3):
+                rhs[i] += w * row[i] * h
+                for j in range(3):
+                    m[i][j] += w * row[i] * row[j]
+        matrix = mi.Matrix3f(*[m[i][j] + (1e-6 if i == j else 0.0) for i in range(3) for j in range(3)])
+        c, a, b = dr.rcp(matrix) @ mi.Vector3f(*rhs)
+        dr.eval(c, a, b)
+        weight = [w0 / (1.0 + dr.square((h - c - a * u - b * v) / TAU_STEPS))
+                  for (u, v), h, w0 in zip(offsets, depth, base)]
+    count = sum(dr.select(s, 1, 0) for s in seen)
+    return a, b, count >= 3
 
 
 def _refined(renderer, o, d, t, scale):
