@@ -95,7 +95,14 @@ def orbit(azimuth: float, elevation: float) -> np.ndarray:
 
 
 def render(scene: dict, spp: int) -> np.ndarray:
-    return np.array(mi.render(mi.load_dict({"type": "scene", **scene}), spp=spp), np.float64)
+    """The scene's image (H, W, 4), its non-finite pixels (a rare sample of Mitsuba's on an
+    exported mesh: one pixel of the ship's 40 000 in one view) set to 0 and counted."""
+    img = np.array(mi.render(mi.load_dict({"type": "scene", **scene}), spp=spp), np.float64)
+    bad = ~np.all(np.isfinite(img), axis=-1)
+    if bad.any():
+        print(f"warning: {int(bad.sum())} non-finite pixels set to 0", flush=True)
+        img[bad] = 0.0
+    return img
 
 
 def channels(scene: dict, spp: int) -> dict:
