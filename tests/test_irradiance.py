@@ -178,8 +178,7 @@ def test_normals_beside_an_edge_come_from_the_probes_that_hit():
 def test_the_probes_plane_is_fitted_exactly_and_ignores_the_probes_that_missed():
     # Depths on a plane h = c + a u + b v are fitted exactly (every pass: no residuals); a
     # probe that missed weighs nothing whatever its depth; under three hits there is no fit.
-    offsets = [(2.0 * math.cos(2 * math.pi * j / normals.RING), 2.0 * math.sin(2 * math.pi * j / normals.RING))
-               for j in range(normals.RING)] + [(0.0, 0.0)]
+    offsets = normals.OFFSETS
     a, b, c = np.array([0.3, -1.2, 2.0], np.float32), np.array([0.5, 0.0, -0.7], np.float32), 1.5
     depth = [mi.Float(c + a * u + b * v) for u, v in offsets]
     missed = {1, 2, 5}

@@ -13,9 +13,9 @@ lights it with the scene's).
 Why a field of its own rather than another output of the density network: the geometry is
 trained first, on its own, and then stays fixed (the albedo is fitted under it), so its
 network is not disturbed; and the albedo, smoother than the geometry, needs a coarser grid
-than the geometry's (its finest resolution ``max_resolution``), whose fewer parameters a few minutes of fitting can settle. The shading normal is not a parameter: it is
-the density's, from the depth of rays beside the one that meets the surface
-(``render.normals.probe``).
+than the geometry's (its finest resolution ``max_resolution``), whose fewer parameters a few
+minutes of fitting can settle. The shading normal is not a parameter: it is the density's, from
+the depth of rays beside the one that meets the surface (``render.normals.probe``).
 """
 from __future__ import annotations
 

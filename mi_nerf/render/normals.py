@@ -45,6 +45,9 @@ EPS_STEPS = 2.0
 LENGTH_STEPS = 8.0
 FITS = 3
 TAU_STEPS = 1.0
+# The probes' (u, v) offsets from the ray, in march steps: the ring, then the ray itself.
+OFFSETS = tuple((EPS_STEPS * math.cos(2 * math.pi * j / RING), EPS_STEPS * math.sin(2 * math.pi * j / RING))
+                for j in range(RING)) + ((0.0, 0.0),)
 # The search for where a probe's density crosses a step's opacity of 1/2 (``_refined``).
 BRACKET_STEPS = 1.5
 BISECTIONS = 10
@@ -58,20 +61,19 @@ def probe(renderer, o, d, t):
     scale = 1.0 if renderer.placement is None else renderer.placement.rays(o, d)[2]
     unit = renderer.step / scale + dr.zeros(mi.Float, n)   # a march step, scene units
     length = LENGTH_STEPS * unit
-    offsets = [(EPS_STEPS * math.cos(2 * math.pi * j / RING), EPS_STEPS * math.sin(2 * math.pi * j / RING))
-               for j in range(RING)] + [(0.0, 0.0)]   # (the last: the ray itself)
+    count = len(OFFSETS)
     base = o + d * (t - length)
-    starts = [base + unit * (u * frame.s + v * frame.t) for u, v in offsets]
+    starts = [base + unit * (u * frame.s + v * frame.t) for u, v in OFFSETS]
     origin = mi.Point3f(*[dr.concat([s[i] for s in starts]) for i in range(3)])
-    direction = mi.Vector3f(*[dr.concat([d[i]] * len(offsets)) for i in range(3)])
+    direction = mi.Vector3f(*[dr.concat([d[i]] * count) for i in range(3)])
     # Where each probe's optical depth reaches ln 2 (its transmittance 1/2), refined to where the
     # density crosses a step's opacity of 1/2 within a step and a half of it.
-    hit, t_hit, _, _ = renderer.flight(origin, direction, dr.concat([2.0 * length] * len(offsets)), math.log(2.0))
-    t_probe = _refined(renderer, origin, direction, t_hit, dr.concat([scale + dr.zeros(mi.Float, n)] * len(offsets)))
+    hit, t_hit, _, _ = renderer.flight(origin, direction, dr.concat([2.0 * length] * count), math.log(2.0))
+    t_probe = _refined(renderer, origin, direction, t_hit, dr.concat([scale + dr.zeros(mi.Float, n)] * count))
     k = dr.arange(mi.UInt32, n)
-    depth = [dr.gather(mi.Float, t_probe, k + j * n) / unit - LENGTH_STEPS for j in range(len(offsets))]
-    seen = [dr.gather(mi.Bool, hit, k + j * n) for j in range(len(offsets))]
-    a, b, fitted = _plane(offsets, depth, seen)
+    depth = [dr.gather(mi.Float, t_probe, k + j * n) / unit - LENGTH_STEPS for j in range(count)]
+    seen = [dr.gather(mi.Bool, hit, k + j * n) for j in range(count)]
+    a, b, fitted = _plane(OFFSETS, depth, seen)
     normal = dr.normalize(a * frame.s + b * frame.t - d)
     fallback = ~fitted | ~dr.all(dr.isfinite(normal))
     if dr.any(fallback):
@@ -102,8 +104,8 @@ def _plane(offsets, depth, seen) -> tuple:
         dr.eval(c, a, b)
         weight = [w0 / (1.0 + dr.square((h - c - a * u - b * v) / TAU_STEPS))
                   for (u, v), h, w0 in zip(offsets, depth, base)]
-    count = sum(dr.select(s, 1, 0) for s in seen)
-    return a, b, count >= 3
+    hits = sum(dr.select(s, 1, 0) for s in seen)
+    return a, b, hits >= 3
 
 
 def _refined(renderer, o, d, t, scale):
