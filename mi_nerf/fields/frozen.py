@@ -26,11 +26,10 @@ class FrozenFunction:
     def __init__(self, fn):
         self.fn = fn
         self.calls = collections.Counter()
-        self.frozen = dr.freeze(fn, state_fn=lambda params, *arrays: tuple(dr.width(a) for a in arrays),
-                                limit=256, warn_after=10_000)
+        self.frozen = dr.freeze(fn, state_fn=lambda params, *arrays: widths(arrays), limit=256, warn_after=10_000)
 
     def __call__(self, params, *arrays):
-        key = tuple(dr.width(a) for a in arrays)
+        key = widths(arrays)
         self.calls[key] += 1
         if self.calls[key] <= self.RECORD_AFTER:
             return self.fn(params, *arrays)
@@ -44,3 +43,9 @@ class FrozenFunction:
         finally:
             if enabled:
                 gc.enable()
+
+
+def widths(arrays) -> tuple:
+    """The key of a call: each array's width, a dict's per key (its arrays may differ in width)."""
+    return tuple(tuple((k, dr.width(v)) for k, v in sorted(a.items())) if isinstance(a, dict) else dr.width(a)
+                 for a in arrays)

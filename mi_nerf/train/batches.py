@@ -10,6 +10,7 @@ import numpy as np
 
 from ..data import Split
 from ..data import cameras
+from . import smoothness
 from .errormap import ErrorMap
 
 
@@ -36,6 +37,8 @@ class Batch:
     image: object
     tile: object = None
     weight: object = None
+    stencil_weight: object = None   # (P,) with stencils (``smoothness``), their weights
+    depth_scale: object = None      # (5 P,) with stencils, their rays' d . f
 
 
 class RayBatches:
@@ -62,12 +65,16 @@ class RayBatches:
         self.random_background = bool(random_background) and bool(np.any(split.alpha < 1.0))
         self.transparency = mi.Float((1.0 - split.alpha).reshape(-1)) if self.random_background else None
         self.poses = cameras.flatten_poses(split.field_poses)
+        self.alpha = split.alpha   # (N, H, W), as a Dr.Jit array once stencils are drawn
         self.error_map = ErrorMap(self.n, self.h, self.w, share=error_map) if error_map else None
 
-    def draw(self, step: int, rays: int) -> Batch:
-        """The ``Batch`` of ``rays`` rays for ``step``."""
+    def draw(self, step: int, rays: int, stencils: int = 0) -> Batch:
+        """The ``Batch`` of ``rays`` rays for ``step``; with ``stencils`` P > 0 its first 5 P rays
+        are P stencils of ``smoothness`` (their weights and depth scales in the batch), drawn
+        uniformly (the error map, where drawing, draws none: ``TrainConfig`` refuses both)."""
         seed = dr.opaque(mi.UInt32, (step * 0x9E3779B1 + self.seed) & 0xFFFFFFFF)
-        rng = mi.PCG32(size=rays, initstate=mi.UInt64(dr.arange(mi.UInt32, rays)), initseq=mi.UInt64(seed))
+        free = rays - 5 * stencils
+        rng = mi.PCG32(size=free, initstate=mi.UInt64(dr.arange(mi.UInt32, free)), initseq=mi.UInt64(seed))
         tile = weight = None
         if self.error_map is not None:
             pixel, image, pos, tile, weight = self.error_map.draw(rng)
@@ -77,10 +84,26 @@ class RayBatches:
             rest = pixel - image * (self.h * self.w)
             py, px = rest // self.w, rest % self.w
             pos = mi.Point2f(mi.Float(px) + rng.next_float32(), mi.Float(py) + rng.next_float32())
+        if stencils:
+            s_rng = mi.PCG32(size=stencils, initstate=mi.UInt64(dr.arange(mi.UInt32, stencils) + free),
+                             initseq=mi.UInt64(seed))
+            s_pixel, s_image, s_pos = smoothness.draw(s_rng, self.n, self.h, self.w)
+            pixel, image = dr.concat([s_pixel, pixel]), dr.concat([s_image, image])
+            pos = mi.Point2f(dr.concat([s_pos.x, pos.x]), dr.concat([s_pos.y, pos.y]))
         o, d = cameras.rays(self.poses, self.intrinsics, image, pos, self.distorted)
         target = dr.gather(mi.Color3f, self.colors, pixel)
         background = self.background
         if self.random_background:
-            background = mi.Color3f(rng.next_float32(), rng.next_float32(), rng.next_float32())
+            b_rng = rng if not stencils else mi.PCG32(size=rays, initstate=mi.UInt64(dr.arange(mi.UInt32, rays)),
+                                                      initseq=mi.UInt64(seed + 1))
+            background = mi.Color3f(b_rng.next_float32(), b_rng.next_float32(), b_rng.next_float32())
             target += dr.gather(mi.Float, self.transparency, pixel) * (background - self.background)
-        return Batch(o, d, target, seed, background, image, tile, weight)
+        batch = Batch(o, d, target, seed, background, image, tile, weight)
+        if stencils:
+            if isinstance(self.alpha, np.ndarray):
+                self.alpha = mi.Float(self.alpha.reshape(-1).astype(np.float32))
+            batch.stencil_weight = smoothness.weights(self.colors, self.alpha, pixel, stencils)
+            first = dr.arange(mi.UInt32, 5 * stencils)
+            batch.depth_scale = smoothness.forward_scale(self.poses, dr.gather(mi.UInt32, image, first),
+                                                         dr.gather(mi.Vector3f, d, first))
+        return batch

@@ -67,8 +67,13 @@ FIELD_DEFAULTS = {
     ),
 }
 
+# With --materials the lit field's normals come from the geometry (``render.normals``), which
+# these settings sharpen (a thinner shell) and smooth where the photos show one colour
+# (``train.smoothness``): each measured in docs/benchmarks.md (at a small cost in PSNR).
+MATERIALS_DEFAULTS = dict(distortion=0.01, depth_smoothness=0.1)
+
 # Settings of runs saved before they existed (resumed, such a run goes on as it was trained).
-LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "stop_transmittance": 1e-4, "batch_growth": 1.0,
+LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "depth_smoothness": 0.0, "stop_transmittance": 1e-4, "batch_growth": 1.0,
                    "contract": 0.0, "error_map": 0.0}
 # Field options of checkpoints written before they existed.
 LEGACY_OPTIONS = {"hash": {"shading": "sample"}}
@@ -183,9 +188,14 @@ class TrainConfig:
     random_background: bool | None = setting(None, "train over a random colour per ray where images have alpha",
                                              "flag")
     distortion: float | None = setting(None, "weight of Mip-NeRF 360's distortion loss per ray, which "
-                                       "concentrates each ray's weights (with the occupancy grid)", "float")
+                                       "concentrates each ray's weights (with the occupancy grid; default: {default}, or %g with --materials)"
+                                       % MATERIALS_DEFAULTS["distortion"], "float")
     distortion_from: float = setting(0.5, "the fraction of the budget from which the distortion loss applies",
                                      "float")
+    depth_smoothness: float | None = setting(
+        None, "weight of an edge-aware depth smoothness prior on stencils of five pixels (with the occupancy grid, "
+        "without the error map; default: %g with --materials, else 0)" % MATERIALS_DEFAULTS["depth_smoothness"],
+        "float")
     stop_transmittance: float | None = setting(
         None, "with the grid, samples behind the point where a ray's transmittance falls below this get no "
         "gradient (default: {default}; rendering stops at %g)" % STOP_TRANSMITTANCE, "float")
@@ -256,8 +266,11 @@ class TrainConfig:
                      "batch_samples", "error_map"):
             if getattr(self, name) is None:
                 setattr(self, name, defaults[name])
+        shaped = MATERIALS_DEFAULTS if self.materials and self.field == "hash" else {}
         if self.distortion is None:
-            self.distortion = defaults["distortion"] if self.occupancy else 0.0
+            self.distortion = shaped.get("distortion", defaults["distortion"]) if self.occupancy else 0.0
+        if self.depth_smoothness is None:
+            self.depth_smoothness = shaped.get("depth_smoothness", 0.0) if self.occupancy and not self.error_map else 0.0
         if self.batch_growth is None:
             self.batch_growth = default_growth(self.field, self.schedule_minutes or self.minutes)
         self.background = tuple(self.background)
@@ -280,6 +293,7 @@ class TrainConfig:
         for name, ok, rule in (("lr", self.lr > 0, "positive"), ("batch_growth", self.batch_growth > 0, "positive"),
                                ("stop_transmittance", 0 <= self.stop_transmittance < 1, "in [0, 1)"),
                                ("lr_end", 0 < self.lr_end <= 1, "in (0, 1]"), ("distortion", self.distortion >= 0, ">= 0"),
+                               ("depth_smoothness", self.depth_smoothness >= 0, ">= 0"),
                                ("distortion_from", 0 <= self.distortion_from <= 1, "in [0, 1]"),
                                ("error_map", 0 <= self.error_map < 1, "in [0, 1)"),
                                ("bound", self.bound is None or self.bound > 0, "positive"),
@@ -291,6 +305,9 @@ class TrainConfig:
                                ("pose_translation_penalty", self.pose_translation_penalty >= 0, ">= 0")):
             if not ok:
                 raise InputError(f"{name} must be {rule} (got {getattr(self, name)})")
+        if self.depth_smoothness and not (self.occupancy and not self.error_map):
+            raise InputError("depth_smoothness needs the occupancy grid and no error map (its stencils are drawn "
+                             "uniformly)")
         if self.distortion and not self.occupancy:
             raise InputError("distortion needs the occupancy grid (its samples are composited ray by ray)")
         if self.contract and not (self.field == "hash" and self.occupancy):

@@ -20,7 +20,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from . import checkpoint, exposure, poses
+from . import checkpoint, exposure, poses, smoothness
 from .batches import RayBatches
 from .config import TrainConfig
 from .schedule import distortion_weight, learning_rate, pose_learning_rate, pose_penalty_share, rays_for
@@ -118,8 +118,9 @@ class Trainer:
         config, field, opt, grid = self.config, self.field, self.opt, self.grid
         lr = self._prepare(step, progress, phase)
         rays = rays or rays_for(config, self.samples_per_ray, progress)
+        stencils = smoothness.stencils_for(rays) if config.depth_smoothness and self.learn_field else 0
         with phase("drawing rays"):
-            batch = self.batches.draw(step, rays)
+            batch = self.batches.draw(step, rays, stencils)
         o, d, target, seed, background, image = (batch.o, batch.d, batch.target, batch.seed, batch.background,
                                                  batch.image)
         params, fixed = self._inputs(batch, progress)
@@ -188,6 +189,8 @@ class Trainer:
                      ) if self.refine else {}
         if batch.weight is not None:
             fixed["ray_weight"] = batch.weight
+        if batch.stencil_weight is not None:
+            fixed.update(stencil_weight=batch.stencil_weight, depth_scale=batch.depth_scale)
         return params, fixed
 
     def _plain_loss_fn(self, params, *arrays):
@@ -214,8 +217,12 @@ class Trainer:
         with self.field.using({k: v for k, v in params.items() if k in self.field.params}):
             out = volume.shade_packed(self.field, x, d, s, background, c.stop_transmittance, distortion=distortion)
         rgb = out.rgb * exposure.gains(params[exposure.NAME], image) if exposure.NAME in params else out.rgb
-        return _loss_backward(rgb, target, out.distortion, weight, self._pose_penalty(params, fixed),
-                              ray_weight=fixed.get("ray_weight"))
+        regulariser = self._pose_penalty(params, fixed)
+        if "stencil_weight" in fixed:
+            prior = c.depth_smoothness * smoothness.penalty(out.depth, out.opacity, fixed["depth_scale"],
+                                                            fixed["stencil_weight"])
+            regulariser = prior if regulariser is None else regulariser + prior
+        return _loss_backward(rgb, target, out.distortion, weight, regulariser, ray_weight=fixed.get("ray_weight"))
 
     def _pose_penalty(self, params, fixed):
         if poses.NAME not in params:
