@@ -25,10 +25,12 @@ def _stencil_rays(seed=3):
     return pixel, image, pos, c2w, o, d
 
 
-def _reference(t, scale, weight):
-    """The penalty in float64 (the module's formula)."""
+def _reference(t, scale, weight, held=None):
+    """The penalty in float64 (the module's formula); ``held``: the distances whose centres'
+    z^2 factor is held (as the module detaches it), else ``t``'s."""
     z = (t * scale).reshape(5, -1)
-    e = (1 / z[1] + 1 / z[2] + 1 / z[3] + 1 / z[4] - 4 / z[0]) * z[0] ** 2
+    z0 = (t if held is None else held) * scale
+    e = (1 / z[1] + 1 / z[2] + 1 / z[3] + 1 / z[4] - 4 / z[0]) * z0.reshape(5, -1)[0] ** 2
     eps = smoothness.EPSILON
     return np.mean(weight * (np.sqrt(e ** 2 + eps ** 2) - eps))
 
@@ -85,20 +87,11 @@ def test_the_penalty_gradient_matches_central_differences(rng):
     for i in rng.choice(5 * P, 12, replace=False):
         step = 1e-5
         up, down = t * opacity, t * opacity
-        up, down = up.copy(), down.copy()
         up[i] += step
         down[i] -= step
-        # (the centres' z^2 factor is held, as the module detaches it)
-        fd = (_held(up, opacity, scale, weight, t) - _held(down, opacity, scale, weight, t)) / (2 * step)
+        fd = (_reference(up / opacity, scale, weight, held=t)
+              - _reference(down / opacity, scale, weight, held=t)) / (2 * step)
         assert grad[i] == pytest.approx(fd, rel=0.02, abs=1e-4 * np.abs(grad).max())
-
-
-def _held(depth, opacity, scale, weight, t0):
-    z = (depth / opacity * scale).reshape(5, -1)
-    z0 = (t0 * scale).reshape(5, -1)[0]
-    e = (1 / z[1] + 1 / z[2] + 1 / z[3] + 1 / z[4] - 4 / z[0]) * z0 ** 2
-    eps = smoothness.EPSILON
-    return np.mean(weight * (np.sqrt(e ** 2 + eps ** 2) - eps))
 
 
 def test_weights_free_the_depth_at_colour_edges_and_off_the_object():

@@ -65,7 +65,7 @@ class RayBatches:
         self.random_background = bool(random_background) and bool(np.any(split.alpha < 1.0))
         self.transparency = mi.Float((1.0 - split.alpha).reshape(-1)) if self.random_background else None
         self.poses = cameras.flatten_poses(split.field_poses)
-        self.alpha = split.alpha   # (N, H, W), as a Dr.Jit array once stencils are drawn
+        self._split_alpha, self._alpha = split.alpha, None   # the latter made once stencils are drawn
         self.error_map = ErrorMap(self.n, self.h, self.w, share=error_map) if error_map else None
 
     def draw(self, step: int, rays: int, stencils: int = 0) -> Batch:
@@ -100,9 +100,9 @@ class RayBatches:
             target += dr.gather(mi.Float, self.transparency, pixel) * (background - self.background)
         batch = Batch(o, d, target, seed, background, image, tile, weight)
         if stencils:
-            if isinstance(self.alpha, np.ndarray):
-                self.alpha = mi.Float(self.alpha.reshape(-1).astype(np.float32))
-            batch.stencil_weight = smoothness.weights(self.colors, self.alpha, pixel, stencils)
+            if self._alpha is None:
+                self._alpha = mi.Float(self._split_alpha.reshape(-1).astype(np.float32))
+            batch.stencil_weight = smoothness.weights(self.colors, self._alpha, pixel, stencils)
             first = dr.arange(mi.UInt32, 5 * stencils)
             batch.depth_scale = smoothness.forward_scale(self.poses, dr.gather(mi.UInt32, image, first),
                                                          dr.gather(mi.Vector3f, d, first))

@@ -73,8 +73,8 @@ FIELD_DEFAULTS = {
 MATERIALS_DEFAULTS = dict(distortion=0.01, depth_smoothness=0.1)
 
 # Settings of runs saved before they existed (resumed, such a run goes on as it was trained).
-LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "depth_smoothness": 0.0, "stop_transmittance": 1e-4, "batch_growth": 1.0,
-                   "contract": 0.0, "error_map": 0.0}
+LEGACY_SETTINGS = {"distortion": 0.0, "distortion_from": 0.0, "depth_smoothness": 0.0, "stop_transmittance": 1e-4,
+                   "batch_growth": 1.0, "contract": 0.0, "error_map": 0.0}
 # Field options of checkpoints written before they existed.
 LEGACY_OPTIONS = {"hash": {"shading": "sample"}}
 
@@ -187,9 +187,9 @@ class TrainConfig:
                                    "exponentially", "positive_float")
     random_background: bool | None = setting(None, "train over a random colour per ray where images have alpha",
                                              "flag")
-    distortion: float | None = setting(None, "weight of Mip-NeRF 360's distortion loss per ray, which "
-                                       "concentrates each ray's weights (with the occupancy grid; default: {default}, or %g with --materials)"
-                                       % MATERIALS_DEFAULTS["distortion"], "float")
+    distortion: float | None = setting(
+        None, "weight of Mip-NeRF 360's distortion loss per ray, which concentrates each ray's weights (with the "
+        "occupancy grid; default: {default}, or %g with --materials)" % MATERIALS_DEFAULTS["distortion"], "float")
     distortion_from: float = setting(0.5, "the fraction of the budget from which the distortion loss applies",
                                      "float")
     depth_smoothness: float | None = setting(
@@ -270,7 +270,8 @@ class TrainConfig:
         if self.distortion is None:
             self.distortion = shaped.get("distortion", defaults["distortion"]) if self.occupancy else 0.0
         if self.depth_smoothness is None:
-            self.depth_smoothness = shaped.get("depth_smoothness", 0.0) if self.occupancy and not self.error_map else 0.0
+            drawn = self.occupancy and not self.error_map   # (its stencils need both: ``check``)
+            self.depth_smoothness = shaped.get("depth_smoothness", 0.0) if drawn else 0.0
         if self.batch_growth is None:
             self.batch_growth = default_growth(self.field, self.schedule_minutes or self.minutes)
         self.background = tuple(self.background)

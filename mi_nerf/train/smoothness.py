@@ -49,8 +49,8 @@ def draw(rng, n_images: int, h: int, w: int):
     jx, jy = rng.next_float32(), rng.next_float32()
     lane = dr.arange(mi.UInt32, 5 * p)
     block, centre = lane // p, lane % p
-    dx = mi.Int32(dr.gather(mi.Int32, mi.Int32([o[0] for o in OFFSETS]), block))
-    dy = mi.Int32(dr.gather(mi.Int32, mi.Int32([o[1] for o in OFFSETS]), block))
+    dx = dr.gather(mi.Int32, mi.Int32([o[0] for o in OFFSETS]), block)
+    dy = dr.gather(mi.Int32, mi.Int32([o[1] for o in OFFSETS]), block)
     image = dr.gather(mi.UInt32, image, centre)
     px = mi.UInt32(mi.Int32(dr.gather(mi.UInt32, cx, centre)) + dx)
     py = mi.UInt32(mi.Int32(dr.gather(mi.UInt32, cy, centre)) + dy)
