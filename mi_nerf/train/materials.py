@@ -67,7 +67,7 @@ COAT = True
 ROBUST = 0.01
 COAT_PENALTY = 0.002
 SMOOTH = 1.0
-SMOOTH_RADIUS = 0.03
+SMOOTH_RADIUS = 0.02
 ENV_LR = 0.05        # the learned light's log radiance
 ENV_POINTS = 1 << 16  # surface points where the light is learned (each sees every texel)
 
