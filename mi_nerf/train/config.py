@@ -270,8 +270,7 @@ class TrainConfig:
         if self.distortion is None:
             self.distortion = shaped.get("distortion", defaults["distortion"]) if self.occupancy else 0.0
         if self.depth_smoothness is None:
-            drawn = self.occupancy and not self.error_map   # (its stencils need both: ``check``)
-            self.depth_smoothness = shaped.get("depth_smoothness", 0.0) if drawn else 0.0
+            self.depth_smoothness = shaped.get("depth_smoothness", 0.0) if self.stencils_drawn else 0.0
         if self.batch_growth is None:
             self.batch_growth = default_growth(self.field, self.schedule_minutes or self.minutes)
         self.background = tuple(self.background)
@@ -306,7 +305,7 @@ class TrainConfig:
                                ("pose_translation_penalty", self.pose_translation_penalty >= 0, ">= 0")):
             if not ok:
                 raise InputError(f"{name} must be {rule} (got {getattr(self, name)})")
-        if self.depth_smoothness and not (self.occupancy and not self.error_map):
+        if self.depth_smoothness and not self.stencils_drawn:
             raise InputError("depth_smoothness needs the occupancy grid and no error map (its stencils are drawn "
                              "uniformly)")
         if self.distortion and not self.occupancy:
@@ -345,6 +344,12 @@ class TrainConfig:
     def render_settings(self) -> dict:
         """How the trained field is rendered (stored in its checkpoint)."""
         return dict(samples=self.samples, near=self.near, far=self.far, background=list(self.background))
+
+    @property
+    def stencils_drawn(self) -> bool:
+        """Whether the depth smoothness's stencils can be drawn: they are composited ray by ray
+        (the occupancy grid) and drawn uniformly (no error map)."""
+        return bool(self.occupancy and not self.error_map)
 
     @property
     def extent(self) -> float:
