@@ -175,6 +175,47 @@ def test_normals_beside_an_edge_come_from_the_probes_that_hit():
     assert np.degrees(np.arccos(np.clip(-n[0], -1, 1))).max() < 1.0, n[:, :4]
 
 
+def test_normals_beside_a_crease_come_from_the_half_ring_on_the_rays_face():
+    """Rays at 45 degrees to both faces of the block's edge (x = 0 and y = 0) meeting the face x
+    = 0 within a ring's radius of the edge: the probes beyond it land on the face y = 0, all of
+    them hit, and the normal is still the face's (-1, 0, 0) to 2 degrees, where a plane through
+    every probe (the fallback's fit alone) leans more than 5 degrees toward the other face."""
+    r = _renderer(_Block())
+    eps = normals.EPS_STEPS * r.step
+    ss, zz = (a.ravel().astype(np.float32) for a in np.meshgrid(np.linspace(0.3, 0.9, 4) * eps,
+                                                                np.linspace(-0.5, 0.5, 4)))
+    d = np.array([1.0, -1.0, 0.0], np.float32) / np.sqrt(2.0)
+    p = np.stack([np.zeros_like(ss), -ss, zz], 1)
+    o = mi.Point3f((p - 4.0 * d).T)
+    d = mi.Vector3f(d) + dr.zeros(mi.Vector3f, len(ss))
+    _, n, opacity = irradiance.surfaces(r, o, d)
+    assert np.array(opacity).min() > 0.99
+    error = np.degrees(np.arccos(np.clip(-np.array(n)[0], -1, 1)))
+    assert error.max() < 2.0, error
+    plane, normals._plane = normals._plane, lambda offsets, depth, seen: (
+        *normals._all_hits(offsets, depth, seen)[1:], dr.full(mi.Bool, True, dr.width(depth[0])))
+    try:
+        _, tilted, _ = irradiance.surfaces(r, o, d)
+    finally:
+        normals._plane = plane
+    assert np.degrees(np.arccos(np.clip(-np.array(tilted)[0], -1, 1))).max() > 5.0
+
+
+def test_the_best_half_ring_is_the_plane_of_the_rays_face():
+    # Depths on two planes, the ray's point and the ring's probes 5, 6, 7, 0, 1 on one, the
+    # others on a second: that half-ring's plane exactly, where the fit to all of them is not.
+    offsets = normals.OFFSETS
+    a, b, c = np.float32([0.3, -1.2]), np.float32([0.5, 0.7]), 1.5
+    ours = {5, 6, 7, 0, 1, len(offsets) - 1}
+    depth = [mi.Float(c + a * u + b * v) if j in ours else mi.Float(c + 2.0 + 0.0 * a - 3.0 * u)
+             for j, (u, v) in enumerate(offsets)]
+    seen = [mi.Bool(np.full(2, True)) for _ in offsets]
+    fa, fb, fitted = normals._plane(offsets, depth, seen)
+    assert np.allclose(np.array(fa), a, atol=1e-4) and np.allclose(np.array(fb), b, atol=1e-4)
+    assert np.all(np.array(fitted))
+    assert not np.allclose(np.array(normals._all_hits(offsets, depth, seen)[1]), a, atol=1e-2)
+
+
 def test_the_probes_plane_is_fitted_exactly_and_ignores_the_probes_that_missed():
     # Depths on a plane h = c + a u + b v are fitted exactly (every pass: no residuals); a
     # probe that missed weighs nothing whatever its depth; under three hits there is no fit.

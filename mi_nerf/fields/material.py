@@ -13,8 +13,8 @@ lights it with the scene's).
 Why a field of its own rather than another output of the density network: the geometry is
 trained first, on its own, and then stays fixed (the albedo is fitted under it), so its
 network is not disturbed; and the albedo, smoother than the geometry, needs a coarser grid
-than the geometry's (its finest resolution ``max_resolution``), whose fewer parameters a few
-minutes of fitting can settle. The shading normal is not a parameter: it is the density's, from
+than the geometry's (its finest resolution ``max_resolution``: ``train.materials`` takes half
+the geometry's), whose fewer parameters a few minutes of fitting can settle. The shading normal is not a parameter: it is the density's, from
 the depth of rays beside the one that meets the surface (``render.normals.probe``).
 """
 from __future__ import annotations
@@ -34,9 +34,10 @@ COAT_START = -3.0
 
 class MaterialField:
     kind = "albedo"
+    BASE_RESOLUTION = 8
 
     def __init__(self, bound: float = 1.5, contract: bool = False, levels: int = 8, features: int = 2,
-                 log2_table: int = 16, base_resolution: int = 8, max_resolution: int = 128, hidden: int = 32,
+                 log2_table: int = 16, base_resolution: int = BASE_RESOLUTION, max_resolution: int = 128, hidden: int = 32,
                  seed: int = 1):
         if min(levels, features, hidden) < 1 or not bound > 0:
             raise InputError("material field: levels, features, hidden and bound must be positive")

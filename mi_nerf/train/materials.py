@@ -68,6 +68,7 @@ ROBUST = 0.01
 COAT_PENALTY = 0.002
 SMOOTH = 1.0
 SMOOTH_RADIUS = 0.02
+ALBEDO_COARSER = 2  # the albedo's finest cells, in the geometry's (``albedo_resolution``)
 ENV_LR = 0.05        # the learned light's log radiance
 ENV_POINTS = 1 << 16  # surface points where the light is learned (each sees every texel)
 
@@ -228,6 +229,18 @@ def objective_of(material: MaterialField, take: dict, background, jitter, light=
     return objective + (COAT_PENALTY * dr.mean(k) if COAT else 0.0), loss
 
 
+def albedo_resolution(field) -> dict:
+    """The material field's finest grid resolution for a field: ``ALBEDO_COARSER`` times coarser
+    than a hash field's own (which training sets to what the images resolve,
+    ``config.finest_resolution``), at least the grid's coarsest; {} (the material's default) for
+    a field without one. The albedo is smoother than the geometry, and finer cells fit the
+    shading's errors as speckle (the race in docs/benchmarks.md)."""
+    finest = getattr(field, "options", {}).get("max_resolution")
+    if finest is None:
+        return {}
+    return {"max_resolution": max(int(finest) // ALBEDO_COARSER, MaterialField.BASE_RESOLUTION)}
+
+
 def fit(checkpoint_path, data_dir, split, seconds: float, seed: int = 0, progress: bool = True) -> dict:
     """Learn the albedo of the field in ``checkpoint_path`` under ``data_dir``'s recorded
     light (or, where it records none, with the light: ``LearnedLight``, written beside the
@@ -238,7 +251,8 @@ def fit(checkpoint_path, data_dir, split, seconds: float, seed: int = 0, progres
     renderer = renderer_of(checkpoint_path)
     targets = surface_targets(renderer, light, split, POINTS if light is not None else ENV_POINTS, seed=seed)
     shaded_s = time.perf_counter() - start
-    material = MaterialField(bound=renderer.field.bound, contract=renderer.field.contract, seed=seed + 1)
+    material = MaterialField(bound=renderer.field.bound, contract=renderer.field.contract, seed=seed + 1,
+                             **albedo_resolution(renderer.field))
     learned = None
     if light is None:   # the gauge: twice the pixels' mean linear luminance
         learned = LearnedLight(split.frame.up, 2.0 * float(dr.mean(luminance(srgb_to_linear(targets["color"])))[0]))
