@@ -51,7 +51,7 @@ def _renderer():
     return tracing.FieldRenderer(SoftBall(radius=0.592, sigma=1000.0, width=0.004), None, 384, 2.0, 6.0)
 
 
-@pytest.mark.slow  # (a fit: an end-to-end training of the materials, ~6 s each)
+@pytest.mark.slow  # (a fit: an end-to-end training of the materials)
 @pytest.mark.parametrize("name", sorted(LIGHTS))
 def test_a_ball_of_known_albedo_recovers_it(name):
     split = _photos(LIGHTS[name])
@@ -258,7 +258,7 @@ def test_the_learned_lights_gradients_match_central_differences():
         assert grad[index] == pytest.approx((sides[0] - sides[1]) / 2e-2, rel=0.02), index
 
 
-@pytest.mark.slow  # (a fit, ~10 s)
+@pytest.mark.slow  # (a fit of the materials and the light)
 def test_a_ball_under_an_unknown_light_finds_the_sun():
     """The ball under a dim sky and a sun, its light not given: the learned map is brightest
     within 25 degrees of the sun (measured: 5, the texel's own size), at the gauge's mean; the

@@ -172,7 +172,8 @@ def surface_targets(renderer, light, split, points: int = POINTS, samples: int =
 def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int = 0, progress: bool = True,
                steps: int | None = None, light: LearnedLight | None = None) -> dict:
     """Adam on ``material``'s parameters for ``seconds`` (or ``steps`` steps): batches of
-    ``BATCH`` of the targets' points. The objective is robust, Charbonnier's sqrt(|e|^2 +
+    ``BATCH`` of the targets' points (all of them, in order, where they are fewer: drawing more
+    than there are, with replacement, would only add noise at a higher cost). The objective is robust, Charbonnier's sqrt(|e|^2 +
     ``ROBUST``^2) of the sRGB error e (a point whose light was misjudged, by a shadow the field
     casts wrongly, is an outlier; squares would paint it into the albedo), plus ``SMOOTH`` times
     |a(x) - a(x + u)|^2, u ~ N(0, ``SMOOTH_RADIUS``^2) per axis (TensoIR's albedo smoothness:
@@ -192,13 +193,14 @@ def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int
     rng = np.random.default_rng(seed + 1)
     deadline, done, loss_value = time.perf_counter() + seconds, 0, math.nan
     bar = progress_bar(total=None, desc="fitting the albedo", unit="it", disable=not progress)
+    batch = min(n, BATCH)
     while (steps is None and time.perf_counter() < deadline) or (steps is not None and done < steps):
-        idx = mi.UInt32(rng.integers(0, n, BATCH).astype(np.uint32))
+        idx = dr.arange(mi.UInt32, n) if n <= BATCH else mi.UInt32(rng.integers(0, n, BATCH).astype(np.uint32))
         take = {k: dr.gather(type(v), v, idx) for k, v in targets.items() if k not in ("background", "env")}
         take.update(idx=idx, env=targets.get("env"))
         material.set_params({k: opt[k] for k in material.params})
         learned.update({k: opt[k] for k in learned})
-        jitter = mi.Vector3f(*[mi.Float(rng.normal(0, SMOOTH_RADIUS, BATCH).astype(np.float32)) for _ in range(3)])
+        jitter = mi.Vector3f(*[mi.Float(rng.normal(0, SMOOTH_RADIUS, batch).astype(np.float32)) for _ in range(3)])
         objective, loss = objective_of(material, take, targets["background"], jitter, light)
         dr.backward(objective)
         opt.step()
