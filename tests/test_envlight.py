@@ -39,7 +39,8 @@ def test_texels_are_mitsubas_envmap_texels(tmp_path, up):
 
 
 def test_the_samples_give_the_shading_of_a_constant_sky_and_of_its_upper_half():
-    """A hard ball: under a constant map of 1, S = 1 and the coat's R is ``irradiance.coat``'s
+    """A hard ball: under a constant map of 1, S = 1, S_T = 1 (1 - F over its cosine-weighted
+    mean, integrated over the hemisphere) and the coat's R is ``irradiance.coat``'s
     under a constant sky, each point's Fresnel reflectance; under the upper half of the sky alone (texels of rows above the horizon), S =
     (1 + n_z) / 2 (the share of the hemisphere above the horizon, cosine-weighted), on average
     to 1%, each point to 3% on average."""
@@ -53,8 +54,9 @@ def test_the_samples_give_the_shading_of_a_constant_sky_and_of_its_upper_half():
     take = envlight.samples(r, x, n, d)
     idx = dr.arange(mi.UInt32, dr.width(x))
     ones = dr.full(mi.Color3f, 1.0, envlight.WIDTH * envlight.HEIGHT)
-    s, coat = (np.array(v)[0] for v in envlight.shade(ones, take, idx))
+    s, t, coat = (np.array(v)[0] for v in envlight.shade(ones, take, idx))
     assert abs(s.mean() - 1.0) < 0.01 and 0.02 < coat.mean() < 0.2
+    assert abs(t.mean() - 1.0) < 0.01  # what a coat lets in, over its mean
     sky = np.array(irradiance.coat(r, mi.load_dict({"type": "scene", "e": {"type": "constant"}}), x, n, d))[0]
     assert np.allclose(coat, sky, rtol=1e-3, atol=1e-6)
     upper = (np.arange(envlight.HEIGHT) < envlight.HEIGHT // 2).repeat(envlight.WIDTH).astype(np.float32)

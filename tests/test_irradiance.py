@@ -43,23 +43,32 @@ def test_surfaces_lie_on_the_ball_with_its_normals():
 
 def test_a_constant_sky_gives_its_radiance_to_an_unoccluded_surface():
     # A convex ball under L = 1: E = pi L whatever the normal, so S = 1 (its own soft shell
-    # shadows it by ~2%; the hard ball shows the estimator itself).
+    # shadows it by ~2%; the hard ball shows the estimator itself), and through a clear coat,
+    # whose transmittance is normalised to its cosine-weighted mean, S_T = 1 too, from the same
+    # samples.
+    inside = 1.0
     for field, low in ((Ball(radius=0.6, sigma=50.0), 0.99), (SoftBall(), 0.97)):
         r = _renderer(field)
         x, n, _ = irradiance.surfaces(r, *_camera_rays(256))
-        s = np.array(irradiance.reflected(r, _constant(), x, n, samples=32, offset=3 * r.step))
+        s, t = (np.array(v) for v in irradiance.reflected(r, _constant(), x, n, samples=32, offset=3 * r.step,
+                                                           through_coat=True))
         assert low < s.mean() < 1.01, (field.kind, s.mean())
+        assert low < t.mean() / inside < 1.01, (field.kind, t.mean())
 
 
 def test_a_directional_light_gives_cosine_over_pi():
     r = _renderer(SoftBall())
     x, n, _ = irradiance.surfaces(r, *_camera_rays())
     light = np.array([0.3, -0.2, -0.9]) / np.linalg.norm([0.3, -0.2, -0.9])
-    s = np.array(irradiance.reflected(r, _sun(light), x, n, samples=2, offset=3 * r.step))
+    s, t = (np.array(v) for v in irradiance.reflected(r, _sun(light), x, n, samples=2, offset=3 * r.step,
+                                                       through_coat=True))
     x = np.array(x)
     cos = np.maximum((x / np.linalg.norm(x, axis=0)).T @ -light, 0.0)
     lit = cos > 0.3  # (near the terminator the shell's shadow, and the normals' error, dominate)
     assert np.allclose(s[0][lit], cos[lit] / math.pi, rtol=0.02)
+    inside = (1.0 - np.array(mi.fresnel(mi.Float(cos[lit].astype(np.float32)), 1.5)[0])) / (
+        1.0 - mi.fresnel_diffuse_reflectance(1.5))  # (1 - F(cos)) / (1 - F_dr)
+    assert np.allclose(t[0][lit], inside * cos[lit] / math.pi, rtol=0.02)
     assert np.all(s[0][cos == 0] < 5e-3)  # (the ball's own soft shell, seen from its dark side)
 
 

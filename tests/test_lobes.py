@@ -63,3 +63,20 @@ def test_the_density_integrates_to_its_diffuse_share_and_the_weights_to_the_refl
             assert np.all(np.array(pdf_s)[delta] == 0)
         # E[weight] is the lobe's reflectance, by sampling as by integration
         assert np.allclose(np.mean(np.array(weight), axis=1), diffuse + k * fresnel, rtol=0.03), k
+
+
+def test_fully_coated_the_diffuse_lobe_is_mitsubas_plastic():
+    """At k = 1 the diffuse lobe is Mitsuba's ``plastic`` (index 1.5 in air, its specular a
+    delta that ``eval`` leaves out) up to a constant: a (1 - F(cos_i)) (1 - F(cos_o)) cos_o / pi
+    over (1 - F_dr)^2 (the coat's transmittance normalised to its mean, F_dr the cosine-weighted
+    mean of F) here, times 1 / (eta^2 (1 - F_dr,internal)) there."""
+    rng, normal, wi, albedo, coat = _setup(1.0)
+    wo = _uniform_sphere(rng)
+    value, _ = lobes.evaluate(normal, wi, wo, albedo, coat)
+    plastic = mi.load_dict({"type": "plastic", "int_ior": 1.5, "ext_ior": 1.0,
+                            "diffuse_reflectance": {"type": "rgb", "value": [0.6, 0.3, 0.1]}})
+    si = dr.zeros(mi.SurfaceInteraction3f, N)
+    si.wi, si.sh_frame = mi.Vector3f(wi), mi.Frame3f(normal)
+    reference = np.array(plastic.eval(mi.BSDFContext(), si, wo))   # (local frame = world: the normal is z)
+    constant = (1.0 - mi.fresnel_diffuse_reflectance(1.5)) ** 2 / (1.5 ** 2 * (1.0 - mi.fresnel_diffuse_reflectance(1 / 1.5)))
+    np.testing.assert_allclose(np.array(value) * constant, reference, rtol=1e-4, atol=1e-7)

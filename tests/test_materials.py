@@ -163,9 +163,11 @@ def test_a_dense_slab_lit_with_learned_materials_is_lambertian_in_their_albedo()
 
 
 def test_a_coated_slab_under_a_constant_sky_shows_its_albedo_and_the_coats_fresnel():
-    # Under a constant sky L the slab's face (facing the whole hemisphere) shows (a + k F) L,
-    # F the Fresnel reflectance of index 1.5 toward the camera: the coat's mirror, a delta,
-    # reaches the sky by sampling alone (weight 1 against next-event estimation).
+    # Under a constant sky L the slab's face (facing the whole hemisphere) shows
+    # (a (1 - k + k (1 - F) / (1 - F_dr)) + k F) L, F the Fresnel reflectance of index 1.5
+    # toward the camera, F_dr its cosine-weighted mean over the hemisphere (the coat's
+    # transmittance into the paint, over its mean, integrates to 1 under the sky): the coat's
+    # mirror, a delta, reaches the sky by sampling alone (weight 1 against next-event estimation).
     sky, k = 0.8, 0.5
     face, eye = np.array([-0.5, 0.0, 0.0]), np.array([-3.5, 2.0, 0.0])
     scene = mi.load_dict({
@@ -178,7 +180,8 @@ def test_a_coated_slab_under_a_constant_sky_shows_its_albedo_and_the_coats_fresn
     image = np.array(mi.render(scene, spp=256), np.float64)[..., :3].reshape(-1, 3)
     cos = 3.0 / math.hypot(3.0, 2.0)
     fresnel = float(np.array(mi.fresnel(mi.Float(cos), 1.5)[0])[0])
-    np.testing.assert_allclose(image.mean(0), (np.array(ALBEDO) + k * fresnel) * sky, rtol=0.01)
+    diffuse = 1 - k + k * (1 - fresnel) / (1 - mi.fresnel_diffuse_reflectance(1.5))
+    np.testing.assert_allclose(image.mean(0), (np.array(ALBEDO) * diffuse + k * fresnel) * sky, rtol=0.01)
 
 
 def test_the_fits_gradients_match_central_differences():
@@ -189,6 +192,8 @@ def test_the_fits_gradients_match_central_differences():
     take = {"x": mi.Point3f(*(mi.Float(rng.uniform(-0.5, 0.5, n).astype(np.float32)) for _ in range(3))),
             "opacity": mi.Float(rng.uniform(0.6, 1.0, n).astype(np.float32)),
             "shading": mi.Color3f(*(mi.Float(rng.uniform(0.2, 1.5, n).astype(np.float32)) for _ in range(3))),
+            "transmitted": mi.Color3f(*(mi.Float(rng.uniform(0.2, 1.4, n).astype(np.float32)) for _ in range(3))),
+            "through": mi.Float(rng.uniform(0.6, 0.96, n).astype(np.float32)),
             "coat": mi.Color3f(*(mi.Float(rng.uniform(0.0, 0.2, n).astype(np.float32)) for _ in range(3))),
             "color": mi.Color3f(*(mi.Float(rng.uniform(0.1, 0.9, n).astype(np.float32)) for _ in range(3)))}
     jitter = mi.Vector3f(*(mi.Float(rng.normal(0, 0.03, n).astype(np.float32)) for _ in range(3)))
@@ -233,10 +238,12 @@ def test_the_learned_lights_gradients_match_central_differences():
     f32 = lambda a: mi.Float(np.asarray(a, np.float32))  # noqa: E731
     env = dict(field_s=mi.Color3f(*(f32(rng.uniform(0, 0.1, n)) for _ in range(3))),
                field_r=mi.Color3f(*(f32(rng.uniform(0, 0.02, n)) for _ in range(3))),
-               vis_s=f32(rng.uniform(0, 2.0 / texels, n * texels)),
+               field_t=mi.Color3f(*(f32(rng.uniform(0, 0.09, n)) for _ in range(3))),
+               vis_s=f32(rng.uniform(0, 2.0 / texels, n * texels)), vis_t=f32(rng.uniform(0, 1.8 / texels, n * texels)),
                bin_r=mi.UInt32(rng.integers(0, texels, n).astype(np.uint32)), coat_r=f32(rng.uniform(0, 0.1, n)),
                texels=texels)
     take = {"x": mi.Point3f(*(f32(rng.uniform(-0.5, 0.5, n)) for _ in range(3))), "opacity": f32(rng.uniform(0.6, 1, n)),
+            "through": f32(rng.uniform(0.6, 0.96, n)),
             "color": mi.Color3f(*(f32(rng.uniform(0.1, 0.9, n)) for _ in range(3))),
             "idx": dr.arange(mi.UInt32, n), "env": env}
     jitter = mi.Vector3f(*(f32(rng.normal(0, 0.03, n)) for _ in range(3)))
@@ -270,7 +277,7 @@ def test_a_ball_under_an_unknown_light_finds_the_sun():
     material = MaterialField(bound=1.5)
     light = materials.LearnedLight((0.0, 0.0, 1.0), 1.0)
     light.start_from(targets)
-    info = materials.fit_albedo(material, targets, 0.0, progress=False, steps=300, light=light)
+    info = materials.fit_albedo(material, targets, 0.0, progress=False, steps=600, light=light)
     e = np.array(light.radiance())
     brightest = envlight.directions((0.0, 0.0, 1.0))[np.argmax(e.sum(0))]
     sun = -np.array(LIGHTS["sun"]["direction"]) / np.linalg.norm(LIGHTS["sun"]["direction"])
@@ -278,6 +285,6 @@ def test_a_ball_under_an_unknown_light_finds_the_sun():
     assert (luminance(e) * envlight.solid_angles()).sum() / (4 * np.pi) == pytest.approx(1.0, rel=1e-4)
     assert info["loss"] < 1e-4
     a = np.array(material.evaluate(targets["x"])[0])
-    s, _ = envlight.shade(light.radiance(), targets["env"], dr.arange(mi.UInt32, dr.width(targets["x"])))
+    s, _, _ = envlight.shade(light.radiance(), targets["env"], dr.arange(mi.UInt32, dr.width(targets["x"])))
     lit = np.array(s).mean(0) > np.median(np.array(s).mean(0))
     assert np.abs(a[:, lit] / np.median(a[:, lit], axis=1, keepdims=True) - 1).mean() < 0.05

@@ -6,7 +6,9 @@ in (0, 1), and the weight k(x) in (0, 1) of a clear coat over it (a dielectric o
 as plastic or varnish: ``render.irradiance.coat``): a small multiresolution hash grid over the
 field's box (the same box, and with ``contract`` the same warp, as the ``hashgrid.HashField``
 it describes), one hidden ReLU layer and a sigmoid. Where the radiance field's density says a surface is, a(x) is its Lambertian
-reflectance: it reflects (a / pi) E of the irradiance E it receives, whatever the light
+reflectance: it reflects (a / pi) E of the irradiance E it receives, whatever the light, where
+the coat is not (the share k of the surface it covers reflects k F and lets the rest in and out
+of the paint: ``render.lobes``)
 (``train.materials`` fits it through the light a dataset recorded; the ``nerf`` integrator
 lights it with the scene's).
 

@@ -19,7 +19,9 @@ S the radiance a white Lambertian surface reflects, by quadrature over the texel
 seen by every point, so a sun, one bright texel, shades all of them without noise (cosine
 sampling, 16 directions a point, missed it at most points); R the clear coat's reflection
 (``irradiance.coat``'s mirror direction, coat = F T), field_* the emissive field's
-radiance along the same directions (the indirect light, as ``irradiance`` takes it). The fit
+radiance along the same directions (the indirect light, as ``irradiance`` takes it); S_T
+alike from field_t and vis_t = vis_b t(n . w_b) (what a clear coat lets through:
+``lobes.through``). The fit
 (``train.materials``) then learns E with the albedo, a regression bilinear in both.
 """
 from __future__ import annotations
@@ -31,7 +33,7 @@ import mitsuba as mi
 import numpy as np
 
 from .irradiance import CHUNK, incoming, lifted
-from .lobes import mirror
+from .lobes import mirror, through
 from .normals import LIFT_STEPS
 
 WIDTH, HEIGHT = 16, 8
@@ -78,15 +80,15 @@ def solid_angles(width: int = WIDTH, height: int = HEIGHT) -> np.ndarray:
 
 def samples(renderer, x, normal, view, seed: int = 0, up=(0.0, 0.0, 1.0)) -> dict:
     """The light-free pieces of S and R at world points ``x`` (normals ``normal``, seen along
-    unit ``view``; the map's ``up``): field_s, field_r (``mi.Color3f`` (M,)); vis_s ((M B,),
-    B = ``WIDTH`` x ``HEIGHT``: point i's texel b at i B + b); bin_r, coat_r ((M,): the texel of
-    each point's mirror direction and its weight F T); and texels B."""
+    unit ``view``; the map's ``up``): field_s, field_t, field_r (``mi.Color3f`` (M,)); vis_s,
+    vis_t ((M B,), B = ``WIDTH`` x ``HEIGHT``: point i's texel b at i B + b); bin_r, coat_r ((M,):
+    the texel of each point's mirror direction and its weight F T); and texels B."""
     texels = WIDTH * HEIGHT
     centres = directions(up)
     weight = mi.Float((solid_angles() / np.pi).astype(np.float32))
     empty = mi.load_dict({"type": "scene"})
     m = dr.width(x)
-    out = {key: [] for key in ("field_s", "vis_s", "field_r", "bin_r", "coat_r")}
+    out = {key: [] for key in ("field_s", "vis_s", "field_t", "vis_t", "field_r", "bin_r", "coat_r")}
     chunk, lift = max(1, CHUNK // 4), LIFT_STEPS * renderer.step
     for start in range(0, m, chunk):
         n = min(chunk, m - start)
@@ -99,6 +101,8 @@ def samples(renderer, x, normal, view, seed: int = 0, up=(0.0, 0.0, 1.0)) -> dic
         w = dr.select(cos > 0, cos * dr.gather(mi.Float, weight, texel), 0.0)
         field, opacity = _looking(renderer, empty, it, d, cos > 0, seed)
         _gathered(out, "s", n, copy, w * field, w * (1.0 - opacity), None)
+        w = w * through(cos)
+        _gathered(out, "t", n, copy, w * field, w * (1.0 - opacity), None)
         # R: the coat's mirror direction.
         copy = dr.arange(mi.UInt32, n)
         it, ns = lifted(x, normal, copy + start, lift)
@@ -107,8 +111,9 @@ def samples(renderer, x, normal, view, seed: int = 0, up=(0.0, 0.0, 1.0)) -> dic
         _gathered(out, "r", n, copy, w * field, w * (1.0 - opacity), bins(d, up))
     joined = {key: np.concatenate(v) for key, v in out.items()}
     color = lambda a: mi.Color3f(np.ascontiguousarray(a.T, np.float32))  # noqa: E731
-    return dict(field_s=color(joined["field_s"]), field_r=color(joined["field_r"]), vis_s=mi.Float(joined["vis_s"]),
-                bin_r=mi.UInt32(joined["bin_r"]), coat_r=mi.Float(joined["coat_r"]), texels=texels)
+    return dict(field_s=color(joined["field_s"]), field_t=color(joined["field_t"]), field_r=color(joined["field_r"]),
+                vis_s=mi.Float(joined["vis_s"]), vis_t=mi.Float(joined["vis_t"]), bin_r=mi.UInt32(joined["bin_r"]),
+                coat_r=mi.Float(joined["coat_r"]), texels=texels)
 
 
 def _looking(renderer, empty, it, d, active, seed):
@@ -123,22 +128,23 @@ def _gathered(out: dict, kind: str, n: int, copy, field, vis, texels) -> None:
     dr.scatter_add(sums, field, copy)
     dr.eval(sums, vis)
     out[f"field_{kind}"].append(np.array(sums).T)   # (n, 3)
-    out["vis_s" if kind == "s" else "coat_r"].append(np.array(vis))
+    out[{"s": "vis_s", "t": "vis_t"}.get(kind, "coat_r")].append(np.array(vis))
     if texels is not None:
         out["bin_r"].append(np.array(texels))
 
 
 def shade(env, take: dict, idx) -> tuple:
-    """(S, R) (``mi.Color3f``) of the points ``idx`` of ``samples``' output ``take`` under the
-    map ``env`` (``mi.Color3f`` of one value per texel)."""
+    """(S, S_T, R) (``mi.Color3f``) of the points ``idx`` of ``samples``' output ``take`` under
+    the map ``env`` (``mi.Color3f`` of one value per texel)."""
     texels = take["texels"]
     lane = dr.arange(mi.UInt32, dr.width(idx) * texels)   # (point, texel) pairs, a point's in a block
     point, texel = lane // texels, lane % texels
-    vis = dr.gather(mi.Float, take["vis_s"], dr.gather(mi.UInt32, idx, point) * texels + texel)
-    s = dr.gather(mi.Color3f, take["field_s"], idx) + dr.block_sum(vis * dr.gather(mi.Color3f, env, texel), texels)
+    at, light = dr.gather(mi.UInt32, idx, point) * texels + texel, dr.gather(mi.Color3f, env, texel)
+    s, t = (dr.gather(mi.Color3f, take[f"field_{k}"], idx)
+            + dr.block_sum(dr.gather(mi.Float, take[f"vis_{k}"], at) * light, texels) for k in "st")
     r = dr.gather(mi.Color3f, take["field_r"], idx) + dr.gather(mi.Float, take["coat_r"], idx) * dr.gather(
         mi.Color3f, env, dr.gather(mi.UInt32, take["bin_r"], idx))
-    return s, r
+    return s, t, r
 
 
 def to_world_up(xml) -> np.ndarray:

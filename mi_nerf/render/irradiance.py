@@ -24,7 +24,9 @@ exactly) and K by cosine-weighted sampling of the hemisphere, combined by the po
 heuristic (``transport.mis_weight``); the field's radiance, which next-event estimation
 cannot sample, comes from the cosine directions alone (weight 1). Each is unbiased, and so
 is S (``tests/test_irradiance.py``: a ball under a constant sky, a ball in another's shadow).
-Rays leave from x lifted ``offset`` along n, out of the surface's own density.
+With ``through_coat``, the same samples also give S_T, the light a clear coat lets through to
+the paint (each direction's L_i cos / pi times t(n . w), 1 - F over its mean: ``lobes.through``), for a coated
+surface's diffuse lobe. Rays leave from x lifted ``offset`` along n, out of the surface's own density.
 """
 from __future__ import annotations
 
@@ -33,7 +35,7 @@ import mitsuba as mi
 
 from . import normals
 from .normals import LIFT_STEPS
-from .lobes import mirror
+from .lobes import mirror, through
 from .transport import mis_weight
 
 # Points per pass of ``reflected`` (each with 2 K rays).
@@ -55,15 +57,17 @@ def surfaces(renderer, o, d):
 
 
 def reflected(renderer, light, x, normal, samples: int = 16, seed: int = 0, offset: float | None = None,
-              cache: bool = True):
+              cache: bool = True, through_coat: bool = False):
     """S (``mi.Color3f`` (M,), linear) at world points ``x`` with unit normals ``normal``
     under the emitters of the scene ``light`` (see the module's docstring), ``samples`` = K
     directions per strategy; ``offset``: how far the rays leave the surface, scene units
     (None: two of the field's march steps); ``cache``: the emissive field's radiance as the
-    indirect light (False: the light scene's alone, direct light with the field's shadows)."""
+    indirect light (False: the light scene's alone, direct light with the field's shadows);
+    ``through_coat``: (S, S_T) from the same samples."""
     def estimate(it, ns, rng, take):
-        return _from_emitters(renderer, light, it, ns, rng) + _from_hemisphere(renderer, light, it, ns, rng, seed,
-                                                                                cache)
+        (e, cos_e), (h, cos_h) = (_from_emitters(renderer, light, it, ns, rng),
+                                  _from_hemisphere(renderer, light, it, ns, rng, seed, cache))
+        return (e + h, e * through(cos_e) + h * through(cos_h)) if through_coat else e + h
     return _per_point(renderer, x, normal, samples, seed * 2654435761 + 1442695040888963407, offset, estimate)
 
 
@@ -96,12 +100,13 @@ def lifted(x, normal, idx, lift) -> tuple:
 
 def _per_point(renderer, x, normal, samples: int, stream: int, offset, estimate):
     """The mean of ``samples`` estimates per world point ``x`` (unit ``normal``), in passes of
-    ``CHUNK`` points: ``estimate(it, ns, rng, take)`` for each point's copies, ``it`` the
+    ``CHUNK`` points: ``estimate(it, ns, rng, take)`` (a ``mi.Color3f``, or a tuple of them:
+    then a tuple of means) for each point's copies, ``it`` the
     interaction at the point lifted ``offset`` along its normal (None: ``LIFT_STEPS`` march
     steps), ``ns`` the normals, ``rng`` a ``mi.PCG32`` (sequence ``stream``), ``take(type, a)``
     the copies' values of a per-point array ``a``."""
     m = dr.width(x)
-    out = dr.zeros(mi.Color3f, m)
+    out = None
     lift = LIFT_STEPS * renderer.step if offset is None else offset
     for start in range(0, m, CHUNK):
         k = min(CHUNK, m - start)
@@ -110,11 +115,14 @@ def _per_point(renderer, x, normal, samples: int, stream: int, offset, estimate)
         it, ns = lifted(x, normal, idx, lift)
         rng = mi.PCG32(k * samples, dr.arange(mi.UInt64, k * samples) + start * samples, mi.UInt64(stream))
         value = estimate(it, ns, rng, lambda kind, a: dr.gather(kind, a, idx))
-        sums = dr.zeros(mi.Color3f, k)
-        dr.scatter_add(sums, value, copy)
-        dr.scatter(out, sums / samples, dr.arange(mi.UInt32, k) + start)
+        values = value if isinstance(value, tuple) else (value,)
+        out = out or [dr.zeros(mi.Color3f, m) for _ in values]
+        for total, v in zip(out, values):
+            sums = dr.zeros(mi.Color3f, k)
+            dr.scatter_add(sums, v, copy)
+            dr.scatter(total, sums / samples, dr.arange(mi.UInt32, k) + start)
         dr.eval(out)
-    return out
+    return out[0] if len(out) == 1 else tuple(out)
 
 
 def incoming(renderer, light, it, d, seed: int):
@@ -130,8 +138,9 @@ def incoming(renderer, light, it, d, seed: int):
 
 
 def _from_emitters(renderer, light, it, ns, rng):
-    """Next-event estimation's part of S: an emitter direction, the field's transmittance
-    along it, cos / pi, weighted against cosine sampling."""
+    """Next-event estimation's part of S (and the cosine of its direction to the normal): an
+    emitter direction, the field's transmittance along it, cos / pi, weighted against cosine
+    sampling."""
     u = mi.Point2f(rng.next_float32(), rng.next_float32())
     ds, weight = light.sample_emitter_direction(it, u, True)
     cos = dr.dot(ns, ds.d)
@@ -139,15 +148,15 @@ def _from_emitters(renderer, light, it, ns, rng):
     shadow = renderer.transmittance(it.p, ds.d, dr.select(active, ds.dist, -1.0))
     pdf_cos = dr.maximum(cos, 0.0) * dr.inv_pi
     mis = dr.select(ds.delta, 1.0, mis_weight(ds.pdf, pdf_cos))
-    return dr.select(active, weight * shadow * pdf_cos * mis, 0.0)
+    return dr.select(active, weight * shadow * pdf_cos * mis, 0.0), cos
 
 
 def _from_hemisphere(renderer, light, it, ns, rng, seed: int, cache: bool = True):
-    """Cosine sampling's part of S: the emissive field's radiance along a direction, plus
-    the light behind it through the field's transmittance, weighted against next-event
-    estimation (cos / pi over its density is 1)."""
+    """Cosine sampling's part of S (and the cosine of its direction to the normal): the
+    emissive field's radiance along a direction, plus the light behind it through the field's
+    transmittance, weighted against next-event estimation (cos / pi over its density is 1)."""
     local = mi.warp.square_to_cosine_hemisphere(mi.Point2f(rng.next_float32(), rng.next_float32()))
     pdf_cos = local.z * dr.inv_pi
     field, opacity, emitter, ds = incoming(renderer, light, it, mi.Frame3f(ns).to_world(local), seed)
     behind = emitter * mis_weight(pdf_cos, light.pdf_emitter_direction(it, ds, True)) * (1.0 - opacity)
-    return dr.select(local.z > 0, (field if cache else 0.0) + behind, 0.0)
+    return dr.select(local.z > 0, (field if cache else 0.0) + behind, 0.0), local.z

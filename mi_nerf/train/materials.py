@@ -6,15 +6,18 @@ geometry then stays fixed, and ``fit`` learns its materials (``fields.material.M
 a diffuse albedo a and a clear coat's weight k) so that, under the dataset's recorded light
 (``data.light``), Mitsuba's light transport reproduces the training images:
 
-    C(r) = O(r) [a(x_r) S(x_r) + k(x_r) R(x_r, d_r)] + (1 - O(r)) c_bg       (linear),
+    C(r) = O(r) [a(x_r) ((1 - k) S + k T_o S_T) + k(x_r) R(x_r, d_r)] + (1 - O(r)) c_bg   (linear),
 
 for a training ray r of direction d_r, opacity O, expected surface point x_r; S is the radiance
 a white Lambertian surface there reflects (``render.irradiance.reflected``: direct light with
-the field's own shadows, one bounce of indirect light read from the emissive field), R what a
-clear coat reflects toward the camera (``render.irradiance.coat``: under a sky, its
-reflection; without it, that reflection is painted into the albedo, bluish on every colour).
-Neither depends on the materials, so they are computed once per surface point, and the fit is
-a regression of a(x), k(x) on the pixels' colours (``fit_albedo``'s robust objective). The
+the field's own shadows, one bounce of indirect light read from the emissive field), S_T the
+same under a clear coat (each direction's light times t, 1 - F over its mean: what the coat
+lets in) and T_o = t(n . -d_r) what it lets out toward the camera (``render.lobes``' diffuse
+lobe: a share k of the surface coated), R what a clear coat reflects toward the camera
+(``render.irradiance.coat``: under a sky, its reflection; without it, that reflection is
+painted into the albedo, bluish on every colour). None depends on the materials, so they are
+computed once per surface point, and the fit is a regression of a(x), k(x) on the pixels'
+colours (``fit_albedo``'s robust objective). The
 shading normals are ``render.normals.probe``'s, as the ``nerf`` integrator's lit field uses.
 What the photos show beyond these two lobes (a metal, a rough coat, subsurface light) the
 model cannot.
@@ -52,7 +55,7 @@ from ..errors import InputError
 from ..fields.material import MaterialField
 from ..progress import bar as progress_bar
 from ..render.placement import Placement
-from ..render import envlight, irradiance
+from ..render import envlight, irradiance, lobes
 from ..render.srgb import linear_to_srgb, luminance, srgb_to_linear
 from ..render.tracing import FieldRenderer
 
@@ -142,8 +145,9 @@ def light_of(data_dir):
 
 def surface_targets(renderer, light, split, points: int = POINTS, samples: int = SAMPLES, seed: int = 0) -> dict:
     """The fit's data: per surface point (up to ``points``) its field-frame position ``x``,
-    opacity, the pixel's sRGB colour, and its shading S and coat R (linear) under ``light``;
-    with ``light`` None, ``env``: their light-free samples (``envlight.samples``) instead."""
+    opacity, the pixel's sRGB colour, the coat's T_o (``through``), and its shading S, S_T
+    (``transmitted``) and coat R (linear) under ``light``; with ``light`` None, ``env``: their
+    light-free samples (``envlight.samples``) instead."""
     rng = np.random.default_rng(seed)
     n_views, h, w = split.images.shape[:3]
     pick = rng.choice(n_views * h * w, size=min(4 * points, n_views * h * w), replace=False)
@@ -160,11 +164,13 @@ def surface_targets(renderer, light, split, points: int = POINTS, samples: int =
     view_d = dr.gather(mi.Vector3f, d, idx)
     color = split.images[view[keep], pixel[keep] // w, pixel[keep] % w]
     out = dict(x=renderer.field_points(x), opacity=dr.gather(mi.Float, opacity, idx),
-               color=mi.Color3f(color.T.astype(np.float32)), background=srgb_to_linear(mi.Color3f(split.background)))
+               color=mi.Color3f(color.T.astype(np.float32)), background=srgb_to_linear(mi.Color3f(split.background)),
+               through=lobes.through(dr.dot(normal, view_d)))
     if light is None:   # the light is learned: its samples, not its shading
         out["env"] = envlight.samples(renderer, x, normal, view_d, seed, split.frame.up)
     else:
-        out["shading"] = irradiance.reflected(renderer, light, x, normal, samples, seed)
+        out["shading"], out["transmitted"] = irradiance.reflected(renderer, light, x, normal, samples, seed,
+                                                                  through_coat=True)
         out["coat"] = irradiance.coat(renderer, light, x, normal, view_d, seed=seed)
     return out
 
@@ -219,9 +225,12 @@ def objective_of(material: MaterialField, take: dict, background, jitter, light=
     ``light`` to learn, S and R from its map and ``take``'s ``env`` samples of points ``idx``."""
     if light is not None:
         take = dict(take)
-        take["shading"], take["coat"] = envlight.shade(light.radiance(), take["env"], take["idx"])
+        take["shading"], take["transmitted"], take["coat"] = envlight.shade(light.radiance(), take["env"], take["idx"])
     a, k = material.evaluate(take["x"])
-    surface = a * take["shading"] + (k * take["coat"] if COAT else 0.0)
+    if COAT:
+        surface = a * ((1.0 - k) * take["shading"] + k * take["through"] * take["transmitted"]) + k * take["coat"]
+    else:
+        surface = a * take["shading"]
     pred = take["opacity"] * surface + (1.0 - take["opacity"]) * background
     error = linear_to_srgb(pred) - take["color"]
     loss = dr.mean(dr.squared_norm(error)) / 3.0
