@@ -143,11 +143,14 @@ def light_of(data_dir):
         raise InputError(f"Mitsuba cannot load {path}: {e}") from None
 
 
-def surface_targets(renderer, light, split, points: int = POINTS, samples: int = SAMPLES, seed: int = 0) -> dict:
-    """The fit's data: per surface point (up to ``points``) its field-frame position ``x``,
+def surface_targets(renderer, light, split, points: int | None = None, samples: int | None = None,
+                    seed: int = 0) -> dict:
+    """The fit's data: per surface point (up to ``points``, None: ``POINTS``; ``samples``
+    directions per strategy, None: ``SAMPLES``) its field-frame position ``x``,
     opacity, the pixel's sRGB colour, the coat's T_o (``through``), and its shading S, S_T
     (``transmitted``) and coat R (linear) under ``light``; with ``light`` None, ``env``: their
     light-free samples (``envlight.samples``) instead."""
+    points, samples = points or POINTS, samples or SAMPLES   # (read when called: the module's settings)
     rng = np.random.default_rng(seed)
     n_views, h, w = split.images.shape[:3]
     pick = rng.choice(n_views * h * w, size=min(4 * points, n_views * h * w), replace=False)
