@@ -46,14 +46,13 @@ def test_a_constant_sky_gives_its_radiance_to_an_unoccluded_surface():
     # shadows it by ~2%; the hard ball shows the estimator itself), and through a clear coat,
     # whose transmittance is normalised to its cosine-weighted mean, S_T = 1 too, from the same
     # samples.
-    inside = 1.0
     for field, low in ((Ball(radius=0.6, sigma=50.0), 0.99), (SoftBall(), 0.97)):
         r = _renderer(field)
         x, n, _ = irradiance.surfaces(r, *_camera_rays(256))
         s, t = (np.array(v) for v in irradiance.reflected(r, _constant(), x, n, samples=32, offset=3 * r.step,
                                                            through_coat=True))
         assert low < s.mean() < 1.01, (field.kind, s.mean())
-        assert low < t.mean() / inside < 1.01, (field.kind, t.mean())
+        assert low < t.mean() < 1.01, (field.kind, t.mean())
 
 
 def test_a_directional_light_gives_cosine_over_pi():

@@ -150,7 +150,8 @@ def surface_targets(renderer, light, split, points: int | None = None, samples: 
     opacity, the pixel's sRGB colour, the coat's T_o (``through``), and its shading S, S_T
     (``transmitted``) and coat R (linear) under ``light``; with ``light`` None, ``env``: their
     light-free samples (``envlight.samples``) instead."""
-    points, samples = points or POINTS, samples or SAMPLES   # (read when called: the module's settings)
+    points = POINTS if points is None else points   # (read when called: the module's settings)
+    samples = SAMPLES if samples is None else samples
     rng = np.random.default_rng(seed)
     n_views, h, w = split.images.shape[:3]
     pick = rng.choice(n_views * h * w, size=min(4 * points, n_views * h * w), replace=False)
