@@ -277,7 +277,7 @@ def test_a_ball_under_an_unknown_light_finds_the_sun():
     material = MaterialField(bound=1.5)
     light = materials.LearnedLight((0.0, 0.0, 1.0), 1.0)
     light.start_from(targets)
-    info = materials.fit_albedo(material, targets, 0.0, progress=False, steps=600, light=light)
+    info = materials.fit_albedo(material, targets, 0.0, progress=False, steps=400, light=light)
     e = np.array(light.radiance())
     brightest = envlight.directions((0.0, 0.0, 1.0))[np.argmax(e.sum(0))]
     sun = -np.array(LIGHTS["sun"]["direction"]) / np.linalg.norm(LIGHTS["sun"]["direction"])

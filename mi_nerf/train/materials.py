@@ -66,10 +66,12 @@ SAMPLES = 16  # directions per point and strategy (``irradiance.reflected``)
 MIN_OPACITY = 0.95
 BATCH = 1 << 14
 LR = 1e-2
+LR_END = 0.1       # the learning rates' decay over the fit (exponential), to this share
 COAT = True
 ROBUST = 0.01
 COAT_PENALTY = 0.002
-SMOOTH = 1.0
+SMOOTH = 0.3
+SMOOTH_EPS = 0.01   # the smoothness's Charbonnier scale (linear albedo)
 SMOOTH_RADIUS = 0.02
 ALBEDO_COARSER = 2  # the albedo's finest cells, in the geometry's (``albedo_resolution``)
 ENV_LR = 0.05        # the learned light's log radiance
@@ -181,24 +183,27 @@ def surface_targets(renderer, light, split, points: int | None = None, samples: 
 
 def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int = 0, progress: bool = True,
                steps: int | None = None, light: LearnedLight | None = None) -> dict:
-    """Adam on ``material``'s parameters for ``seconds`` (or ``steps`` steps): batches of
-    ``BATCH`` of the targets' points (all of them, in order, where they are fewer: drawing more
-    than there are, with replacement, would only add noise at a higher cost). The objective is robust, Charbonnier's sqrt(|e|^2 +
-    ``ROBUST``^2) of the sRGB error e (a point whose light was misjudged, by a shadow the field
-    casts wrongly, is an outlier; squares would paint it into the albedo), plus ``SMOOTH`` times
-    |a(x) - a(x + u)|^2, u ~ N(0, ``SMOOTH_RADIUS``^2) per axis (TensoIR's albedo smoothness:
-    surfaces are mostly of one paint), plus ``COAT_PENALTY`` times the coat's mean weight (under
-    an even sky a coat's reflection is nearly a constant, which the albedo explains as well: the
-    coat only where the data needs it); with a ``light`` to learn (targets of ``env`` samples), its
-    map too (no smoothness term: its texels are few, and one kept the sun from concentrating,
-    leaving its shading in the albedo). Returns the last batch's mean squared error and the
-    steps taken."""
+    """Adam on ``material``'s parameters for ``seconds`` (or ``steps`` steps): batches of ``BATCH`` of
+    the targets' points (all of them, in order, where they are fewer: drawing more than there are,
+    with replacement, would only add noise at a higher cost), the learning rates decayed
+    exponentially to ``LR_END`` of their start over the fit (by the clock, or by steps: a constant
+    rate leaves Adam's steps on the smoothness's gradients, of one size however small the
+    differences, as noise that biased a uniform ball's albedo a few % low). The objective is robust,
+    Charbonnier's sqrt(|e|^2 + ``ROBUST``^2) of the sRGB error e (a point whose light was misjudged,
+    by a shadow the field casts wrongly, is an outlier; squares would paint it into the albedo),
+    plus ``SMOOTH`` times sqrt(|a(x) - a(x + u)|^2 + ``SMOOTH_EPS``^2), u ~ N(0,
+    ``SMOOTH_RADIUS``^2) per axis (an albedo smoothness, as TensoIR's and nvdiffrec's: surfaces are
+    mostly of one paint; robust, a total variation, as nvdiffrec's L1, so that it flattens the
+    shading's errors painted in as mottling and keeps the edges between paints, which squares would
+    blur), plus ``COAT_PENALTY`` times the coat's mean weight (under an even sky a coat's reflection
+    is nearly a constant, which the albedo explains as well: the coat only where the data needs it);
+    with a ``light`` to learn (targets of ``env`` samples), its map too (no smoothness term: its
+    texels are few, and one kept the sun from concentrating, leaving its shading in the albedo).
+    Returns the last batch's mean squared error and the steps taken."""
     opt = mi.ad.Adam(lr=LR, beta_1=0.9, beta_2=0.99, epsilon=1e-15)
     learned = {} if light is None else light.params
     for name, value in {**material.params, **learned}.items():
         opt[name] = value
-    if learned:
-        opt.set_learning_rate({name: ENV_LR for name in learned})
     n = dr.width(targets["opacity"])
     rng = np.random.default_rng(seed + 1)
     deadline, done, loss_value = time.perf_counter() + seconds, 0, math.nan
@@ -208,6 +213,9 @@ def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int
         idx = dr.arange(mi.UInt32, n) if n <= BATCH else mi.UInt32(rng.integers(0, n, BATCH).astype(np.uint32))
         take = {k: dr.gather(type(v), v, idx) for k, v in targets.items() if k not in ("background", "env")}
         take.update(idx=idx, env=targets.get("env"))
+        spent = done / steps if steps is not None else 1.0 - (deadline - time.perf_counter()) / max(seconds, 1e-9)
+        decay = LR_END ** min(max(spent, 0.0), 1.0)
+        opt.set_learning_rate({**{k: LR * decay for k in material.params}, **{k: ENV_LR * decay for k in learned}})
         material.set_params({k: opt[k] for k in material.params})
         learned.update({k: opt[k] for k in learned})
         jitter = mi.Vector3f(*[mi.Float(rng.normal(0, SMOOTH_RADIUS, batch).astype(np.float32)) for _ in range(3)])
@@ -240,7 +248,8 @@ def objective_of(material: MaterialField, take: dict, background, jitter, light=
     loss = dr.mean(dr.squared_norm(error)) / 3.0
     objective = loss if ROBUST == 0 else dr.mean(dr.sqrt(dr.squared_norm(error) + ROBUST ** 2))
     if SMOOTH > 0:  # neighbours a random offset apart share their albedo
-        objective = objective + SMOOTH * dr.mean(dr.squared_norm(material.evaluate(take["x"] + jitter)[0] - a))
+        step = dr.squared_norm(material.evaluate(take["x"] + jitter)[0] - a)
+        objective = objective + SMOOTH * dr.mean(dr.sqrt(step + SMOOTH_EPS ** 2))
     return objective + (COAT_PENALTY * dr.mean(k) if COAT else 0.0), loss
 
 
