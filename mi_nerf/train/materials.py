@@ -204,6 +204,8 @@ def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int
     learned = {} if light is None else light.params
     for name, value in {**material.params, **learned}.items():
         opt[name] = value
+    if learned:
+        opt.set_learning_rate({name: ENV_LR for name in learned})
     n = dr.width(targets["opacity"])
     rng = np.random.default_rng(seed + 1)
     deadline, done, loss_value = time.perf_counter() + seconds, 0, math.nan
@@ -215,7 +217,7 @@ def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int
         take.update(idx=idx, env=targets.get("env"))
         spent = done / steps if steps is not None else 1.0 - (deadline - time.perf_counter()) / max(seconds, 1e-9)
         decay = LR_END ** min(max(spent, 0.0), 1.0)
-        opt.set_learning_rate({**{k: LR * decay for k in material.params}, **{k: ENV_LR * decay for k in learned}})
+        opt.set_learning_rate({k: LR * decay for k in material.params})
         material.set_params({k: opt[k] for k in material.params})
         learned.update({k: opt[k] for k in learned})
         jitter = mi.Vector3f(*[mi.Float(rng.normal(0, SMOOTH_RADIUS, batch).astype(np.float32)) for _ in range(3)])
