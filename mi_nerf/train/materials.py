@@ -185,21 +185,22 @@ def fit_albedo(material: MaterialField, targets: dict, seconds: float, seed: int
                steps: int | None = None, light: LearnedLight | None = None) -> dict:
     """Adam on ``material``'s parameters for ``seconds`` (or ``steps`` steps): batches of ``BATCH`` of
     the targets' points (all of them, in order, where they are fewer: drawing more than there are,
-    with replacement, would only add noise at a higher cost), the learning rates decayed
-    exponentially to ``LR_END`` of their start over the fit (by the clock, or by steps: a constant
-    rate leaves Adam's steps on the smoothness's gradients, of one size however small the
-    differences, as noise that biased a uniform ball's albedo a few % low). The objective is robust,
-    Charbonnier's sqrt(|e|^2 + ``ROBUST``^2) of the sRGB error e (a point whose light was misjudged,
-    by a shadow the field casts wrongly, is an outlier; squares would paint it into the albedo),
-    plus ``SMOOTH`` times sqrt(|a(x) - a(x + u)|^2 + ``SMOOTH_EPS``^2), u ~ N(0,
-    ``SMOOTH_RADIUS``^2) per axis (an albedo smoothness, as TensoIR's and nvdiffrec's: surfaces are
-    mostly of one paint; robust, a total variation, as nvdiffrec's L1, so that it flattens the
-    shading's errors painted in as mottling and keeps the edges between paints, which squares would
-    blur), plus ``COAT_PENALTY`` times the coat's mean weight (under an even sky a coat's reflection
-    is nearly a constant, which the albedo explains as well: the coat only where the data needs it);
-    with a ``light`` to learn (targets of ``env`` samples), its map too (no smoothness term: its
-    texels are few, and one kept the sun from concentrating, leaving its shading in the albedo).
-    Returns the last batch's mean squared error and the steps taken."""
+    with replacement, would only add noise at a higher cost), the material's learning rate decayed
+    exponentially to ``LR_END`` of its start over the fit (by the clock, or by steps; a learned
+    light's stays: decayed, it got less far in the budget; a constant rate leaves Adam's steps on
+    the smoothness's gradients, of one size however small the differences, as noise that biased a
+    uniform ball's albedo a few % low). The objective is robust, Charbonnier's sqrt(|e|^2 +
+    ``ROBUST``^2) of the sRGB error e (a point whose light was misjudged, by a shadow the field
+    casts wrongly, is an outlier; squares would paint it into the albedo), plus ``SMOOTH`` times
+    sqrt(|a(x) - a(x + u)|^2 + ``SMOOTH_EPS``^2), u ~ N(0, ``SMOOTH_RADIUS``^2) per axis (an albedo
+    smoothness, as TensoIR's and nvdiffrec's: surfaces are mostly of one paint; robust, a total
+    variation, as nvdiffrec's L1, so that it flattens the shading's errors painted in as mottling
+    and keeps the edges between paints, which squares would blur), plus ``COAT_PENALTY`` times the
+    coat's mean weight (under an even sky a coat's reflection is nearly a constant, which the albedo
+    explains as well: the coat only where the data needs it); with a ``light`` to learn (targets of
+    ``env`` samples), its map too (no smoothness term: its texels are few, and one kept the sun from
+    concentrating, leaving its shading in the albedo). Returns the last batch's mean squared error
+    and the steps taken."""
     opt = mi.ad.Adam(lr=LR, beta_1=0.9, beta_2=0.99, epsilon=1e-15)
     learned = {} if light is None else light.params
     for name, value in {**material.params, **learned}.items():
