@@ -12,7 +12,7 @@ over the hemisphere: the light the coat reflects does not reach the paint, on th
 plastic's does; t is normalised to a mean of 1 (under an even light, seen from everywhere, the
 coat moves the diffuse light between angles, it does not dim it), so that one paint reads as
 one albedo whatever k the fit gives a patch of it (unnormalised, a fully coated patch's albedo
-came out ~17% above a bare one's: the small check's albedo lost 0.9 dB). The plastic's own
+came out above a bare one's of the same paint: docs/benchmarks.md). The plastic's own
 constant, 1 / (eta^2 (1 - F_dr,internal)) against this 1 / (1 - F_dr)^2, is the albedo's (a
 common scale). This is the model ``train.materials`` fits (S, S_T and R there are these
 lobes' integrals under the recorded light). Without learned materials k = 0 (the baked albedo

@@ -66,7 +66,7 @@ SAMPLES = 16  # directions per point and strategy (``irradiance.reflected``)
 MIN_OPACITY = 0.95
 BATCH = 1 << 14
 LR = 1e-2
-LR_END = 0.1       # the learning rates' decay over the fit (exponential), to this share
+LR_END = 0.1       # the material's learning rate at the fit's end, a share of LR (decayed exponentially)
 COAT = True
 ROBUST = 0.01
 COAT_PENALTY = 0.002
@@ -251,8 +251,8 @@ def objective_of(material: MaterialField, take: dict, background, jitter, light=
     loss = dr.mean(dr.squared_norm(error)) / 3.0
     objective = loss if ROBUST == 0 else dr.mean(dr.sqrt(dr.squared_norm(error) + ROBUST ** 2))
     if SMOOTH > 0:  # neighbours a random offset apart share their albedo
-        step = dr.squared_norm(material.evaluate(take["x"] + jitter)[0] - a)
-        objective = objective + SMOOTH * dr.mean(dr.sqrt(step + SMOOTH_EPS ** 2))
+        difference = dr.squared_norm(material.evaluate(take["x"] + jitter)[0] - a)
+        objective = objective + SMOOTH * dr.mean(dr.sqrt(difference + SMOOTH_EPS ** 2))
     return objective + (COAT_PENALTY * dr.mean(k) if COAT else 0.0), loss
 
 
